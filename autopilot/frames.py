@@ -74,6 +74,15 @@ def quat_to_rotation(q_wxyz: np.ndarray) -> np.ndarray:
     )
 
 
+def rotation_to_euler(rot: np.ndarray) -> np.ndarray:
+    """Body -> world rotation matrix -> ZYX Euler angles (phi, theta, psi), psi in (-pi, pi]."""
+    r = np.asarray(rot, dtype=float)
+    phi = math.atan2(r[2, 1], r[2, 2])
+    theta = math.asin(max(-1.0, min(1.0, -r[2, 0])))
+    psi = math.atan2(r[1, 0], r[0, 0])
+    return np.array([phi, theta, psi])
+
+
 def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b of (w, x, y, z) quaternions."""
     aw, ax, ay, az = a

@@ -1,0 +1,134 @@
+"""Simulated sensors: IMU, position fix, heading, barometer. Pure, seeded, no I/O.
+
+Each sensor samples every ``divider`` plant integration steps (its rate divides the integration
+rate; the configuration validates that). The plant calls :meth:`measure` on the steps where
+``step % divider == 0`` with the true values at that instant and collects what is delivered.
+
+- IMU (``ImuSensor``): gyro = body rates + bias + white noise; accelerometer = specific force
+  R^T (a - g_world) + bias + white noise; both clipped to their ranges. Initial biases are drawn
+  N(0, bias_initial) per axis; biases random-walk with ``b += walk sqrt(dt) N(0, 1)`` per sample
+  (so their spread grows as walk sqrt(t)). Noise figures are per-sample standard deviations.
+- Position (``PositionSensor``): world ENU position + N(0, noise) per axis, delivered
+  ``latency_s`` later (rounded to whole plant steps); the sample's ``t_us`` is the measurement
+  time.
+- Heading (``HeadingSensor``): psi + N(0, noise), wrapped to (-pi, pi].
+- Barometer (``BaroSensor``): z + bias + N(0, noise), the bias random-walks per sample; starts at 0
+  (altitude relative to the start ground level).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import Sequence
+
+import numpy as np
+
+from autopilot.configuration.schema import BaroConfig, HeadingSensorConfig, ImuConfig, PositionSensorConfig
+from autopilot.frames import wrap_pi
+from autopilot.samples import BaroSample, HeadingSample, ImuSample, PositionSample
+
+
+def divider_for(rate_hz: float, plant_rate_hz: float) -> int:
+    """Plant steps per sample (the configuration guarantees an integer >= 1)."""
+    return max(1, int(round(plant_rate_hz / rate_hz)))
+
+
+def _clip(v: float, lim: float) -> float:
+    return lim if v > lim else (-lim if v < -lim else v)
+
+
+class ImuSensor:
+    """Gyro + accelerometer with white noise, random-walk bias and saturation."""
+
+    def __init__(self, cfg: ImuConfig, plant_rate_hz: float, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.divider = divider_for(cfg.rate_hz, plant_rate_hz)
+        dt = self.divider / plant_rate_hz
+        self._gw = cfg.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt)
+        self._aw = cfg.accel_bias_walk_m_s2_sqrt_s * math.sqrt(dt)
+        b = rng.standard_normal(6)
+        self.gyro_bias = b[:3] * cfg.gyro_bias_initial_rad_s
+        self.accel_bias = b[3:] * cfg.accel_bias_initial_m_s2
+
+    def measure(self, t_us: int, gyro_true: Sequence[float], accel_true: Sequence[float]) -> ImuSample:
+        """One sample of the true body rates and specific force; then the biases walk one step."""
+        cfg = self.cfg
+        n = self.rng.standard_normal(12).tolist()
+        gb, ab = self._gb, self._ab
+        gs, as_ = cfg.gyro_noise_rad_s, cfg.accel_noise_m_s2
+        gl, al = cfg.gyro_range_rad_s, cfg.accel_range_m_s2
+        gyro = np.array([_clip(gyro_true[i] + gb[i] + gs * n[i], gl) for i in range(3)])
+        accel = np.array([_clip(accel_true[i] + ab[i] + as_ * n[3 + i], al) for i in range(3)])
+        gw, aw = self._gw, self._aw
+        self._gb = [gb[i] + gw * n[6 + i] for i in range(3)]
+        self._ab = [ab[i] + aw * n[9 + i] for i in range(3)]
+        return ImuSample(t_us=t_us, gyro_rad_s=gyro, accel_m_s2=accel)
+
+    @property
+    def gyro_bias(self) -> np.ndarray:
+        """Current gyro bias (rad/s), body frame."""
+        return np.array(self._gb)
+
+    @gyro_bias.setter
+    def gyro_bias(self, value: np.ndarray) -> None:
+        self._gb = [float(v) for v in value]
+
+    @property
+    def accel_bias(self) -> np.ndarray:
+        """Current accelerometer bias (m/s^2), body frame."""
+        return np.array(self._ab)
+
+    @accel_bias.setter
+    def accel_bias(self, value: np.ndarray) -> None:
+        self._ab = [float(v) for v in value]
+
+
+class PositionSensor:
+    """World position fix with white noise and a latency of whole plant steps."""
+
+    def __init__(self, cfg: PositionSensorConfig, plant_rate_hz: float, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.divider = divider_for(cfg.rate_hz, plant_rate_hz)
+        self.latency_steps = int(round(cfg.latency_s * plant_rate_hz))
+        self._queue: deque[tuple[int, PositionSample]] = deque()
+
+    def measure(self, step: int, t_us: int, pos: Sequence[float]) -> None:
+        noisy = np.asarray(pos, dtype=float) + self.cfg.noise_m * self.rng.standard_normal(3)
+        self._queue.append((step + self.latency_steps, PositionSample(t_us=t_us, pos_m=noisy)))
+
+    def deliver(self, step: int) -> PositionSample | None:
+        """The newest sample due at or before ``step`` (older due ones are superseded)."""
+        out = None
+        q = self._queue
+        while q and q[0][0] <= step:
+            out = q.popleft()[1]
+        return out
+
+
+class HeadingSensor:
+    def __init__(self, cfg: HeadingSensorConfig, plant_rate_hz: float, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.divider = divider_for(cfg.rate_hz, plant_rate_hz)
+
+    def measure(self, t_us: int, psi_rad: float) -> HeadingSample:
+        n = float(self.rng.standard_normal())
+        return HeadingSample(t_us=t_us, psi_rad=wrap_pi(psi_rad + self.cfg.noise_rad * n))
+
+
+class BaroSensor:
+    def __init__(self, cfg: BaroConfig, plant_rate_hz: float, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.divider = divider_for(cfg.rate_hz, plant_rate_hz)
+        self._walk = cfg.bias_walk_m_sqrt_s * math.sqrt(self.divider / plant_rate_hz)
+        self.bias_m = 0.0
+
+    def measure(self, t_us: int, z_m: float) -> BaroSample:
+        n1, n2 = self.rng.standard_normal(2)
+        alt = z_m + self.bias_m + self.cfg.noise_m * float(n1)
+        self.bias_m += self._walk * float(n2)
+        return BaroSample(t_us=t_us, alt_m=alt)
