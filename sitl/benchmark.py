@@ -1,0 +1,319 @@
+"""``python -m sitl.benchmark``: plant physics speed and lockstep round trips over zenoh.
+
+Measures, on this machine:
+
+1. plant physics: :meth:`sitl.plant.Plant.advance` frames/s and RK4 steps/s (in this process,
+   hover command, scenario ``paper-nominal`` unless ``--scenario``);
+2. codec: encode+decode time of a sensor frame and a rotor command;
+3. zenoh transport only: ping-pong round trips between this process and a child echo process
+   (no plant), the floor under any lockstep rate;
+4. lockstep: a real ``sitl --lockstep`` child process and a minimal answering peer in this
+   process (answers each new sensor frame with hover speeds from inside the zenoh callback):
+   round trips/s and the latency from sending an answer to receiving the next frame (which
+   includes one plant step), median and p99.
+
+Prints a table; ``--json FILE`` (or ``-`` for stdout) also writes the figures as JSON.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import threading  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from autopilot import plant_link as pl  # noqa: E402
+from autopilot.samples import RotorCommand  # noqa: E402
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stats_us(lat_s: list[float]) -> dict:
+    a = np.asarray(lat_s) * 1e6
+    return {"n": int(a.size), "median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)),
+            "max_us": float(a.max()), "mean_us": float(a.mean())}
+
+
+# ------------------------------------------------------------------------------------------------
+
+def bench_plant(scenario: str, seconds: float) -> dict:
+    from autopilot.configuration import load_config
+    from sitl.plant import Plant
+
+    cfg = load_config(scenario)
+    plant = Plant(cfg, seed=0)
+    omega = np.full(4, plant.vehicle.omega_hover_rad_s)
+    for _ in range(50):
+        plant.advance(omega)
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        for _ in range(100):
+            plant.advance(omega)
+        n += 100
+        el = time.perf_counter() - t0
+        if el >= seconds:
+            break
+    frames_s = n / el
+    truth_t0 = time.perf_counter()
+    for _ in range(1000):
+        plant.truth()
+    truth_us = (time.perf_counter() - truth_t0) / 1000 * 1e6
+    # Everything sitl does per lockstep frame except zenoh: decode the command, step, encode the
+    # sensor frame, take and encode the truth.
+    cmd = pl.encode_rotor_command(RotorCommand(0, 0, omega), instance=0, epoch=1, plant_epoch=1)
+    w0 = time.perf_counter()
+    m = 500
+    for _ in range(m):
+        c = pl.decode_rotor_command(cmd)
+        f = plant.advance(c.command.omega_rad_s)
+        pl.encode_sensor_frame(f, instance=0, epoch=1)
+        pl.encode_truth(plant.truth(), frame=f.frame, instance=0, epoch=1)
+    work_us = (time.perf_counter() - w0) / m * 1e6
+    return {"scenario": scenario, "model": cfg.scenario.plant.model, "frames_per_s": frames_s,
+            "rk4_steps_per_s": frames_s * plant.steps_per_frame, "steps_per_frame": plant.steps_per_frame,
+            "frame_us": 1e6 / frames_s, "truth_us": truth_us, "sitl_frame_work_us": work_us,
+            "real_time_factor": frames_s * plant.frame_period_us / 1e6}
+
+
+def bench_codec(n: int = 20000) -> dict:
+    from autopilot.samples import ImuSample, PositionSample, SensorFrame
+
+    f = SensorFrame(1, 4000, ImuSample(4000, np.zeros(3), np.array([0, 0, 9.81])),
+                    PositionSample(4000, np.zeros(3)))
+    cmd = RotorCommand(1, 4000, np.full(4, 226.0))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        pl.decode_sensor_frame(pl.encode_sensor_frame(f, instance=0, epoch=1))
+    t1 = time.perf_counter()
+    for _ in range(n):
+        pl.decode_rotor_command(pl.encode_rotor_command(cmd, instance=0, epoch=1, plant_epoch=1))
+    t2 = time.perf_counter()
+    return {"sensor_encode_decode_us": (t1 - t0) / n * 1e6, "command_encode_decode_us": (t2 - t1) / n * 1e6}
+
+
+# ------------------------------------------------------------------------------------------------
+
+def _open_client(endpoint: str):
+    import zenoh
+
+    return zenoh.open(pl.autopilot_zenoh_config([endpoint], connect_timeout_s=20.0))
+
+
+def run_echo(listen: str) -> None:
+    """Child role: echo every sample of bench/ping to bench/pong until stdin closes."""
+    import zenoh
+
+    s = zenoh.open(pl.plant_zenoh_config([listen]))
+    pub = s.declare_publisher("bench/pong", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+    s.declare_subscriber("bench/ping", lambda sample: pub.put(sample.payload.to_bytes()))
+    print("ready", flush=True)
+    sys.stdin.read()
+    s.close()
+
+
+def bench_transport(seconds: float) -> dict:
+    import zenoh
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    child = subprocess.Popen([sys.executable, "-m", "sitl.benchmark", "--role", "echo", "--listen", ep],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(REPO_ROOT), text=True)
+    try:
+        if child.stdout.readline().strip() != "ready":
+            raise RuntimeError("echo child failed to start")
+        s = _open_client(ep)
+        pub = s.declare_publisher("bench/ping", congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        lat: list[float] = []
+        got = threading.Event()
+        state = {"t": 0.0}
+
+        def on_pong(_sample):
+            lat.append(time.perf_counter() - state["t"])
+            got.set()
+
+        s.declare_subscriber("bench/pong", on_pong)
+        payload = b"\0" * pl.SIZES[pl.MSG_COMMAND]
+        # wait for the route
+        for _ in range(200):
+            got.clear()
+            state["t"] = time.perf_counter()
+            pub.put(payload)
+            if got.wait(0.05):
+                break
+        lat.clear()
+        t0 = time.perf_counter()
+        n = 0
+        while time.perf_counter() - t0 < seconds:
+            got.clear()
+            state["t"] = time.perf_counter()
+            pub.put(payload)
+            if not got.wait(1.0):
+                break
+            n += 1
+        el = time.perf_counter() - t0
+        s.close()
+        out = {"round_trips_per_s": n / el, **_stats_us(lat[:n])}
+        return out
+    finally:
+        try:
+            child.stdin.close()
+            child.wait(timeout=5)
+        except Exception:
+            child.kill()
+
+
+class _Answerer:
+    """Minimal lockstep autopilot: answers each new sensor frame from the zenoh callback."""
+
+    def __init__(self, pub, omega: float) -> None:
+        self.pub = pub
+        self.omega = np.full(4, omega)
+        self.epoch = pl.new_epoch()
+        self.last_frame = -1
+        self.t_sent = None
+        self.lat: list[float] = []
+        self.answering = True
+        self.first = threading.Event()
+        self.resends = 0
+
+    def _answer(self, msg) -> None:
+        cmd = RotorCommand(msg.frame.frame, msg.frame.t_us, self.omega)
+        data = pl.encode_rotor_command(cmd, instance=0, epoch=self.epoch, plant_epoch=msg.epoch)
+        self.t_sent = time.perf_counter()
+        self.pub.put(data)
+
+    def on_sensors(self, sample) -> None:
+        t = time.perf_counter()
+        msg = pl.decode_sensor_frame(sample.payload.to_bytes())
+        f = msg.frame.frame
+        if f <= self.last_frame:
+            self.resends += 1
+            if self.answering and f == self.last_frame:
+                self._answer(msg)
+            return
+        if self.t_sent is not None and self.last_frame >= 0:
+            self.lat.append(t - self.t_sent)
+        self.last_frame = f
+        self.first.set()
+        if self.answering:
+            self._answer(msg)
+
+
+def bench_lockstep(seconds: float, publish_truth: bool, scenario: str) -> dict:
+    import zenoh
+
+    from autopilot.configuration import load_config
+
+    port = _free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    argv = [sys.executable, "-m", "sitl", "--lockstep", "--scenario", scenario, "--listen", ep,
+            "--set", f"link.publish_truth={'true' if publish_truth else 'false'}", "--log-level", "WARNING"]
+    errlog = tempfile.TemporaryFile(mode="w+")
+    child = subprocess.Popen(argv, cwd=str(REPO_ROOT), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                             stderr=errlog, text=True)
+    try:
+        try:
+            s = _open_client(ep)
+        except Exception:
+            child.terminate()
+            rc = child.wait(5)
+            errlog.seek(0)
+            raise RuntimeError(f"cannot reach sitl at {ep}: exit {rc}\n{errlog.read()}") from None
+        pub = s.declare_publisher(pl.link_keys().command, congestion_control=zenoh.CongestionControl.BLOCK,
+                                  express=True)
+        ans = _Answerer(pub, load_config(scenario).vehicle.omega_hover_rad_s)
+        s.declare_subscriber(pl.link_keys().sensors, ans.on_sensors)
+        if not ans.first.wait(20.0):
+            raise RuntimeError("no sensor frame from sitl")
+        time.sleep(0.3)  # warm-up
+        f0, n0 = ans.last_frame, len(ans.lat)
+        t0 = time.perf_counter()
+        time.sleep(seconds)
+        f1, n1 = ans.last_frame, len(ans.lat)
+        el = time.perf_counter() - t0
+        ans.answering = False
+        lat = ans.lat[n0:n1]
+        s.close()
+        return {"publish_truth": publish_truth, "round_trips_per_s": (f1 - f0) / el,
+                "sim_real_time_factor": (f1 - f0) / load_config(scenario).sensors.imu.rate_hz / el, **_stats_us(lat)}
+    finally:
+        child.terminate()
+        try:
+            child.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+        errlog.close()
+
+
+# ------------------------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=3.0, help="measurement time per figure (default 3 s)")
+    p.add_argument("--scenario", default="paper-nominal")
+    p.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON ('-': stdout)")
+    p.add_argument("--skip-transport", action="store_true", help="skip the zenoh-only ping-pong")
+    p.add_argument("--role", choices=["bench", "echo"], default="bench", help=argparse.SUPPRESS)
+    p.add_argument("--listen", default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.role == "echo":
+        run_echo(args.listen)
+        return 0
+
+    res: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count()}
+    res["plant"] = bench_plant(args.scenario, args.seconds)
+    res["codec"] = bench_codec()
+    if not args.skip_transport:
+        res["zenoh_ping_pong"] = bench_transport(args.seconds)
+    res["lockstep"] = bench_lockstep(args.seconds, True, args.scenario)
+    res["lockstep_no_truth"] = bench_lockstep(args.seconds, False, args.scenario)
+
+    pt = res["plant"]
+    print(f"plant physics ({pt['scenario']}, {pt['model']}, RK4 x{pt['steps_per_frame']} per frame):")
+    print(f"  {pt['frames_per_s']:10.0f} frames/s   {pt['rk4_steps_per_s']:10.0f} RK4 steps/s   "
+          f"{pt['frame_us']:6.1f} us/frame   x{pt['real_time_factor']:.0f} real time   truth() {pt['truth_us']:.1f} us")
+    print(f"  sitl work per lockstep frame without zenoh (decode, step, encode frame + truth): "
+          f"{pt['sitl_frame_work_us']:.0f} us")
+    c = res["codec"]
+    print(f"codec: sensor frame encode+decode {c['sensor_encode_decode_us']:.1f} us, "
+          f"command {c['command_encode_decode_us']:.1f} us")
+    print(f"{'link':34s} {'round trips/s':>14s} {'median us':>10s} {'p99 us':>10s} {'max us':>10s}")
+    rows = []
+    if "zenoh_ping_pong" in res:
+        rows.append(("zenoh ping-pong (no plant)", res["zenoh_ping_pong"]))
+    rows.append(("sitl --lockstep (truth on)", res["lockstep"]))
+    rows.append(("sitl --lockstep (truth off)", res["lockstep_no_truth"]))
+    for name, r in rows:
+        print(f"{name:34s} {r['round_trips_per_s']:14.0f} {r['median_us']:10.0f} {r['p99_us']:10.0f} "
+              f"{r['max_us']:10.0f}")
+    for key in ("lockstep", "lockstep_no_truth"):
+        print(f"  {key}: simulated x{res[key]['sim_real_time_factor']:.2f} real time")
+    if args.json:
+        text = json.dumps(res, indent=2)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,447 @@
+"""The ``sitl`` plant process: a :class:`sitl.plant.Plant` served over the zenoh plant link.
+
+Implements the plant side of ``docs/plant-link.md``: publishes one sensor frame (and truth) per
+frame on ``<prefix>/<I>/sensors`` (``/truth``), takes rotor commands from ``<prefix>/<I>/command``,
+publishes the clock/status on ``<prefix>/<I>/clock``, and owns simulated time in one of two modes:
+
+- lockstep: frame k is published and the plant advances only when a command answering frame k
+  of the current plant epoch arrives; frame k is re-published every ``link.lockstep_resend_s``
+  (wall clock) while unanswered; commands for any other frame or epoch are ignored and counted.
+- paced: the plant advances at ``speedup`` x wall clock, holding the last accepted command; when
+  no command has been accepted for ``link.command_timeout_s`` of simulated time the motors are cut
+  (commanded to 0 rad/s), as an ESC would.
+
+Threads: in paced mode commands are received in a zenoh thread, queued as raw bytes, and
+decoded and applied in the main loop. In lockstep mode (latency bound) the zenoh callback thread
+decodes the command, steps the plant and publishes the next frame itself, under ``_lock``; the
+main thread only re-sends unanswered frames, publishes the clock and watches for the stop
+request. Either way plant and counter state is touched by one thread at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot import plant_link as pl
+from autopilot.configuration import Config
+
+log = logging.getLogger("sitl")
+
+_STOP = object()  # sentinel put in the command queue to wake the main loop
+
+
+@dataclass
+class LinkCounters:
+    commands_accepted: int = 0
+    duplicate: int = 0        # command for a frame already answered / already applied
+    stale: int = 0            # command for an older frame (out of order, late)
+    future: int = 0           # command for a frame not published yet
+    wrong_epoch: int = 0      # command answering another plant session (before a restart)
+    malformed: int = 0        # bad magic/version/size/type/instance or non-finite values
+    resends: int = 0          # lockstep re-publications of an unanswered frame
+    hellos: int = 0
+    motor_cuts: int = 0       # paced: command timeouts that cut the motors
+    restarts: int = 0         # plant resets requested by the autopilot
+    peer_restarts: int = 0    # autopilot epoch changes seen on accepted commands
+    overruns: int = 0         # paced: the plant fell behind wall clock and re-anchored
+    malformed_reasons: dict = field(default_factory=dict)
+
+    @property
+    def ignored(self) -> int:
+        return self.duplicate + self.stale + self.future + self.wrong_epoch
+
+    def summary(self) -> str:
+        return (f"accepted={self.commands_accepted} duplicate={self.duplicate} stale={self.stale} "
+                f"future={self.future} wrong_epoch={self.wrong_epoch} malformed={self.malformed} "
+                f"resends={self.resends} motor_cuts={self.motor_cuts} restarts={self.restarts} "
+                f"peer_restarts={self.peer_restarts} overruns={self.overruns}")
+
+
+class PlantServer:
+    """Serve one plant instance over zenoh until stopped, ``duration_s`` is reached or an error.
+
+    Args:
+        config: the run's configuration (``link`` section used here).
+        plant: a :class:`sitl.plant.Plant` (or anything with its API).
+        instance: vehicle instance number (key prefix ``<prefix>/<instance>``).
+        lockstep: lockstep mode if true, else paced at ``speedup``.
+        listen / connect: zenoh endpoints of the plant's peer session.
+        truth_log: optional :class:`sitl.truth_log.TruthLogWriter` (one row per frame).
+        duration_s: stop after this much simulated time (None: run until signalled).
+    """
+
+    STATUS_LOG_INTERVAL_S = 5.0
+    CLOCK_INTERVAL_S = 1.0
+    PACED_MAX_LAG_S = 0.2
+
+    def __init__(self, config: Config, plant, *, instance: int = 0, lockstep: bool = False,
+                 speedup: float = 1.0, listen: list[str] | None = None, connect: list[str] | None = None,
+                 truth_log=None, duration_s: float | None = None) -> None:
+        self.config = config
+        self.link = config.link
+        self.plant = plant
+        self.instance = int(instance)
+        self.lockstep = bool(lockstep)
+        self.speedup = float(speedup)
+        self.listen = list(listen) if listen is not None else [
+            pl.plant_endpoint(self.link.listen_host, self.link.base_port, self.instance)]
+        self.connect = list(connect or [])
+        self.truth_log = truth_log
+        self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
+        self.keys = pl.link_keys(self.link.key_prefix, self.instance)
+        self.epoch = pl.new_epoch()
+        self.counters = LinkCounters()
+        self.peer_epoch = 0
+        self.state = pl.PlantState.STARTING
+        self._commands: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._session = None
+        self._pubs: dict = {}
+        self._frame = None            # last published SensorFrame
+        self._frame_bytes = b""       # its encoding (re-published as is)
+        self._last_clock = 0.0
+        self._last_status = 0.0
+        self._lock = threading.Lock()
+        self._direct = False          # lockstep: commands handled in the zenoh callback thread
+        self._closing = False
+
+    # -- control --------------------------------------------------------------------------------
+    def request_stop(self, reason: str = "") -> None:
+        if not self._stop.is_set():
+            if reason:
+                log.info("stop requested (%s)", reason)
+            self._stop.set()
+            self._commands.put(_STOP)
+
+    @property
+    def mode(self) -> pl.Mode:
+        return pl.Mode.LOCKSTEP if self.lockstep else pl.Mode.PACED
+
+    # -- zenoh ----------------------------------------------------------------------------------
+    def _open(self) -> None:
+        import zenoh
+
+        log.info("zenoh peer: listen %s, connect %s, multicast scouting off", self.listen, self.connect or "[]")
+        self._session = zenoh.open(pl.plant_zenoh_config(self.listen, self.connect))
+        # Lockstep waits for answers anyway, so never drop; paced must not stall on a slow peer.
+        cc = zenoh.CongestionControl.BLOCK if self.lockstep else zenoh.CongestionControl.DROP
+        for name in ("sensors", "truth", "clock"):
+            self._pubs[name] = self._session.declare_publisher(getattr(self.keys, name), congestion_control=cc,
+                                                               express=True)
+        self._cmd_sub = self._session.declare_subscriber(self.keys.command, self._on_command_sample)
+        try:
+            self._matching = self._pubs["sensors"].declare_matching_listener(self._on_matching)
+        except Exception:  # pragma: no cover - optional diagnostics
+            self._matching = None
+        log.info("keys: %s (out), %s (in), %s, %s", self.keys.sensors, self.keys.command, self.keys.truth,
+                 self.keys.clock)
+
+    def _on_command_sample(self, sample) -> None:
+        payload = sample.payload.to_bytes()
+        if self._direct:
+            with self._lock:
+                if self._direct and not self._stop.is_set():
+                    self._lockstep_command(payload)
+                    return
+            if self._closing or self._stop.is_set():
+                return
+        self._commands.put(payload)
+
+    def _on_matching(self, status) -> None:
+        if status.matching:
+            log.info("peer connected: a subscriber to %s appeared", self.keys.sensors)
+        else:
+            log.info("peer disconnected: no subscriber to %s any more", self.keys.sensors)
+
+    def _close(self) -> None:
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception as exc:  # pragma: no cover
+                log.warning("closing zenoh session: %s", exc)
+            self._session = None
+            log.info("zenoh session closed")
+
+    # -- publishing -----------------------------------------------------------------------------
+    def _publish_frame(self, frame) -> None:
+        self._frame = frame
+        self._frame_bytes = pl.encode_sensor_frame(frame, instance=self.instance, epoch=self.epoch)
+        self._pubs["sensors"].put(self._frame_bytes)
+        truth = None
+        if self.link.publish_truth or self.truth_log is not None:
+            truth = self.plant.truth()
+        if self.link.publish_truth:
+            self._pubs["truth"].put(pl.encode_truth(truth, frame=frame.frame, instance=self.instance,
+                                                    epoch=self.epoch))
+        if self.truth_log is not None:
+            self.truth_log.write(truth)
+
+    def _republish(self) -> None:
+        self._pubs["sensors"].put(self._frame_bytes)
+
+    def clock_status(self) -> pl.ClockStatus:
+        c = self.counters
+        return pl.ClockStatus(
+            frame=self.plant.frame, t_us=self.plant.t_us, frame_period_us=self.plant.frame_period_us,
+            mode=self.mode, state=self.state, speedup=0.0 if self.lockstep else self.speedup,
+            peer_epoch=self.peer_epoch, commands_accepted=c.commands_accepted, commands_ignored=c.ignored,
+            malformed=c.malformed, resends=c.resends, motor_cuts=c.motor_cuts, restarts=c.restarts,
+            plant_rejected_commands=int(getattr(self.plant, "rejected_commands", 0)),
+        )
+
+    def _publish_clock(self) -> None:
+        self._pubs["clock"].put(pl.encode_clock(self.clock_status(), instance=self.instance, epoch=self.epoch))
+        self._last_clock = time.monotonic()
+
+    def _housekeeping(self, now: float) -> None:
+        if now - self._last_clock >= self.CLOCK_INTERVAL_S:
+            self._publish_clock()
+            if self.truth_log is not None:
+                self.truth_log.flush()
+        if now - self._last_status >= self.STATUS_LOG_INTERVAL_S:
+            self._last_status = now
+            elapsed = now - self._t_start_wall
+            rtf = (self.plant.t_us / 1e6) / elapsed if elapsed > 0 else 0.0
+            log.info("frame %d t=%.3f s (x%.2f real time) %s", self.plant.frame, self.plant.t_us / 1e6, rtf,
+                     self.counters.summary())
+
+    # -- commands -------------------------------------------------------------------------------
+    def _decode(self, payload: bytes) -> pl.CommandMessage | None:
+        try:
+            return pl.decode_rotor_command(payload, instance=self.instance)
+        except pl.MalformedMessage as exc:
+            c = self.counters
+            c.malformed += 1
+            reason = type(exc).__name__
+            c.malformed_reasons[reason] = c.malformed_reasons.get(reason, 0) + 1
+            log.error("dropped malformed command (%d so far): %s", c.malformed, exc)
+            return None
+
+    def _note_peer(self, msg: pl.CommandMessage) -> None:
+        if msg.epoch != self.peer_epoch:
+            if self.peer_epoch == 0:
+                log.info("autopilot connected (epoch %08x), first command answers frame %d", msg.epoch,
+                         msg.command.frame)
+            else:
+                self.counters.peer_restarts += 1
+                log.warning("autopilot restarted: epoch %08x -> %08x", self.peer_epoch, msg.epoch)
+            self.peer_epoch = msg.epoch
+
+    def _handle_control_flags(self, msg: pl.CommandMessage) -> bool:
+        """HELLO/RESET handling; True if the message was a control message (consumed)."""
+        if msg.flags & pl.FLAG_RESET:
+            if msg.plant_epoch != self.epoch:
+                self.counters.wrong_epoch += 1
+                log.warning("ignored reset request for plant epoch %08x (current %08x)", msg.plant_epoch, self.epoch)
+                return True
+            self._note_peer(msg)
+            self._reset()
+            return True
+        if msg.flags & pl.FLAG_HELLO:
+            self.counters.hellos += 1
+            self._note_peer(msg)
+            log.info("hello from autopilot epoch %08x: re-publishing frame %d", msg.epoch, self._frame.frame)
+            self._republish()
+            self._publish_clock()
+            return True
+        return False
+
+    def _classify(self, msg: pl.CommandMessage, k: int, last_applied: int) -> str:
+        """'ok' or the reason a command is ignored (lockstep: last_applied = k - 1)."""
+        if msg.plant_epoch != self.epoch:
+            return "wrong_epoch"
+        f = msg.command.frame
+        if f > k:
+            return "future"
+        if f == last_applied:
+            return "duplicate"
+        if f < last_applied:
+            return "stale"
+        return "ok"
+
+    def _ignore(self, reason: str, msg: pl.CommandMessage, k: int) -> None:
+        setattr(self.counters, reason, getattr(self.counters, reason) + 1)
+        n = self.counters.ignored
+        level = logging.INFO if n <= 10 or n % 1000 == 0 else logging.DEBUG
+        log.log(level, "ignored %s command for frame %d (epoch %08x) while at frame %d (%d ignored so far)",
+                reason, msg.command.frame, msg.plant_epoch, k, n)
+
+    def _reset(self) -> None:
+        old = self.epoch
+        self.plant.reset()
+        self.epoch = pl.new_epoch()
+        self.counters.restarts += 1
+        self.state = pl.PlantState.STARTING
+        log.warning("plant reset on request: epoch %08x -> %08x, frame 0", old, self.epoch)
+        self._on_reset()
+        self._publish_frame(self.plant.initial_frame())
+        self._publish_clock()
+
+    def _on_reset(self) -> None:
+        self._last_pub = time.monotonic()
+        self._held = self._initial_command()
+        self._last_cmd_t_us = 0
+        self._last_applied = -1
+        self._cut = False
+
+    def _initial_command(self) -> np.ndarray:
+        if self.config.scenario.initial.rotors_spinning:
+            return np.full(4, float(self.plant.vehicle.omega_hover_rad_s))
+        return np.zeros(4)
+
+    # -- main loops -----------------------------------------------------------------------------
+    def run(self) -> int:
+        """Serve until stopped; returns the process exit code (0 clean stop)."""
+        self._open()
+        try:
+            self._t_start_wall = time.monotonic()
+            self._last_status = self._t_start_wall
+            mode = "lockstep" if self.lockstep else f"paced x{self.speedup:g}"
+            log.info("plant epoch %08x, mode %s, frame period %d us, resend %.3f s, command timeout %.3f s (sim)",
+                     self.epoch, mode, self.plant.frame_period_us, self.link.lockstep_resend_s,
+                     self.link.command_timeout_s)
+            self._on_reset()
+            self._publish_frame(self.plant.initial_frame())
+            self._publish_clock()
+            if self.lockstep:
+                self._run_lockstep()
+            else:
+                self._run_paced()
+            return 0
+        finally:
+            self.state = pl.PlantState.STOPPING
+            try:
+                if self._session is not None:
+                    self._publish_clock()
+            except Exception:  # pragma: no cover
+                pass
+            if self.truth_log is not None:
+                self.truth_log.close()
+                log.info("truth log %s: %d rows", self.truth_log.path, self.truth_log.rows)
+            log.info("stopped at frame %d t=%.3f s; %s", self.plant.frame, self.plant.t_us / 1e6,
+                     self.counters.summary())
+            self._close()
+
+    def _done(self) -> bool:
+        if self._stop.is_set():
+            return True
+        if self.duration_us is not None and self.plant.t_us >= self.duration_us:
+            log.info("duration reached (t=%.3f s)", self.plant.t_us / 1e6)
+            return True
+        return False
+
+    def _run_lockstep(self) -> None:
+        """Lockstep: commands are handled directly in the zenoh callback thread (under
+        ``self._lock``; one thread hop less per round trip); this thread re-sends unanswered
+        frames, does housekeeping and watches for the stop request."""
+        resend_s = self.link.lockstep_resend_s
+        with self._lock:
+            self._direct = True
+            # Commands that arrived before the switch.
+            while True:
+                try:
+                    item = self._commands.get_nowait()
+                except queue.Empty:
+                    break
+                if item is not _STOP:
+                    self._lockstep_command(item)
+        try:
+            while not self._done():
+                with self._lock:
+                    now = time.monotonic()
+                    wait = self._last_pub + resend_s - now
+                    if wait <= 0:
+                        self.counters.resends += 1
+                        n = self.counters.resends
+                        if n <= 3 or n % 50 == 0:
+                            log.info("frame %d unanswered for %.3f s: re-publishing (%d resends)",
+                                     self._frame.frame, resend_s, n)
+                        self._republish()
+                        self._last_pub = now
+                        wait = resend_s
+                    self._housekeeping(now)
+                self._stop.wait(min(wait, 0.25))
+        finally:
+            with self._lock:
+                self._direct = False
+                self._closing = True
+
+    def _lockstep_command(self, payload: bytes) -> None:
+        msg = self._decode(payload)
+        if msg is None or self._handle_control_flags(msg):
+            return
+        k = self._frame.frame
+        reason = self._classify(msg, k, k - 1)
+        if reason != "ok":
+            self._ignore(reason, msg, k)
+            return
+        self._note_peer(msg)
+        self.counters.commands_accepted += 1
+        self.state = pl.PlantState.RUNNING
+        frame = self.plant.advance(msg.command.omega_rad_s)
+        self._last_pub = time.monotonic()
+        self._publish_frame(frame)
+        if self.duration_us is not None and self.plant.t_us >= self.duration_us:
+            self.request_stop(f"duration reached, t={self.plant.t_us / 1e6:.3f} s")
+
+    def _run_paced(self) -> None:
+        period_s = self.plant.frame_period_us / 1e6 / self.speedup
+        timeout_us = int(round(self.link.command_timeout_s * 1e6))
+        next_wall = time.monotonic() + period_s
+        while not self._done():
+            now = time.monotonic()
+            if now < next_wall:
+                try:
+                    item = self._commands.get(timeout=next_wall - now)
+                except queue.Empty:
+                    item = None
+                if item is _STOP:
+                    break
+                if item is not None:
+                    self._paced_command(item)
+                    continue
+            # Step one frame with the held command.
+            if not self._cut and self.plant.t_us - self._last_cmd_t_us >= timeout_us:
+                self._cut = True
+                if np.any(self._held != 0.0):
+                    self.counters.motor_cuts += 1
+                    log.warning("no command for %.3f s (sim): motors cut", self.link.command_timeout_s)
+                else:
+                    log.info("no command for %.3f s (sim): motors stay off", self.link.command_timeout_s)
+                self._held = np.zeros(4)
+            frame = self.plant.advance(self._held)
+            self._publish_frame(frame)
+            next_wall += period_s
+            now = time.monotonic()
+            if now - next_wall > self.PACED_MAX_LAG_S:
+                self.counters.overruns += 1
+                if self.counters.overruns <= 3 or self.counters.overruns % 100 == 0:
+                    log.warning("plant %.3f s behind wall clock x%g: re-anchoring (%d overruns)", now - next_wall,
+                                self.speedup, self.counters.overruns)
+                next_wall = now
+            self._housekeeping(now)
+
+    def _paced_command(self, payload: bytes) -> None:
+        msg = self._decode(payload)
+        if msg is None or self._handle_control_flags(msg):
+            return
+        k = self._frame.frame
+        reason = self._classify(msg, k, self._last_applied)
+        if reason != "ok":
+            self._ignore(reason, msg, k)
+            return
+        self._note_peer(msg)
+        self.counters.commands_accepted += 1
+        self.state = pl.PlantState.RUNNING
+        self._held = np.array(msg.command.omega_rad_s, dtype=float)
+        self._last_applied = msg.command.frame
+        self._last_cmd_t_us = self.plant.t_us
+        if self._cut:
+            self._cut = False
+            log.info("commands resumed at frame %d: motors re-enabled", k)

@@ -1,0 +1,287 @@
+"""The ``sitl`` process over real zenoh: lockstep, robustness to bad commands, SIGTERM, paced cut-off.
+
+Each test starts a real ``python -m sitl`` on a free localhost port and talks to it with
+:class:`autopilot.plant_link.PlantLinkClient` (a real zenoh peer). Everything is time-bounded and
+the processes are killed by the ``processes`` fixture whatever happens.
+"""
+
+from __future__ import annotations
+
+import queue
+import struct
+import time
+
+import numpy as np
+import pytest
+
+from autopilot import plant_link as pl
+from autopilot.configuration import load_config
+from autopilot.samples import RotorCommand
+from helpers.processes import wait_until
+from sitl.truth_log import TRUTH_COLUMNS, read_truth_log
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
+
+PERIOD_US = 4000
+OMEGA_HOVER = load_config("paper-nominal").vehicle.omega_hover_rad_s
+
+
+def _client(endpoint: str, **kw) -> pl.PlantLinkClient:
+    return pl.PlantLinkClient(connect=[endpoint], connect_timeout_s=15.0, subscribe_truth=True,
+                              subscribe_clock=True, **kw).open()
+
+
+def _next_new_frame(client, after: int, timeout: float = 2.0) -> pl.SensorMessage:
+    """The next sensor message with frame > ``after`` (re-sends of older frames are skipped)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise TimeoutError(f"no sensor frame after {after} within {timeout} s")
+        msg = client.sensors.get(timeout=left)
+        if msg.frame.frame > after:
+            return msg
+
+
+def _fly_lockstep(client, first: pl.SensorMessage, n_frames: int, omega) -> list[pl.SensorMessage]:
+    """Answer ``n_frames`` frames in lockstep starting from ``first``; returns all frames seen."""
+    seen = [first]
+    msg = first
+    for _ in range(n_frames):
+        client.send_command(msg, omega)
+        while True:
+            nxt = client.sensors.get(timeout=2.0)
+            if nxt.frame.frame > msg.frame.frame:
+                break
+            if nxt.frame.frame == msg.frame.frame:   # a re-send: our answer was lost, answer again
+                client.send_command(msg, omega)
+        msg = nxt
+        seen.append(msg)
+    return seen
+
+
+def _drain(q: queue.Queue) -> list:
+    out = []
+    while True:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            return out
+
+
+def _clock_where(client, predicate, timeout: float = 3.0) -> pl.ClockStatus:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            st = client.clock.get(timeout=max(0.01, deadline - time.monotonic())).status
+        except queue.Empty:
+            break
+        if predicate(st):
+            return st
+    raise TimeoutError("no clock message satisfying the condition")
+
+
+def test_lockstep_hover_exact_timestamps_altitude_hold_and_sigterm(processes, tmp_path):
+    truth_csv = tmp_path / "truth.csv"
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal", "--truth-log", str(truth_csv))
+    client = _client(ep)
+    try:
+        first = client.sensors.get(timeout=15)
+        assert (first.frame.frame, first.frame.t_us) == (0, 0)
+        n = 750  # 3 s of simulated time
+        seen = _fly_lockstep(client, first, n, [OMEGA_HOVER] * 4)
+        frames = [m.frame.frame for m in seen]
+        assert frames == list(range(n + 1)), "one new frame per answer, none skipped"
+        assert [m.frame.t_us for m in seen] == [k * PERIOD_US for k in range(n + 1)]
+        assert all(m.epoch == first.epoch for m in seen)
+
+        last = wait_until(lambda: next((t for t in reversed(_drain(client.truth)) if t.frame == n), None)
+                          or None, timeout=2.0, message="truth of the last frame")
+        assert last.truth.t_us == n * PERIOD_US
+        # Free flight from rest at Omega_h: the altitude holds (no noise or wind in truth).
+        assert abs(last.truth.pos_m[2]) < 1e-3 and np.linalg.norm(last.truth.vel_m_s) < 1e-3
+        assert last.truth.euler_rad[2] == pytest.approx(0.5)
+        np.testing.assert_allclose(last.truth.omega_rad_s, OMEGA_HOVER, rtol=1e-9)
+
+        t0 = time.monotonic()
+        sitl.send_signal()
+        rc = sitl.wait(timeout=3.0)
+        elapsed = time.monotonic() - t0
+    finally:
+        client.close()
+    assert rc == 0, sitl.output()
+    assert elapsed < 1.0, f"SIGTERM took {elapsed:.2f} s"
+    err = sitl.stderr()
+    assert "stop requested (SIGTERM)" in err and "zenoh session closed" in err
+
+    header, rows = read_truth_log(truth_csv)
+    assert header == list(TRUTH_COLUMNS)
+    assert len(rows) == n + 1, "one row per frame, frame 0 included"
+    np.testing.assert_allclose([r[0] for r in rows], np.arange(n + 1) * PERIOD_US / 1e6, atol=1e-9)
+    lastrow = dict(zip(header, rows[-1]))
+    assert lastrow["t_s"] == n * PERIOD_US / 1e6
+    assert [lastrow["x_m"], lastrow["y_m"], lastrow["z_m"]] == list(last.truth.pos_m)
+    assert lastrow["omega1_rad_s"] == last.truth.omega_rad_s[0]
+    assert lastrow["psi_rad"] == last.truth.euler_rad[2]
+
+
+def test_lockstep_ignores_duplicate_stale_future_wrong_epoch_and_malformed(processes):
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal",
+                                    "--set", "link.publish_truth=false")
+    client = _client(ep)
+    try:
+        first = client.sensors.get(timeout=15)
+        seen = _fly_lockstep(client, first, 10, [OMEGA_HOVER] * 4)
+        cur = seen[-1]                      # plant waits at frame 10
+        k = cur.frame.frame
+        assert k == 10
+
+        def cmd(frame: int, plant_epoch: int = cur.epoch) -> bytes:
+            return pl.encode_rotor_command(RotorCommand(frame, frame * PERIOD_US, np.full(4, OMEGA_HOVER)),
+                                           instance=0, epoch=client.epoch, plant_epoch=plant_epoch)
+
+        client.publish_raw(cmd(k - 1))                    # duplicate of the answer already applied
+        client.publish_raw(cmd(k - 5))                    # stale / out of order
+        client.publish_raw(cmd(k + 3))                    # future
+        client.publish_raw(cmd(k, plant_epoch=cur.epoch ^ 0x5A5A5A5A))  # another plant session
+        good = bytearray(cmd(k))
+        bad_version = bytearray(good)
+        bad_version[4] = pl.VERSION + 1
+        client.publish_raw(bytes(bad_version))
+        client.publish_raw(bytes(good[:-4]))              # wrong size
+        bad_nan = bytearray(good)
+        struct.pack_into("<d", bad_nan, 40, float("nan"))
+        client.publish_raw(bytes(bad_nan))
+        client.publish_raw(b"\x00" * 72)                  # wrong magic
+
+        # Nothing advanced: only (re-sends of) frame k may arrive.
+        time.sleep(0.5)
+        assert all(m.frame.frame == k for m in _drain(client.sensors))
+
+        # HELLO makes the plant re-publish frame k and its clock at once.
+        _drain(client.clock)
+        client.send_hello()
+        again = client.sensors.get(timeout=2)
+        assert (again.frame.frame, again.frame.t_us, again.epoch) == (k, k * PERIOD_US, cur.epoch)
+        st = _clock_where(client, lambda s: s.malformed >= 4)
+        assert st.malformed == 4 and st.commands_ignored == 4
+        assert st.frame == k and st.commands_accepted == 10 and st.mode == pl.Mode.LOCKSTEP
+
+        # The plant kept going: the proper answer advances exactly one frame.
+        client.send_command(cur, [OMEGA_HOVER] * 4)
+        nxt = _next_new_frame(client, k)
+        assert (nxt.frame.frame, nxt.frame.t_us) == (k + 1, (k + 1) * PERIOD_US)
+    finally:
+        client.close()
+    assert sitl.running()
+    err = sitl.stderr()
+    assert err.count("dropped malformed command") == 4
+    assert "protocol version 2" in err and "ignored duplicate command" in err and "ignored stale command" in err
+    assert sitl.stop(timeout=3.0) == 0
+
+
+def test_lockstep_autopilot_restart_and_reset(processes):
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal",
+                                    "--set", "link.publish_truth=false")
+    a = _client(ep)
+    try:
+        first = a.sensors.get(timeout=15)
+        cur = _fly_lockstep(a, first, 5, [OMEGA_HOVER] * 4)[-1]
+    finally:
+        a.close()                           # the autopilot "crashes" while the plant waits at frame 5
+    b = _client(ep)                        # a restarted autopilot: new session, new epoch
+    try:
+        assert b.epoch != a.epoch
+        m = b.sensors.get(timeout=3)      # the plant re-sends the unanswered frame to the newcomer
+        assert (m.frame.frame, m.epoch) == (5, cur.epoch), "the plant did not reset for a new autopilot"
+        m = _fly_lockstep(b, m, 3, [OMEGA_HOVER] * 4)[-1]
+        assert m.frame.frame == 8
+        b.send_reset()
+        r = _next_new_frame(b, -1, timeout=3)
+        while r.epoch == cur.epoch:        # skip anything still in flight from the old session
+            r = _next_new_frame(b, -1, timeout=3)
+        assert (r.frame.frame, r.frame.t_us) == (0, 0) and r.epoch != cur.epoch
+        # A command for the old plant epoch is ignored; the new epoch advances.
+        b.send_command(m, [OMEGA_HOVER] * 4)
+        b.send_command(r, [OMEGA_HOVER] * 4)
+        assert _next_new_frame(b, 0).frame.frame == 1
+    finally:
+        b.close()
+    err = sitl.stderr()
+    assert "autopilot restarted" in err and "plant reset on request" in err
+    assert sitl.stop(timeout=3.0) == 0
+
+
+def test_paced_motors_cut_after_command_timeout(processes):
+    timeout_s = 0.25
+    sitl, ep = processes.start_sitl("--speedup", "1", "--scenario", "paper-nominal",
+                                    "--set", f"link.command_timeout_s={timeout_s}")
+    client = _client(ep)
+    try:
+        # Command hover until the rotors run at hover speed, then a little longer.
+        last_answered = None
+        spun_up_at = None
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            msg = client.sensors.get(timeout=2)
+            backlog = _drain(client.sensors)      # answer the newest frame, as an autopilot would
+            msg = backlog[-1] if backlog else msg
+            client.send_command(msg, [OMEGA_HOVER] * 4)
+            last_answered = msg
+            truths = _drain(client.truth)
+            if spun_up_at is None and truths and min(truths[-1].truth.omega_rad_s) > 0.99 * OMEGA_HOVER:
+                spun_up_at = msg.frame.t_us
+            if spun_up_at is not None and msg.frame.t_us - spun_up_at >= 300_000:
+                break
+        assert spun_up_at is not None, "rotors never reached hover speed under command"
+        t_last_us = last_answered.frame.t_us
+        # Commands stop. Watch the truth for a further 0.7 s of simulated time.
+        history = []
+        wait_until(lambda: (history.extend(_drain(client.truth)) or
+                            (history and history[-1].truth.t_us > t_last_us + 700_000)),
+                   timeout=5.0, message="0.7 s of truth after the last command")
+    finally:
+        client.close()
+    after = [(h.truth.t_us - t_last_us, min(h.truth.omega_rad_s), max(h.truth.omega_rad_s))
+             for h in history if h.truth.t_us > t_last_us]
+    held = [hi for dt, lo, hi in after if dt < timeout_s * 1e6 - 10_000]
+    assert held and min(held) > 0.99 * OMEGA_HOVER, f"the last command is held until the timeout: {after[:70]}"
+    cut = next(dt for dt, lo, hi in after if hi < 0.5 * OMEGA_HOVER)
+    # Lower bound exact (the plant received the answer at or after t_last); the upper bound allows
+    # for delivery delay under load plus the 20 ms motor lag (50 % after ~14 ms).
+    assert timeout_s * 1e6 <= cut <= timeout_s * 1e6 + 100_000, (
+        f"motors dropped {cut} us after the last answer\n{sitl.stderr()[-2000:]}")
+    assert after[-1][2] < 1.0, "rotors stopped"
+    assert "motors cut" in sitl.stderr()
+    assert sitl.stop(timeout=3.0) == 0
+
+
+def test_bad_configuration_exits_2_naming_the_key(processes):
+    p = processes.start("sitl-badcfg", ["-m", "sitl", "--set", "link.command_timeout_s=-1"])
+    assert p.wait(timeout=30) == 2
+    assert "link.command_timeout_s" in p.stderr() and "--set" in p.stderr()
+    p = processes.start("sitl-badkey", ["-m", "sitl", "--set", "link.bogus=1"])
+    assert p.wait(timeout=30) == 2
+    assert "unknown key 'link.bogus'" in p.stderr()
+
+
+def test_plant_crash_and_restart_is_seen_as_a_new_epoch(processes, free_port):
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal", "--set", "link.publish_truth=false",
+                                    port=free_port)
+    client = _client(ep)
+    try:
+        first = client.sensors.get(timeout=15)
+        old = _fly_lockstep(client, first, 5, [OMEGA_HOVER] * 4)[-1]
+        sitl.kill()                          # crash: no clean shutdown
+        processes.start_sitl("--lockstep", "--scenario", "paper-nominal", "--set", "link.publish_truth=false",
+                             port=free_port, name="sitl-restarted")
+        msg = client.sensors.get(timeout=15)  # the zenoh peer reconnects by itself
+        while msg.epoch == old.epoch:
+            msg = client.sensors.get(timeout=15)
+        assert (msg.frame.frame, msg.frame.t_us) == (0, 0)
+        assert client.plant_restarts == 1
+        client.send_command(old, [OMEGA_HOVER] * 4)   # an answer for the dead session: ignored
+        client.send_command(msg, [OMEGA_HOVER] * 4)
+        assert _next_new_frame(client, 0).frame.frame == 1
+    finally:
+        client.close()
