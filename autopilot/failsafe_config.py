@@ -1,0 +1,53 @@
+"""Failsafe settings (section ``[failsafe]``), all exposed as parameters (``FS_*``).
+
+Actions, in the order the commander checks them each step:
+
+* plant-link loss: no sensor frame for ``plant_timeout_s`` while flying -> motors cut (as an ESC
+  with no signal would); reported with STATUSTEXT and SYS_STATUS health; recovers when the plant
+  returns (disarmed, on the ground).
+* estimator unhealthy for ``estimator_timeout_s`` while flying -> LAND.
+* geofence (``fence_enabled``): altitude above home > ``fence_alt_max_m`` or horizontal distance
+  from home > ``fence_radius_m`` -> RTL (LAND if already returning and still outside).
+* GCS heartbeat loss (``gcs_action`` != 0): once a GCS heartbeat has been seen, none for
+  ``gcs_timeout_s`` while flying -> action. Off by default, as in ArduPilot (FS_GCS_ENABLE=0)
+  and PX4 (NAV_DLL_ACT=0).
+
+Speeds and the RTL altitude are navigation settings (``[navigation]``, ``NAV_*``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from autopilot.configuration.loader import param
+
+#: Values of ``gcs_action`` (REAL32 parameter FS_GCS_ACT).
+GCS_ACTION_NONE = 0
+GCS_ACTION_RTL = 1
+GCS_ACTION_LAND = 2
+GCS_ACTION_LOITER = 3
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    plant_timeout_s: float = param(0.5, unit="s", lo=0.01, hi=60.0,
+                                   doc="no sensor frame for this long while flying -> cut motors")
+    estimator_timeout_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
+                                       doc="estimator unhealthy for this long while flying -> LAND")
+    gcs_action: int = param(GCS_ACTION_NONE, lo=0, hi=3,
+                            doc="GCS heartbeat loss action: 0 none, 1 RTL, 2 LAND, 3 LOITER")
+    gcs_timeout_s: float = param(5.0, unit="s", lo=0.5, hi=600.0,
+                                 doc="GCS heartbeat silence (wall clock) that triggers gcs_action")
+    fence_enabled: bool = param(True, doc="geofence on altitude and radius around home -> RTL")
+    fence_alt_max_m: float = param(100.0, unit="m", lo=1.0, hi=10000.0, doc="maximum altitude above home")
+    fence_radius_m: float = param(300.0, unit="m", lo=1.0, hi=100000.0, doc="maximum horizontal distance from home")
+    land_disarm_delay_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
+                                       doc="landed this long -> auto-disarm")
+    auto_disarm_idle_s: float = param(10.0, unit="s", lo=0.0, hi=600.0,
+                                      doc="armed on the ground without a takeoff this long -> disarm (0: never)")
+    takeoff_alt_default_m: float = param(2.5, unit="m", lo=0.2, hi=1000.0,
+                                         doc="takeoff altitude when NAV_TAKEOFF gives none (or a mission climbs)")
+    landed_speed_m_s: float = param(0.15, unit="m/s", lo=0.01, hi=2.0,
+                                    doc="landing detector: speed below this near the ground counts as landed")
+    landed_alt_m: float = param(0.15, unit="m", lo=0.0, hi=5.0,
+                                doc="landing detector: height above home below this counts as on the ground")
