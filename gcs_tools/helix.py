@@ -1,0 +1,564 @@
+"""Fly the paper's helix (Eq. 19) as a MAVLink mission: ``gcs-helix`` / ``python -m gcs_tools.helix``.
+
+Steps: connect, read home, sample the helix into waypoints, write them as a QGC WPL 110
+``.waypoints`` file and a QGC ``.plan`` file, upload with the mission protocol (retries), verify by
+download, set the speed, switch to GUIDED, arm, take off to the start altitude, start the mission
+(MAV_CMD_MISSION_START, else mode AUTO), show progress, wait for landing and disarm. With
+``--out DIR`` the flight is recorded (``helix.tlog``, ``helix.csv``) and plotted (``gcs-plot``).
+
+The mission (vehicle seq numbers; +1 for all when a home item is sent, see ``--home-item``):
+
+====  ======================================================================================
+0     MAV_CMD_DO_CHANGE_SPEED, ground speed |v| = sqrt(0.5^2 + 0.1^2) ~ 0.51 m/s, the helix's
+      speed, so the flight keeps the paper's timing
+1     MAV_CMD_NAV_TAKEOFF to the start altitude above home (``--no-takeoff-item`` drops it)
+2..   MAV_CMD_NAV_WAYPOINT at the helix samples, the first at (1, 0, start_alt) ENU
+last  MAV_CMD_NAV_LAND below the last helix point (``--end rtl``: NAV_RETURN_TO_LAUNCH)
+====  ======================================================================================
+
+Frames (``--frame``): ``global-rel`` MAV_FRAME_GLOBAL_RELATIVE_ALT (3; latitude/longitude around
+home by a local tangent plane on WGS-84, altitude above home), ``local-ned`` MAV_FRAME_LOCAL_NED
+(1; x north, y east, z down, metres from the local origin), ``local-enu`` MAV_FRAME_LOCAL_ENU
+(4; x east, y north, z up). DO_CHANGE_SPEED uses MAV_FRAME_MISSION (2). Global waypoints travel
+as degE7 integers (~1.1 cm north-south resolution); local ones as metres*1e4.
+
+The ``.waypoints`` file (QGC WPL 110, tab separated: seq current frame command p1 p2 p3 p4 x y z
+autocontinue) has an ArduPilot/Mission Planner style home row 0 (frame 0 MAV_FRAME_GLOBAL,
+NAV_WAYPOINT at home, altitude AMSL, current = 1) followed by the items above as rows 1..n, so
+MAVProxy ``wp load`` and ``pymavlink.mavwp.MAVWPLoader`` load it (``wp load`` uploads row 0 as
+item 0, which ArduPilot treats as home; a vehicle that treats seq 0 as a mission item would get a
+waypoint at home on the ground first - strip row 0 for such vehicles, as this tool does).
+The ``.plan`` file is QGroundControl's JSON plan (``plannedHomePosition``, SimpleItems, NaN as
+null); QGC only displays global frames.
+
+Exit status: 0 the mission completed, the vehicle landed and disarmed; 2 no vehicle / link lost;
+3 arming refused; 4 mission rejected or verify failed; 5 a command or mode change failed;
+1 anything else (timeout, mission not completed). Errors are one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+
+from gcs_tools.api import (  # noqa: E402
+    MISSION_STATE_COMPLETE,
+    ArmingRefused,
+    CommandFailed,
+    GcsError,
+    Home,
+    MissionItem,
+    MissionRejected,
+    MissionVerifyFailed,
+    NoHeartbeat,
+    Vehicle,
+    connect,
+    home_item,
+    mavlink,
+)
+from gcs_tools.helix_path import (  # noqa: E402
+    HELIX_SPEED_M_S,
+    Helix,
+    distance_to_helix,
+    enu_to_latlon,
+    latlon_to_enu,
+    sample_times,
+)
+
+FRAMES = {
+    "global-rel": mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    "local-ned": mavlink.MAV_FRAME_LOCAL_NED,
+    "local-enu": mavlink.MAV_FRAME_LOCAL_ENU,
+}
+
+#: Default home when no vehicle is asked (``--no-fly``): the stack's config/home.toml site.
+DEFAULT_HOME = Home(47.397742, 8.545594, 488.0)
+
+MAV_LANDED_STATE_ON_GROUND = 1
+
+#: Default helix time between waypoints (s). Chord sagitta on the 1 m radius: 1 - cos(spacing/4).
+DEFAULT_SPACING_S = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class HelixMission:
+    """The items (vehicle seqs from 0, no home item) and where the helix sits in them."""
+
+    items: tuple[MissionItem, ...]
+    helix: Helix
+    times_s: tuple[float, ...]
+    frame: str
+    home: Home
+    first_helix_seq: int
+    last_helix_seq: int
+    end_seq: int
+    speed_m_s: float
+
+    def with_home_item(self) -> tuple[MissionItem, ...]:
+        """Items with an ArduPilot-style home item at seq 0 (all seqs shift by one)."""
+        return (home_item(self.home.lat_deg, self.home.lon_deg, self.home.alt_amsl_m), *self.items)
+
+    def metadata(self, home_item_sent: bool) -> dict[str, Any]:
+        """What ``gcs-plot`` needs to rebuild the reference (written as helix.json)."""
+        off = 1 if home_item_sent else 0
+        return {
+            "helix": {"duration_s": self.helix.duration_s, "start_alt_m": self.helix.start_alt_m,
+                      "formula": "x=cos(t/2), y=sin(t/2), z=t/10+start_alt (ENU m around home)"},
+            "frame": self.frame,
+            "points": len(self.times_s),
+            "speed_m_s": self.speed_m_s,
+            "home": {"lat_deg": self.home.lat_deg, "lon_deg": self.home.lon_deg,
+                     "alt_amsl_m": self.home.alt_amsl_m},
+            "home_item_sent": home_item_sent,
+            "seq": {"first_helix": self.first_helix_seq + off, "last_helix": self.last_helix_seq + off,
+                    "end": self.end_seq + off, "count": len(self.items) + off},
+        }
+
+
+def _point_item(command: int, frame: str, enu: Sequence[float], home: Home, **params: float) -> MissionItem:
+    e, n, u = (float(v) for v in enu)
+    f = FRAMES[frame]
+    if frame == "global-rel":
+        lat, lon = enu_to_latlon(e, n, home.lat_deg, home.lon_deg)
+        x, y, z = float(lat), float(lon), u
+    elif frame == "local-ned":
+        x, y, z = n, e, -u
+    else:
+        x, y, z = e, n, u
+    return MissionItem(command=command, frame=f, x=x, y=y, z=z, **params)
+
+
+def build_mission(
+    helix: Helix,
+    home: Home,
+    frame: str = "global-rel",
+    points: int | None = None,
+    spacing_s: float | None = None,
+    takeoff_item: bool = True,
+    end: str = "land",
+    yaw_deg: float = math.nan,
+    speed_m_s: float = HELIX_SPEED_M_S,
+) -> HelixMission:
+    """Sample ``helix`` into a mission (see the module docstring for the item layout)."""
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+    if end not in ("land", "rtl"):
+        raise ValueError(f"end must be land or rtl, got {end!r}")
+    t = sample_times(helix.duration_s, points, spacing_s)
+    pts = helix.position_enu_m(t)
+    items: list[MissionItem] = [
+        MissionItem(command=mavlink.MAV_CMD_DO_CHANGE_SPEED, frame=mavlink.MAV_FRAME_MISSION,
+                    param1=1.0, param2=float(speed_m_s), param3=-1.0, current=True)
+    ]
+    if takeoff_item:
+        items.append(_point_item(mavlink.MAV_CMD_NAV_TAKEOFF, frame, (0.0, 0.0, helix.start_alt_m), home))
+    first = len(items)
+    for p in pts:
+        items.append(_point_item(mavlink.MAV_CMD_NAV_WAYPOINT, frame, p, home, param4=float(yaw_deg)))
+    last = len(items) - 1
+    if end == "land":
+        items.append(_point_item(mavlink.MAV_CMD_NAV_LAND, frame, (pts[-1][0], pts[-1][1], 0.0), home,
+                                 param4=float(yaw_deg)))
+    else:
+        items.append(MissionItem(command=mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=mavlink.MAV_FRAME_MISSION))
+    return HelixMission(tuple(items), helix, tuple(float(v) for v in t), frame, home, first, last,
+                        len(items) - 1, float(speed_m_s))
+
+
+# ---- files ---------------------------------------------------------------------------------
+
+
+def _num(v: float, digits: int) -> str:
+    if math.isnan(v):
+        return "nan"
+    return f"{v:.{digits}f}"
+
+
+def write_waypoints(path: str | Path, mission: HelixMission) -> Path:
+    """Write the QGC WPL 110 file: home row 0 (frame 0, AMSL) then the items as rows 1..n."""
+    path = Path(path)
+    rows = [home_item(mission.home.lat_deg, mission.home.lon_deg, mission.home.alt_amsl_m)]
+    rows += list(mission.items)
+    lines = ["QGC WPL 110"]
+    for seq, it in enumerate(rows):
+        xy_digits = 10 if it.frame in (0, 3, 5, 6, 10, 11) else 6
+        current = 1 if seq == 0 else 0
+        lines.append("\t".join([
+            str(seq), str(current), str(it.frame), str(it.command),
+            _num(it.param1, 6), _num(it.param2, 6), _num(it.param3, 6), _num(it.param4, 6),
+            _num(it.x, xy_digits), _num(it.y, xy_digits), _num(it.z, 6),
+            "1" if it.autocontinue else "0",
+        ]))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def load_waypoints(path: str | Path) -> tuple[Home | None, list[MissionItem]]:
+    """Read a QGC WPL 110 file with pymavlink's loader: (home from row 0 or None, items).
+
+    Row 0 is taken as home (and not returned as an item) when it is a NAV_WAYPOINT in
+    MAV_FRAME_GLOBAL, the Mission Planner / MAVProxy convention.
+    """
+    from pymavlink import mavwp
+
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(path))
+    msgs = [loader.wp(i) for i in range(loader.count())]
+    items = [MissionItem.from_mavlink(m) for m in msgs]
+    home = None
+    if items and items[0].frame == mavlink.MAV_FRAME_GLOBAL and items[0].command == mavlink.MAV_CMD_NAV_WAYPOINT:
+        home = Home(items[0].x, items[0].y, items[0].z)
+        items = items[1:]
+    return home, items
+
+
+def write_plan(path: str | Path, mission: HelixMission) -> Path:
+    """Write a QGroundControl ``.plan`` JSON file (format version 2 mission)."""
+    path = Path(path)
+    qitems = []
+    for i, it in enumerate(mission.items):
+        params = [it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z]
+        params = [None if (isinstance(p, float) and math.isnan(p)) else p for p in params]
+        q: dict[str, Any] = {
+            "autoContinue": bool(it.autocontinue),
+            "command": int(it.command),
+            "doJumpId": i + 1,
+            "frame": int(it.frame),
+            "params": params,
+            "type": "SimpleItem",
+        }
+        if it.frame == mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT:
+            q["AMSLAltAboveTerrain"] = None
+            q["Altitude"] = it.z
+            q["AltitudeMode"] = 1
+        qitems.append(q)
+    plan = {
+        "fileType": "Plan",
+        "geoFence": {"circles": [], "polygons": [], "version": 2},
+        "groundStation": "gcs_tools",
+        "mission": {
+            "cruiseSpeed": mission.speed_m_s,
+            "firmwareType": mavlink.MAV_AUTOPILOT_GENERIC,
+            "globalPlanAltitudeMode": 1,
+            "hoverSpeed": mission.speed_m_s,
+            "items": qitems,
+            "plannedHomePosition": [mission.home.lat_deg, mission.home.lon_deg, mission.home.alt_amsl_m],
+            "vehicleType": mavlink.MAV_TYPE_QUADROTOR,
+            "version": 2,
+        },
+        "rallyPoints": {"points": [], "version": 2},
+        "version": 1,
+    }
+    path.write_text(json.dumps(plan, indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def write_mission_files(out_dir: str | Path, mission: HelixMission, stem: str = "helix",
+                        home_item_sent: bool = False) -> dict[str, Path]:
+    """Write ``<stem>.waypoints``, ``<stem>.plan`` and ``<stem>.json`` (metadata) to ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = out / f"{stem}.json"
+    meta.write_text(json.dumps(mission.metadata(home_item_sent), indent=2) + "\n")
+    return {
+        "waypoints": write_waypoints(out / f"{stem}.waypoints", mission),
+        "plan": write_plan(out / f"{stem}.plan", mission),
+        "metadata": meta,
+    }
+
+
+# ---- flight --------------------------------------------------------------------------------
+
+
+class ExitError(Exception):
+    """A failure with its exit status."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def position_enu(vehicle: Vehicle, home: Home) -> tuple[np.ndarray | None, str]:
+    """Current position in the helix frame (ENU m around home) and its source name.
+
+    SIM_STATE (simulator truth) when the vehicle sends it, else LOCAL_POSITION_NED (assumed to
+    have its origin at home, as in this stack; ArduPilot's EKF origin is usually there too).
+    """
+    s = vehicle.sim_state()
+    if s is not None and vehicle.last_age_s("SIM_STATE") < 1.0:
+        e, n = latlon_to_enu(s.lat_deg, s.lon_deg, home.lat_deg, home.lon_deg)
+        return np.array([float(e), float(n), s.alt_amsl_m - home.alt_amsl_m]), "SIM_STATE"
+    lp = vehicle.local_position()
+    if lp is not None:
+        return np.array(lp.enu_m), "LOCAL_POSITION_NED"
+    return None, "none"
+
+
+def _get_home(vehicle: Vehicle, fallback: Home | None) -> Home:
+    try:
+        return vehicle.home(timeout_s=3.0)
+    except GcsError:
+        pass
+    g = vehicle.last("GLOBAL_POSITION_INT")
+    if g is not None and vehicle.landed_state() in (None, MAV_LANDED_STATE_ON_GROUND):
+        return Home(g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3 - g.relative_alt * 1e-3)
+    if fallback is not None:
+        return fallback
+    raise ExitError(1, "vehicle sent no HOME_POSITION (give --home LAT,LON,ALT)")
+
+
+def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionItem], home_item_sent: bool,
+        timeout_s: float, takeoff_alt_m: float, progress: bool = True, log=print,
+        disarm_wait_s: float = 5.0) -> dict[str, Any]:
+    """Upload, verify, arm, take off, run the mission and wait for landing and disarm.
+
+    Returns facts about the flight; raises :class:`ExitError` with the exit status on failure.
+    """
+    off = 1 if home_item_sent else 0
+    home = mission.home
+    t_deadline = time.monotonic() + timeout_s
+
+    def left() -> float:
+        return max(1.0, t_deadline - time.monotonic())
+
+    try:
+        vehicle.upload_mission(upload_items)
+        log(f"uploaded {len(upload_items)} items")
+        vehicle.verify_mission(upload_items, skip_seq0=home_item_sent)
+        log("verified by download")
+    except (MissionRejected, MissionVerifyFailed) as e:
+        raise ExitError(4, str(e)) from None
+    try:
+        vehicle.set_speed(mission.speed_m_s)
+    except CommandFailed as e:
+        log(f"warning: {e} (the mission's DO_CHANGE_SPEED still sets it)")
+    try:
+        if vehicle.autopilot != mavlink.MAV_AUTOPILOT_PX4:
+            vehicle.set_mode("GUIDED")
+        vehicle.arm()
+    except ArmingRefused as e:
+        raise ExitError(3, str(e)) from None
+    except CommandFailed as e:
+        raise ExitError(5, str(e)) from None
+    t_armed = time.time()
+    log(f"armed; taking off to {takeoff_alt_m:g} m")
+    try:
+        vehicle.takeoff(takeoff_alt_m, wait_s=min(60.0, left()))
+        t_start = time.time()
+        vehicle.mission_start()
+    except CommandFailed as e:
+        raise ExitError(5, str(e)) from None
+    log("mission started")
+
+    first_h, last_h, end_seq = mission.first_helix_seq + off, mission.last_helix_seq + off, mission.end_seq + off
+    # the bar counts NAV items (vehicles send no MISSION_ITEM_REACHED for DO_ items)
+    nav_seqs = {seq for seq, it in enumerate(upload_items) if seq >= off and it.command <= mavlink.MAV_CMD_NAV_LAST}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(nav_seqs), unit="wp", desc="waypoints", dynamic_ncols=True, file=sys.stderr)
+    done = {"complete": False}
+    landed_since: dict[str, Any] = {"t": None, "disarm_sent": False}
+    max_err = 0.0
+    last_upd = 0.0
+    src = "none"
+
+    def reached() -> set[int]:
+        return vehicle.reached_seqs(since_s=t_start)
+
+    def mission_complete() -> bool:
+        r = reached()
+        mc = vehicle.mission_current()
+        if end_seq in r or (mc is not None and mc.mission_state == MISSION_STATE_COMPLETE):
+            return True
+        # ArduPilot reports no ITEM_REACHED for a final LAND; all helix points + on the ground
+        # at the end item counts.
+        helix_done = all(s in r for s in range(first_h, last_h + 1))
+        return helix_done and mc is not None and mc.seq >= end_seq and _landed(vehicle)
+
+    def step() -> bool:
+        nonlocal max_err, last_upd, src
+        now = time.monotonic()
+        if now - last_upd > 0.2:
+            last_upd = now
+            p, src = position_enu(vehicle, home)
+            r = reached()
+            if p is not None:
+                d, _ = distance_to_helix(p, mission.helix)
+                in_helix = first_h in r and last_h not in r
+                if in_helix:
+                    max_err = max(max_err, d)
+                if bar is not None:
+                    bar.n = len(r & nav_seqs)
+                    bar.set_postfix_str(
+                        f"dist {100 * d:5.1f} cm, max {100 * max_err:4.1f} cm, alt {p[2]:4.2f} m, "
+                        f"{vehicle.mode}{'' if vehicle.armed else ' disarmed'}", refresh=True)
+        if not done["complete"]:
+            done["complete"] = mission_complete()
+        landed = _landed(vehicle)
+        if done["complete"] and landed and vehicle.armed:
+            if landed_since["t"] is None:
+                landed_since["t"] = now
+            elif now - landed_since["t"] > disarm_wait_s and not landed_since["disarm_sent"]:
+                landed_since["disarm_sent"] = True
+                log(f"landed but still armed after {disarm_wait_s:g} s: disarming")
+                vehicle.disarm()
+        return done["complete"] and landed and not vehicle.armed
+
+    try:
+        vehicle.wait_for(step, left(), "the mission to complete, the vehicle to land and disarm")
+    except NoHeartbeat as e:
+        raise ExitError(2, str(e)) from None
+    except GcsError as e:
+        r = reached()
+        raise ExitError(1, f"{e} (reached {len(r & nav_seqs)} of {len(nav_seqs)} waypoints, mode {vehicle.mode}, "
+                           f"{'armed' if vehicle.armed else 'disarmed'})") from None
+    finally:
+        if bar is not None:
+            bar.n = len(nav_seqs) if done["complete"] else len(reached() & nav_seqs)
+            bar.close()
+    return {"flight_wall_s": time.time() - t_armed, "max_live_distance_m": max_err, "position_source": src}
+
+
+def _landed(vehicle: Vehicle) -> bool:
+    ls = vehicle.landed_state()
+    if ls is not None and vehicle.last_age_s("EXTENDED_SYS_STATE") < 3.0:
+        return ls == MAV_LANDED_STATE_ON_GROUND
+    alt = vehicle.relative_alt_m()
+    lp = vehicle.local_position()
+    return alt is not None and alt < 0.15 and (lp is None or abs(lp.vz_m_s) < 0.1)
+
+
+def _parse_home(text: str | None) -> Home | None:
+    if text is None:
+        return None
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise SystemExit(f"gcs-helix: error: --home wants LAT,LON,ALT_AMSL, got {text!r}") from None
+    return Home(lat, lon, alt)
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="gcs-helix", description="Fly the paper's helix (Eq. 19) as a MAVLink mission.",
+                                 epilog="Exit status: 0 ok; 1 other failure; 2 no vehicle / link lost; "
+                                        "3 arming refused; 4 mission rejected; 5 command failed.")
+    ap.add_argument("--connect", default="tcp:127.0.0.1:5760", help="pymavlink connection string (default %(default)s)")
+    ap.add_argument("--duration", type=float, default=60.0, help="helix time span, s (default 60)")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--points", type=int, default=None, help="number of helix waypoints (evenly spaced)")
+    g.add_argument("--spacing-s", type=float, default=None,
+                   help="helix time between waypoints, s (default 0.5: 121 waypoints for 60 s; a straight "
+                        "chord between samples deviates at most 1-cos(spacing/4) m from the helix, 0.8 cm at 0.5 s, "
+                        "3.1 cm at 1 s)")
+    ap.add_argument("--start-alt", type=float, default=1.0, help="height of the helix start above home, m (default 1)")
+    ap.add_argument("--frame", choices=sorted(FRAMES), default="global-rel", help="waypoint frame (default global-rel)")
+    ap.add_argument("--end", choices=("land", "rtl"), default="land", help="last item (default land)")
+    ap.add_argument("--no-takeoff-item", action="store_true", help="no NAV_TAKEOFF item in the mission")
+    ap.add_argument("--yaw-deg", type=float, default=math.nan, help="waypoint yaw param4, deg (default NaN: vehicle's choice)")
+    ap.add_argument("--home-item", choices=("auto", "yes", "no"), default="auto",
+                    help="send an ArduPilot-style home item as seq 0 (auto: only to ArduPilot)")
+    ap.add_argument("--home", default=None, help="LAT,LON,ALT_AMSL used when the vehicle gives no home (and with --no-fly)")
+    ap.add_argument("--out", default=None, help="directory: mission files, helix.tlog, helix.csv, figures, summary.json")
+    ap.add_argument("--no-fly", action="store_true", help="only write the mission files (no vehicle needed)")
+    ap.add_argument("--no-plot", action="store_true", help="with --out: do not make the figures")
+    ap.add_argument("--rate-hz", type=float, default=25.0, help="recorded telemetry rate, Hz (default 25)")
+    ap.add_argument("--timeout-s", type=float, default=600.0, help="wall-clock limit for the whole flight, s")
+    ap.add_argument("--connect-timeout-s", type=float, default=15.0, help="seconds to wait for the vehicle")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
+    if a.points is None and a.spacing_s is None:
+        a.spacing_s = DEFAULT_SPACING_S
+    try:
+        helix = Helix(a.duration, a.start_alt)
+    except ValueError as e:
+        print(f"gcs-helix: error: {e}", file=sys.stderr)
+        return 1
+    out = Path(a.out) if a.out else Path(".")
+
+    def log(msg: str) -> None:
+        print(f"gcs-helix: {msg}", file=sys.stderr)
+
+    def build(home: Home) -> HelixMission:
+        try:
+            return build_mission(helix, home, a.frame, a.points, a.spacing_s, not a.no_takeoff_item, a.end, a.yaw_deg)
+        except ValueError as e:
+            raise ExitError(1, str(e)) from None
+
+    try:
+        if a.no_fly:
+            m = build(_parse_home(a.home) or DEFAULT_HOME)
+            files = write_mission_files(out, m)
+            for k, p in files.items():
+                print(f"{k}: {p}")
+            return 0
+        try:
+            vehicle = connect(a.connect, timeout_s=a.connect_timeout_s)
+        except NoHeartbeat as e:
+            raise ExitError(2, str(e)) from None
+        rec = None
+        try:
+            log(f"vehicle system {vehicle.target_system} ({mavlink.enums['MAV_AUTOPILOT'][vehicle.autopilot].name}) "
+                f"on {a.connect}")
+            if a.out:
+                from gcs_tools.record import Recorder
+
+                rec = Recorder(vehicle, out, "helix", a.rate_hz)
+                rec.start()
+            home = _get_home(vehicle, _parse_home(a.home))
+            m = build(home)
+            send_home = a.home_item == "yes" or (a.home_item == "auto" and vehicle.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+            files = write_mission_files(out, m, home_item_sent=send_home)
+            upload = m.with_home_item() if send_home else m.items
+            facts = fly(vehicle, m, upload, send_home, a.timeout_s, a.start_alt, not a.no_progress, log)
+            vehicle.pump(1.0)  # trailing telemetry into the log
+        finally:
+            if rec is not None:
+                rec.stop()
+            vehicle.close()
+        log(f"mission complete, landed and disarmed ({facts['flight_wall_s']:.1f} s wall from arming)")
+        for k, p in files.items():
+            print(f"{k}: {p}")
+        if rec is not None:
+            print(f"tlog: {rec.tlog_path}")
+            print(f"csv: {rec.csv_path}")
+            if not a.no_plot:
+                from gcs_tools.plot import make_report
+
+                summary = make_report(rec.csv_path, out, helix)
+                for k, p in summary["files"].items():
+                    print(f"{k}: {p}")
+                if not summary["helix_window_valid"]:
+                    log("warning: the recorded flight does not cover the whole helix")
+                print(f"rms distance to helix: {100 * summary['rms_distance_m']:.2f} cm, "
+                      f"max {100 * summary['max_distance_m']:.2f} cm ({summary['source']})")
+        return 0
+    except ExitError as e:
+        print(f"gcs-helix: error: {e}", file=sys.stderr)
+        return e.code
+    except GcsError as e:
+        print(f"gcs-helix: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("gcs-helix: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
