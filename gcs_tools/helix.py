@@ -368,7 +368,10 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(nav_seqs), unit="wp", desc="waypoints", dynamic_ncols=True, file=sys.stderr)
+        # On a terminal the bar redraws in place; into a log file it prints a line every 10 s.
+        interactive = sys.stderr.isatty()
+        bar = tqdm(total=len(nav_seqs), unit="wp", desc="waypoints", dynamic_ncols=True, file=sys.stderr,
+                   mininterval=0.1 if interactive else 10.0)
     done = {"complete": False}
     landed_since: dict[str, Any] = {"t": None, "disarm_sent": False}
     max_err = 0.0
