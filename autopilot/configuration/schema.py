@@ -261,7 +261,7 @@ class LinkConfig:
 
 @dataclass(frozen=True)
 class InnerMpcConfig:
-    """Attitude MPC (paper Eq. 3 linearized at the current rates, outputs phi, theta, psi).
+    """Attitude MPC (paper Eq. 3 linearized at the current rates, outputs phi, theta, psi, p, q, r).
 
     The torque limits |U2|, |U3|, |U4| come from ``[vehicle]``; the per-rotor limits
     0 <= Omega_i <= Omega_max (for the current U1) are linear constraints in the QP.
@@ -270,7 +270,7 @@ class InnerMpcConfig:
     prediction_horizon: int = param(12, lo=1, hi=200, doc="Hp, inner prediction horizon (steps)")
     control_horizon: int = param(3, lo=1, hi=50, doc="Hu, inner control horizon (steps)")
     angle_weight: tuple[float, float, float] = param((10.0, 10.0, 1.0), unit="1/rad^2", lo=0.0, hi=1e9, doc="Q on (phi, theta, psi) errors")
-    rate_weight: tuple[float, float, float] = param((0.002, 0.002, 0.01), unit="s^2/rad^2", lo=0.0, hi=1e9, doc="Q on the Euler rates (reference 0; damping, yaw rate)")
+    rate_weight: tuple[float, float, float] = param((0.002, 0.002, 0.01), unit="s^2/rad^2", lo=0.0, hi=1e9, doc="Q on the body rates p, q, r (reference 0; damping, yaw rate)")
     du_weight: tuple[float, float, float] = param((0.1, 0.1, 0.5), unit="1/(N m)^2", lo=0.0, hi=1e9, doc="R on the Delta-u of (U2, U3, U4)")
     du_max_nm: tuple[float, float, float] = param((7.2, 7.2, 1.5), unit="N m", lo=1e-6, hi=1e3, doc="|Delta U2..U4| per inner step")
     angle_limit_rad: float = param(math.pi / 4, unit="rad", lo=0.01, hi=1.5, doc="soft output limit |phi|, |theta| (Eq. 18 corrected)")
@@ -293,6 +293,7 @@ class OuterMpcConfig:
     prediction_horizon: int = param(30, lo=1, hi=400, doc="Hp, outer prediction horizon (steps)")
     control_horizon: int = param(4, lo=1, hi=100, doc="Hu, outer control horizon (steps)")
     position_weight: tuple[float, float, float] = param((1.0, 1.0, 1.0), unit="1/m^2", lo=0.0, hi=1e9, doc="Q on (x, y, z) errors")
+    velocity_weight: tuple[float, float, float] = param((0.015, 0.015, 0.015), unit="s^2/m^2", lo=0.0, hi=1e9, doc="Q on velocity errors against the preview's velocity (attitude-lag model only; 0: paper cost)")
     du_weight: tuple[float, float, float] = param((0.01, 0.5, 0.5), unit="1/N^2, 1/rad^2", lo=0.0, hi=1e9, doc="R on Delta of (U1, phi_r, theta_r)")
     thrust_min_n: float = param(0.0, unit="N", lo=0.0, hi=1e4, doc="lower limit of U1 (upper: vehicle.max_total_thrust_n)")
     du_max_thrust_n: float = param(5.0, unit="N", lo=1e-6, hi=1e4, doc="|Delta U1| per outer step")

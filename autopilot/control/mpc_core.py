@@ -1,0 +1,498 @@
+"""Condensed linear MPC in the Delta-u form of the paper (Eq. 5-17), solved with OSQP.
+
+Model (Eq. 5, with an optional affine term ``c`` from successive linearization or a known
+disturbance)::
+
+    x(k+1) = A x(k) + B u(k) + c,      y(k) = C x(k)
+
+Prediction (Eq. 10-11, derived here because Eq. 12 is garbled in print)::
+
+    Y = Psi x(k) + Upsilon u(k-1) + Theta dU(k) + Xi c
+
+    Psi     row block i (i = 1..Hp)           = C A^i
+    Upsilon row block i                       = sum_{m=0}^{i-1} C A^m B                 (= T_i)
+    Theta   block (i, j) (j = 0..Hu-1)        = T_{i-j} for i > j, else 0
+    Xi      row block i                       = sum_{m=0}^{i-1} C A^m
+
+Cost (Eq. 6-7, 14-16): V = ||Y - Gamma||_Q^2 + ||dU||_R^2 = const - dU' G + dU' H dU with
+E = Gamma - Psi x - Upsilon u(k-1) - Xi c (Eq. 13), G = 2 Theta' Q E, H = Theta' Q Theta + R.
+OSQP minimises 0.5 z' P z + q' z, so P = 2 H, q = -G; the unconstrained optimum is H^-1 G / 2.
+
+Constraints (Eq. 17), stacked over the control horizon:
+- box on dU (rate limits) and on u = u(k-1) + cumulative dU;
+- optional polytope F u(k+j) in [f_lo, f_hi] (bounds updated every step; used for the per-rotor
+  limits of the attitude MPC);
+- soft output limits y_min <= y <= y_max on selected outputs at selected prediction steps
+  (default: every step), with one non-negative slack per constrained output, weighted heavily
+  (quadratic + linear) in the cost, so the QP stays feasible.
+
+Conditioning (what keeps OSQP at tens of iterations): the objective is scaled so that the
+largest diagonal entry of its Hessian is 1 (the minimiser is unchanged), the slack penalties are
+given relative to that scaling, and polytope rows are normalised to unit length.
+
+The OSQP problem is set up once with a fixed sparsity pattern (the dense upper triangle of H
+and the block-lower-triangular pattern of the constrained rows of Theta); every step updates
+q, l, u and, when the model changed (:meth:`CondensedMpc.set_model`), the values of P and A.
+Warm start is on. Anything but ``OSQP_SOLVED`` (or a non-finite or out-of-limit answer) selects
+the fallback: the previous plan shifted by one step, else hold u(k-1), made to satisfy the input
+and rate limits (and the polytope, moving towards a known safe input). A solved answer is
+projected exactly onto the rate and input boxes (OSQP meets them only to its tolerance).
+
+Pure math: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+_INF = 1e30
+_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+
+
+def _theta_gather(hp: int, hu: int) -> np.ndarray:
+    """Index into [0; T_1; ..; T_hp] (blocks) giving Theta block (i, j) = T_{i-j} (0 if i <= j)."""
+    i = np.arange(1, hp + 1)[:, None]
+    j = np.arange(hu)[None, :]
+    return np.where(i > j, i - j, 0)
+
+
+_GATHER_CACHE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def theta_from_steps(t: np.ndarray, hp: int, hu: int) -> np.ndarray:
+    """Theta (hp*ny, hu*nu) from the step-response blocks T_1..T_hp, t of shape (hp, ny, nu)."""
+    key = (hp, hu)
+    idx = _GATHER_CACHE.get(key)
+    if idx is None:
+        idx = _GATHER_CACHE[key] = _theta_gather(hp, hu)
+    _, ny, nu = t.shape
+    tp = np.concatenate([np.zeros((1, ny, nu)), t])
+    blocks = tp[idx]  # (hp, hu, ny, nu)
+    return blocks.transpose(0, 2, 1, 3).reshape(hp * ny, hu * nu)
+
+
+def prediction_matrices(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, hp: int, hu: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Psi, Upsilon, Theta, Xi of Eq. 11 (plus Xi for the affine term), derived from Eq. 10.
+
+    Shapes: Psi (hp*ny, nx), Upsilon (hp*ny, nu), Theta (hp*ny, hu*nu), Xi (hp*ny, nx).
+    """
+    ny, nx = C.shape
+    nu = B.shape[1]
+    cap = np.empty((hp + 1, ny, nx))  # C A^i, i = 0..hp
+    cap[0] = C
+    for i in range(1, hp + 1):
+        np.matmul(cap[i - 1], A, out=cap[i])
+    psi = cap[1:].reshape(hp * ny, nx)
+    xi = np.cumsum(cap[:-1], axis=0).reshape(hp * ny, nx)  # sum_{m<i} C A^m, i = 1..hp
+    t = xi @ B  # T_i stacked
+    theta = theta_from_steps(t.reshape(hp, ny, nu), hp, hu)
+    return psi, t, theta, xi
+
+
+@dataclass(frozen=True)
+class SoftOutputLimit:
+    """y_min <= y[index] <= y_max over the prediction horizon, softened by one slack."""
+
+    index: int
+    y_min: float
+    y_max: float
+
+
+@dataclass
+class MpcResult:
+    """One MPC step. ``u`` is the input to apply; ``plan`` the planned inputs (hu, nu)."""
+
+    u: np.ndarray
+    du: np.ndarray
+    plan: np.ndarray
+    status: int
+    fallback: bool
+    slack: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    iterations: int = 0
+
+
+class CondensedMpc:
+    """Delta-u condensed MPC with a fixed-sparsity OSQP problem (see module docstring).
+
+    Args:
+        nx, nu, ny: state, input and output sizes.
+        hp, hu: prediction and control horizons (1 <= hu <= hp).
+        q_weight: output weights, shape (ny,) (same every step) or (hp, ny) (Q(i)).
+        r_weight: Delta-u weights, shape (nu,) or (hu, nu) (R(i)).
+        u_min, u_max: input box (nu,).
+        du_min, du_max: Delta-u box per step (nu,); +-inf for none.
+        soft_outputs: soft output limits.
+        slack_weight_quadratic, slack_weight_linear: slack penalty rho s^2 + lam s, relative to
+            the normalised objective (the objective is scaled so that the largest diagonal
+            entry of its Hessian 2 H is 1; the slack terms are added after that scaling, which
+            keeps the QP well conditioned for OSQP).
+        poly_matrix: optional F (nf, nu) for F u(k+j) in [lo, hi], bounds given per solve.
+        osqp_settings: extra OSQP settings (eps_abs, eps_rel, max_iter, ...).
+        soft_steps: prediction steps (0-based) at which the soft output limits apply
+            (default: all; fewer rows make the QP cheaper).
+    """
+
+    def __init__(
+        self,
+        nx: int,
+        nu: int,
+        ny: int,
+        hp: int,
+        hu: int,
+        q_weight: np.ndarray,
+        r_weight: np.ndarray,
+        u_min: Sequence[float],
+        u_max: Sequence[float],
+        du_min: Sequence[float] | None = None,
+        du_max: Sequence[float] | None = None,
+        soft_outputs: Sequence[SoftOutputLimit] = (),
+        slack_weight_quadratic: float = 1e3,
+        slack_weight_linear: float = 1e2,
+        poly_matrix: np.ndarray | None = None,
+        osqp_settings: dict | None = None,
+        soft_steps: Sequence[int] | None = None,
+    ) -> None:
+        if not (1 <= hu <= hp):
+            raise ValueError(f"need 1 <= hu <= hp, got hu={hu}, hp={hp}")
+        self.nx, self.nu, self.ny, self.hp, self.hu = nx, nu, ny, hp, hu
+        q = np.asarray(q_weight, float)
+        self.q_diag = np.broadcast_to(q, (hp, ny)).reshape(hp * ny).copy()
+        r = np.asarray(r_weight, float)
+        self.r_diag = np.broadcast_to(r, (hu, nu)).reshape(hu * nu).copy()
+        self.u_min = np.asarray(u_min, float).copy()
+        self.u_max = np.asarray(u_max, float).copy()
+        if np.any(self.u_min > self.u_max):
+            raise ValueError("u_min > u_max")
+        self._u_span = np.maximum(self.u_max - self.u_min, 1e-9)
+        self.du_min = np.full(nu, -np.inf) if du_min is None else np.asarray(du_min, float).copy()
+        self.du_max = np.full(nu, np.inf) if du_max is None else np.asarray(du_max, float).copy()
+        if np.any(self.du_min > 0) or np.any(self.du_max < 0):
+            raise ValueError("the Delta-u box must contain 0")
+        self.soft = tuple(soft_outputs)
+        self.poly = None if poly_matrix is None else np.asarray(poly_matrix, float).copy()
+        self.nf = 0 if self.poly is None else self.poly.shape[0]
+        # Row scaling of the polytope (its rows can be ~1e5 for rotor-speed limits): the QP sees
+        # F_k / ||F_k|| with bounds scaled alike.
+        self._poly_scale = None if self.poly is None else 1.0 / np.maximum(np.linalg.norm(self.poly, axis=1), 1e-300)
+        ns = len(self.soft)
+        self.ns = ns
+        ndu = hu * nu
+        self.ndu = ndu
+        nz = ndu + ns
+
+        # Cumulative-sum matrix: u(k+j) = u(k-1) + sum_{m<=j} du(k+m).
+        self._lcum = np.kron(np.tril(np.ones((hu, hu))), np.eye(nu))
+        # Rate rows are redundant (and omitted) when the rate box is wider than the input box.
+        span = self.u_max - self.u_min
+        self._has_du_rows = bool(np.any(-self.du_min < span) or np.any(self.du_max < span))
+
+        # Rows of Y that are soft-constrained: output s.index at the prediction steps in
+        # soft_steps (0-based: step i means y(k+i+1); default every step of the horizon).
+        steps = np.arange(hp) if soft_steps is None else np.unique(np.asarray(soft_steps, dtype=int))
+        if steps.size == 0 or steps.min() < 0 or steps.max() >= hp:
+            raise ValueError(f"soft_steps must lie in [0, {hp - 1}]")
+        self._soft_steps = steps
+        nss = steps.size
+        self._soft_rows = np.array(
+            [i * ny + s.index for s in self.soft for i in steps], dtype=int
+        ).reshape(ns, nss) if ns else np.zeros((0, nss), dtype=int)
+        self._soft_ymax = np.array([s.y_max for s in self.soft for _ in steps])
+        self._soft_ymin = np.array([s.y_min for s in self.soft for _ in steps])
+
+        # ---- constraint matrix pattern (rows, cols, const values, theta source) -------------
+        rows: list[np.ndarray] = []
+        cols: list[np.ndarray] = []
+        vals: list[np.ndarray] = []
+        src: list[np.ndarray] = []  # index into flattened Theta_c (-1: constant)
+        r0 = 0
+
+        def add_dense(block: np.ndarray, row0: int, col0: int) -> None:
+            rr, cc = np.nonzero(block)
+            rows.append(rr + row0)
+            cols.append(cc + col0)
+            vals.append(block[rr, cc])
+            src.append(np.full(rr.size, -1))
+
+        if self._has_du_rows:
+            add_dense(np.eye(ndu), r0, 0)
+            self._row_du = slice(r0, r0 + ndu)
+            r0 += ndu
+        add_dense(self._lcum, r0, 0)
+        self._row_u = slice(r0, r0 + ndu)
+        r0 += ndu
+        if self.nf:
+            self._poly_big = np.kron(np.tril(np.ones((hu, hu))), self.poly * self._poly_scale[:, None])
+            add_dense(self._poly_big, r0, 0)
+            self._row_poly = slice(r0, r0 + hu * self.nf)
+            r0 += hu * self.nf
+        if ns:
+            nsr = ns * nss
+            # Theta_c pattern: block row i (1..hp) has columns of blocks j < i.
+            mask = np.zeros((nsr, ndu), dtype=bool)
+            for k in range(nsr):
+                i = steps[k % nss]  # step index 0..hp-1 (prediction step i+1)
+                mask[k, : min(i + 1, hu) * nu] = True
+            rr, cc = np.nonzero(mask)
+            flat = rr * ndu + cc
+            for sign, base in ((-1.0, r0), (1.0, r0 + nsr)):
+                rows.append(rr + base)
+                cols.append(cc)
+                vals.append(np.zeros(rr.size))
+                src.append(flat)
+                srow = np.arange(nsr)
+                rows.append(srow + base)
+                cols.append(ndu + srow // nss)
+                vals.append(np.full(nsr, sign))
+                src.append(np.full(nsr, -1))
+            self._row_soft_hi = slice(r0, r0 + nsr)
+            self._row_soft_lo = slice(r0 + nsr, r0 + 2 * nsr)
+            r0 += 2 * nsr
+            add_dense(np.eye(ns), r0, ndu)
+            self._row_slack = slice(r0, r0 + ns)
+            r0 += ns
+        self.m = r0
+        rows_a = np.concatenate(rows)
+        cols_a = np.concatenate(cols)
+        vals_a = np.concatenate(vals)
+        src_a = np.concatenate(src)
+        order = np.arange(1, rows_a.size + 1, dtype=float)
+        pat = sp.csc_matrix((order, (rows_a, cols_a)), shape=(self.m, nz))
+        pat.sort_indices()
+        perm = pat.data.astype(int) - 1  # CSC position -> entry index
+        self._a_const = vals_a[perm].copy()
+        src_csc = src_a[perm]
+        self._a_theta_pos = np.nonzero(src_csc >= 0)[0]
+        self._a_theta_src = src_csc[self._a_theta_pos]
+        a_pattern = sp.csc_matrix((self._a_const.copy(), pat.indices.copy(), pat.indptr.copy()), shape=(self.m, nz))
+
+        # ---- P pattern: dense upper triangle of H, then the slack diagonal --------------------
+        pr, pc = [], []
+        for j in range(ndu):
+            pr.extend(range(j + 1))
+            pc.extend([j] * (j + 1))
+        self._p_rows = np.array(pr, dtype=int)
+        self._p_cols = np.array(pc, dtype=int)
+        self._p_slack = np.full(ns, 2.0 * slack_weight_quadratic)
+        indptr = np.concatenate([np.cumsum([0] + [j + 1 for j in range(ndu)]),
+                                 self._p_rows.size + np.arange(1, ns + 1)])
+        indices = np.concatenate([self._p_rows, ndu + np.arange(ns)])
+        p_data = np.ones(indices.size)
+        p_pattern = sp.csc_matrix((p_data, indices, indptr), shape=(nz, nz))
+        self._q_slack = np.full(ns, float(slack_weight_linear))
+
+        settings = dict(
+            verbose=False, warm_starting=True, polishing=False, eps_abs=1e-5, eps_rel=1e-5,
+            max_iter=4000, check_termination=10, adaptive_rho=True,
+        )
+        settings.update(osqp_settings or {})
+        self._settings = settings
+        # Placeholder data: a valid convex problem with the final sparsity.
+        p0 = p_pattern.copy()
+        p0.data = np.concatenate([np.where(self._p_rows == self._p_cols, 1.0, 0.0), self._p_slack])
+        self._solver = osqp.OSQP()
+        lo0 = np.full(self.m, -_INF)
+        hi0 = np.full(self.m, _INF)
+        self._solver.setup(p0, np.zeros(nz), a_pattern, lo0, hi0, **settings)
+        self._raw = getattr(self._solver, "_solver", None)
+
+        self._l = np.full(self.m, -_INF)
+        self._u = np.full(self.m, _INF)
+        if ns:
+            self._u[self._row_slack] = _INF
+            self._l[self._row_slack] = 0.0
+        self._tile_u = np.tile(np.arange(nu), hu)
+        self._tile_f = np.tile(np.arange(self.nf), hu) if self.nf else None
+        if self._has_du_rows:
+            self._l[self._row_du] = np.maximum(self.du_min[self._tile_u], -_INF)
+            self._u[self._row_du] = np.minimum(self.du_max[self._tile_u], _INF)
+        self._soft_rows_flat = self._soft_rows.ravel()
+        self._q_buf = np.zeros(nz)
+        if ns:
+            self._q_buf[ndu:] = self._q_slack
+        self._sigma = 1.0
+        self._last_plan: np.ndarray | None = None
+        self._have_model = False
+        self.inject_failure = False  # tests: force the fallback path
+        # Model products of the last model update.
+        self._psi = self._ups = self._theta = self._xi = None
+        self._H = None
+
+    # ------------------------------------------------------------------------------------------
+    def set_model(self, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
+        """Condense (A, B, C) and push new P and A values into OSQP (only when the model changed)."""
+        psi, ups, theta, xi = prediction_matrices(A, B, C, self.hp, self.hu)
+        self.set_condensed(psi, ups, theta, xi)
+
+    def set_condensed(self, psi: np.ndarray, ups: np.ndarray, theta: np.ndarray, xi: np.ndarray) -> None:
+        """Use precomputed prediction matrices (fast paths of the specific controllers)."""
+        self._psi, self._ups, self._theta, self._xi = psi, ups, theta, xi
+        qt = theta * self.q_diag[:, None]
+        H = theta.T @ qt
+        H.flat[:: self.ndu + 1] += self.r_diag
+        self._H = H
+        self._qt = qt
+        # Scale the whole objective so that the largest diagonal entry of 2 sigma H is 1: the
+        # minimiser is unchanged, OSQP's absolute tolerances become meaningful.
+        sigma = 1.0 / max(2.0 * float(np.max(np.diag(H))), 1e-300)
+        self._sigma = sigma
+        px = np.concatenate([(2.0 * sigma) * H[self._p_rows, self._p_cols], self._p_slack])
+        ax = None
+        if self.ns:
+            ax = self._a_const.copy()
+            ax[self._a_theta_pos] = theta[self._soft_rows_flat].ravel()[self._a_theta_src]
+        if self._raw is not None:
+            self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
+        elif ax is not None:  # pragma: no cover - public API path
+            self._solver.update(Px=px, Ax=ax)
+        else:  # pragma: no cover
+            self._solver.update(Px=px)
+        self._have_model = True
+
+    @property
+    def hessian(self) -> np.ndarray:
+        """H of Eq. 16 for the current model."""
+        return self._H
+
+    def free_response(self, x: np.ndarray, u_prev: np.ndarray, c: np.ndarray | None) -> np.ndarray:
+        """Psi x + Upsilon u(k-1) + Xi c: the predicted outputs for dU = 0, shape (hp*ny,)."""
+        f = self._psi @ x + self._ups @ u_prev
+        if c is not None:
+            f = f + self._xi @ c
+        return f
+
+    def solve(
+        self,
+        x: np.ndarray,
+        u_prev: np.ndarray,
+        reference: np.ndarray,
+        c: np.ndarray | None = None,
+        poly_lo: np.ndarray | None = None,
+        poly_hi: np.ndarray | None = None,
+        safe_u: np.ndarray | None = None,
+    ) -> MpcResult:
+        """One MPC step with the model of the last :meth:`set_model`.
+
+        Args:
+            x: current state (nx,).
+            u_prev: u(k-1) (nu,), assumed within the input box.
+            reference: r(k+1..k+hp), shape (hp, ny).
+            c: affine term of the model (nx,), or None.
+            poly_lo, poly_hi: bounds of F u (nf,) for this step (required when F was given).
+            safe_u: an input known to satisfy every hard limit, used by the fallback when the
+                shifted plan violates the polytope (default: u_prev clipped to the box).
+        """
+        if not self._have_model:
+            raise RuntimeError("set_model() must be called before solve()")
+        u_prev = np.asarray(u_prev, float)
+        free = self.free_response(x, u_prev, c)
+        e = np.asarray(reference, float).reshape(-1) - free
+        g = 2.0 * (self._qt.T @ e)
+        nu, hu = self.nu, self.hu
+        l, u = self._l, self._u
+        tu = self._tile_u
+        l[self._row_u] = (self.u_min - u_prev)[tu]
+        u[self._row_u] = (self.u_max - u_prev)[tu]
+        if self.nf:
+            fu = self.poly @ u_prev
+            tf = self._tile_f
+            l[self._row_poly] = ((poly_lo - fu) * self._poly_scale)[tf]
+            u[self._row_poly] = ((poly_hi - fu) * self._poly_scale)[tf]
+        if self.ns:
+            fc = free[self._soft_rows_flat]
+            u[self._row_soft_hi] = self._soft_ymax - fc
+            l[self._row_soft_lo] = self._soft_ymin - fc
+        sigma = self._sigma
+        q = self._q_buf
+        q[: self.ndu] = g
+        q[: self.ndu] *= -sigma
+        if self._raw is not None:
+            self._raw.update_data_vec(q=q, l=l, u=u)
+            self._raw.solve()
+            status = int(self._raw.info.status_val)
+            iters = int(self._raw.info.iter)
+            z = np.array(self._raw.solution.x)
+        else:  # pragma: no cover - public API path
+            self._solver.update(q=q, l=l, u=u)
+            res = self._solver.solve(raise_error=False)
+            status = int(res.info.status_val)
+            iters = int(res.info.iter)
+            z = np.array(res.x)
+        if self.inject_failure:
+            status = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+        du = z[: self.ndu]
+        ok = status == _SOLVED and math.isfinite(float(z.sum()))
+        if ok:
+            # OSQP meets the constraints to its tolerance: make the rate and input boxes exact
+            # (rate box on the increments, then the input box; exact for the applied input).
+            d = np.minimum(np.maximum(du.reshape(hu, nu), self.du_min), self.du_max)
+            plan = u_prev + np.cumsum(d, axis=0)
+            np.clip(plan, self.u_min, self.u_max, out=plan)
+            if self.nf:
+                ok = self._poly_within_limits(plan, poly_lo, poly_hi)
+        if ok:
+            self._last_plan = plan
+            return MpcResult(u=plan[0].copy(), du=du.reshape(hu, nu), plan=plan, status=status,
+                             fallback=False, slack=z[self.ndu:].copy(), iterations=iters)
+        uf = self.fallback(u_prev, poly_lo, poly_hi, safe_u)
+        plan = np.tile(uf, (hu, 1))
+        self._last_plan = plan
+        return MpcResult(u=uf, du=np.zeros((hu, nu)), plan=plan, status=status, fallback=True,
+                         iterations=iters)
+
+    def _poly_within_limits(self, plan, poly_lo, poly_hi, tol: float = 1e-3) -> bool:
+        """Reject answers clearly outside the polytope (tolerance: ``tol`` of each range)."""
+        fu = plan @ self.poly.T
+        ft = tol * np.abs(poly_hi - poly_lo) + 1e-9
+        return not ((fu < poly_lo - ft).any() or (fu > poly_hi + ft).any())
+
+    def clamp(self, u: np.ndarray, u_prev: np.ndarray, poly_lo=None, poly_hi=None,
+              safe_u: np.ndarray | None = None) -> np.ndarray:
+        """Project ``u`` into the rate box around u_prev, the input box and the polytope.
+
+        The polytope (hard physical limits) wins over the rate box: if the clipped point
+        violates it, move along the segment to ``safe_u`` to the first feasible point.
+        """
+        u = np.minimum(np.maximum(u, u_prev + self.du_min), u_prev + self.du_max)
+        u = np.minimum(np.maximum(u, self.u_min), self.u_max)
+        if self.nf and poly_lo is not None:
+            if safe_u is None:
+                safe_u = np.minimum(np.maximum(u_prev, self.u_min), self.u_max)
+            fu = self.poly @ u
+            if np.any(fu < poly_lo) or np.any(fu > poly_hi):
+                fs = self.poly @ safe_u
+                d = fu - fs
+                alpha = 1.0
+                for k in range(self.nf):
+                    if fu[k] > poly_hi[k] and d[k] > 0:
+                        alpha = min(alpha, max(0.0, (poly_hi[k] - fs[k]) / d[k]))
+                    elif fu[k] < poly_lo[k] and d[k] < 0:
+                        alpha = min(alpha, max(0.0, (poly_lo[k] - fs[k]) / d[k]))
+                u = safe_u + alpha * (u - safe_u)
+        return u
+
+    def fallback(self, u_prev: np.ndarray, poly_lo=None, poly_hi=None,
+                 safe_u: np.ndarray | None = None) -> np.ndarray:
+        """The previous plan shifted by one step (else hold u(k-1)), clamped to every limit."""
+        cand = u_prev.copy()
+        if self._last_plan is not None and self.hu > 1:
+            cand = self._last_plan[1].copy()
+            if not np.all(np.isfinite(cand)):
+                cand = u_prev.copy()
+        if not np.all(np.isfinite(cand)):
+            cand = np.zeros(self.nu)
+        u_prev_f = np.where(np.isfinite(u_prev), u_prev, 0.0)
+        out = self.clamp(cand, u_prev_f, poly_lo, poly_hi, safe_u)
+        if not np.all(np.isfinite(out)):
+            out = np.minimum(np.maximum(np.zeros(self.nu), self.u_min), self.u_max)
+        return out
+
+    def reset(self) -> None:
+        self._last_plan = None

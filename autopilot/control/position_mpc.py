@@ -1,0 +1,217 @@
+"""Outer translational MPC: paper Eq. 2 by successive linearization, discretized at the outer period.
+
+State x = (x, x_dot, y, y_dot, z, z_dot) (world ENU), inputs u = (U1, phi_r, theta_r), outputs
+(x, y, z) (plus the velocities with the attitude-lag model, see below). psi_r comes from the reference; the model uses the measured psi. The attitude
+references are treated as the attitude (the inner loop is much faster).
+
+Every outer step linearizes the acceleration a(u) of Eq. 2 around the last inputs u0 = u(k-1)
+and the measured psi::
+
+    a(u) ~ a(u0) + Ja (u - u0) + d,        d = estimated disturbance acceleration (world)
+
+where d enters only when ``controller.disturbance_compensation`` is true (false: the paper's
+controller exactly). With the double integrator the zero-order-hold discretization is exact:
+A is constant, B = [dt^2/2; dt] (x) Ja, c = [dt^2/2; dt] (x) (a(u0) - Ja u0 + d - g e3 ...).
+Because A is constant, Psi and Xi are precomputed and only Theta and Upsilon (linear in B) are
+rebuilt each step.
+
+Attitude lag (beyond the paper, ``controller.outer.attitude_time_constant_s`` > 0): the outer
+model gets the attitude (phi, theta) as two more states that follow the references with a
+first-order lag, phi_dot = (phi_r - phi) / T, which is what the inner loop (plus the motor lag)
+delivers. The accelerations are then linearized around the measured attitude and the last U1, A
+changes with the linearization point and the generic condensing of ``mpc_core`` is used. The
+model is rebuilt when (U1 / m g, phi, theta, psi) moved by more than
+``controller.outer.relinearize_tolerance`` since the last rebuild (0: every step); d enters the
+affine term every step. With this model the outputs also include the velocities, weighted by
+``controller.outer.velocity_weight`` against the preview's velocity (central differences of
+r(k+i)); this damps the initial 1 m transient of the paper start (settling to 2 cm in ~1.9 s
+instead of ~4.4 s, peak tilt 0.52 instead of 0.76 rad). T = 0 gives the paper's outer model (attitude references act
+instantly, relinearized every step).
+
+Limits: U1 in [thrust_min, vehicle.max_total_thrust_n], |phi_r|, |theta_r| <= pi/4 (Eq. 18 as
+corrected), |Delta U1| and |Delta phi_r|, |Delta theta_r| <= du_max per step (the attitude
+reference rate limit; large steps tumbled the vehicle in the prototype).
+
+Pure math: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.configuration.schema import ControllerConfig, VehicleParams
+from autopilot.control.mpc_core import CondensedMpc, MpcResult, prediction_matrices
+
+NX, NU, NY = 6, 3, 3
+_C = np.zeros((NY, NX))
+_C[0, 0] = _C[1, 2] = _C[2, 4] = 1.0
+
+
+def accel_and_jacobian(u: np.ndarray, psi: float, mass_kg: float, g: float) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 2 accelerations a(U1, phi, theta; psi) (3,) and their Jacobian (3, 3) w.r.t. u."""
+    u1, phi, theta = float(u[0]), float(u[1]), float(u[2])
+    sf, cf = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    sp, cp = math.sin(psi), math.cos(psi)
+    k = u1 / mass_kg
+    ex = sp * sf + cp * st * cf
+    ey = -cp * sf + sp * st * cf
+    ez = ct * cf
+    a = np.array([ex * k, ey * k, ez * k - g])
+    jac = np.array([
+        [ex / mass_kg, (sp * cf - cp * st * sf) * k, cp * ct * cf * k],
+        [ey / mass_kg, (-cp * cf - sp * st * sf) * k, sp * ct * cf * k],
+        [ez / mass_kg, -ct * sf * k, -st * cf * k],
+    ])
+    return a, jac
+
+
+class PositionMpc:
+    def __init__(self, vehicle: VehicleParams, controller: ControllerConfig) -> None:
+        cfg = controller.outer
+        self.dt = 1.0 / controller.outer_rate_hz
+        self.mass = vehicle.mass_kg
+        self.g = vehicle.gravity_m_s2
+        self.hp, self.hu = cfg.prediction_horizon, cfg.control_horizon
+        self.compensate = controller.disturbance_compensation
+        lim = cfg.angle_limit_rad
+        self.u_min = np.array([cfg.thrust_min_n, -lim, -lim])
+        self.u_max = np.array([vehicle.max_total_thrust_n, lim, lim])
+        du = np.array([cfg.du_max_thrust_n, cfg.du_max_angle_rad, cfg.du_max_angle_rad])
+        self.att_tau = cfg.attitude_time_constant_s
+        self.nx = nx = 8 if self.att_tau > 0.0 else NX
+        # With the attitude-lag model the outputs are (x, y, z, vx, vy, vz): the velocity rows
+        # (weight ``velocity_weight``, reference from the preview) damp large transients; a zero
+        # weight gives the paper's cost on positions only.
+        self.ny = ny = 6 if nx == 8 else NY
+        q = np.array(cfg.position_weight) if ny == NY else np.r_[cfg.position_weight, cfg.velocity_weight]
+        self.mpc = CondensedMpc(
+            nx, NU, ny, self.hp, self.hu, q, np.array(cfg.du_weight),
+            self.u_min, self.u_max, -du, du,
+            osqp_settings=dict(eps_abs=controller.solver.eps_abs, eps_rel=controller.solver.eps_rel,
+                               max_iter=controller.solver.max_iter),
+        )
+        dt = self.dt
+        A = np.eye(NX)
+        for k in (0, 2, 4):
+            A[k, k + 1] = dt
+        self.A = A
+        # B = G Ja with G (6, 3) mapping accelerations to the discrete state increment.
+        G = np.zeros((NX, 3))
+        for i, k in enumerate((0, 2, 4)):
+            G[k, i] = 0.5 * dt * dt
+            G[k + 1, i] = dt
+        self.G = G
+        psi, _, _, xi = prediction_matrices(A, np.zeros((NX, NU)), _C, self.hp, self.hu)
+        self._psi, self._xi = psi, xi
+        self._xig = xi @ G  # (hp*ny, 3): maps an acceleration held over the horizon
+        hp, hu = self.hp, self.hu
+        # Theta block (i, j) = T_{i-j}: gather index into T (hp, ny, nu) stacked
+        self._C8 = np.zeros((6, 8))
+        self._C8[0, 0] = self._C8[1, 2] = self._C8[2, 4] = 1.0
+        self._C8[3, 1] = self._C8[4, 3] = self._C8[5, 5] = 1.0
+        # augmented [[Ac, Bc, Bd, cc], 0]: states 8, inputs 3, disturbance 3, affine 1
+        self._aug = np.zeros((8 + NU + 3 + 1, 8 + NU + 3 + 1))
+        for i, k in enumerate((0, 2, 4)):
+            self._aug[k, k + 1] = 1.0
+            self._aug[k + 1, 8 + NU + i] = 1.0
+        if self.att_tau > 0.0:
+            self._aug[6, 6] = self._aug[7, 7] = -1.0 / self.att_tau
+            self._aug[6, 8 + 1] = self._aug[7, 8 + 2] = 1.0 / self.att_tau
+        # Relinearize when (U1 / m g, phi, theta, psi) moved by more than this; 0: every step.
+        self.relin_tol = cfg.relinearize_tolerance
+        self._u1_scale = self.mass * self.g
+        self._lin_point = None
+        self._lin = None
+        self.relinearizations = 0
+        self.u_prev = np.array([self.mass * self.g, 0.0, 0.0])
+
+    def reset(self, u_prev: np.ndarray | None = None) -> None:
+        self.u_prev = np.array([self.mass * self.g, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
+        self.mpc.reset()
+        self._lin_point = None
+
+    def condense(self, jac: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Psi, Upsilon, Theta, Xi for B = G jac (A constant)."""
+        hp, hu = self.hp, self.hu
+        t = (self._xig @ jac)  # (hp*ny, nu): T_i = Xi_i G Ja
+        t3 = t.reshape(hp, NY, NU)
+        theta = np.zeros((hp, NY, hu, NU))
+        for j in range(hu):
+            theta[j:, :, j, :] = t3[: hp - j]
+        return self._psi, t, theta.reshape(hp * NY, hu * NU), self._xi
+
+    def step(self, pos_m: np.ndarray, vel_m_s: np.ndarray, psi_rad: float, ref_pos_m: np.ndarray,
+             disturbance_accel_m_s2: np.ndarray | None = None,
+             attitude_rad: np.ndarray | None = None) -> MpcResult:
+        """One outer step. ``ref_pos_m`` is r(k+1..k+Hp), shape (Hp, 3); ``attitude_rad`` the
+        measured (phi, theta) (used by the attitude-lag model only)."""
+        d = None
+        if self.compensate and disturbance_accel_m_s2 is not None:
+            d = np.asarray(disturbance_accel_m_s2, float)
+        if self.nx == 8:
+            return self._step_lag(pos_m, vel_m_s, psi_rad, ref_pos_m, d, attitude_rad)
+        u0 = self.u_prev
+        a0, jac = accel_and_jacobian(u0, psi_rad, self.mass, self.g)
+        acc_aff = a0 - jac @ u0
+        if d is not None:
+            acc_aff = acc_aff + d
+        c = self.G @ acc_aff
+        psi_m, ups, theta, xi = self.condense(jac)
+        self.mpc.set_condensed(psi_m, ups, theta, xi)
+        x = np.array([pos_m[0], vel_m_s[0], pos_m[1], vel_m_s[1], pos_m[2], vel_m_s[2]])
+        res = self.mpc.solve(x, u0, ref_pos_m, c)
+        self.u_prev = res.u.copy()
+        return res
+
+    def discrete_lag_model(self, u1_n: float, phi: float, theta: float, psi: float
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(A, B, c, Gd) of the 8-state model linearized at (U1, phi, theta) and discretized (ZOH).
+
+        The disturbance acceleration d enters as c + Gd d (Gd: ZOH of d held over a step).
+        """
+        x0 = np.array([u1_n, phi, theta])
+        a0, jac = accel_and_jacobian(x0, psi, self.mass, self.g)
+        m = self._aug
+        for i, k in enumerate((1, 3, 5)):
+            m[k, 6] = jac[i, 1]
+            m[k, 7] = jac[i, 2]
+            m[k, 8] = jac[i, 0]
+            m[k, -1] = a0[i] - jac[i] @ x0
+        # exp(m dt): 6th-order series of exp(m dt / 2), squared once
+        md = m * (0.5 * self.dt)
+        e = np.eye(m.shape[0]) + md
+        term = md
+        for k in range(2, 7):
+            term = term @ md / k
+            e = e + term
+        e = e @ e
+        return e[:8, :8], e[:8, 8:8 + NU], e[:8, -1], e[:8, 8 + NU:8 + NU + 3]
+
+    def _step_lag(self, pos_m, vel_m_s, psi_rad, ref_pos_m, d, attitude_rad) -> MpcResult:
+        u0 = self.u_prev
+        if attitude_rad is None:
+            phi, theta = float(u0[1]), float(u0[2])
+        else:
+            phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
+        point = (float(u0[0]) / self._u1_scale, phi, theta, float(psi_rad))
+        lp = self._lin_point
+        if lp is None or max(abs(a - b) for a, b in zip(point, lp)) > self.relin_tol:
+            A, B, c, gd = self.discrete_lag_model(float(u0[0]), phi, theta, psi_rad)
+            self.mpc.set_model(A, B, self._C8)
+            self._lin = (c, gd)
+            self._lin_point = point
+            self.relinearizations += 1
+        c, gd = self._lin
+        if d is not None:
+            c = c + gd @ d
+        x = np.array([pos_m[0], vel_m_s[0], pos_m[1], vel_m_s[1], pos_m[2], vel_m_s[2], phi, theta])
+        ref_pos_m = np.asarray(ref_pos_m, float)
+        ref = np.empty((self.hp, 6))
+        ref[:, :3] = ref_pos_m
+        ref[:, 3:] = np.gradient(ref_pos_m, self.dt, axis=0) if self.hp > 1 else 0.0
+        res = self.mpc.solve(x, u0, ref, c)
+        self.u_prev = res.u.copy()
+        return res

@@ -1,0 +1,530 @@
+"""MAVLink transport: several links at once, socket I/O in a background thread.
+
+Endpoint strings (pymavlink style):
+
+* ``udpout:HOST:PORT`` send to HOST:PORT from an ephemeral port; replies to that port are read
+  (what a GCS listening on 14550 expects, as with PX4/ArduPilot SITL).
+* ``udpin:HOST:PORT`` listen; every remote address that sends becomes its own channel (up to
+  ``MAX_UDP_PEERS``) and is answered there.
+* ``tcpin:HOST:PORT`` a TCP server that accepts **many** clients at once (pymavlink's own
+  ``tcpin`` takes one); each client is a channel. Port 0 picks a free port (``bound_address``).
+* ``tcp:HOST:PORT`` a TCP client, reconnecting every second while the server is away.
+
+Defaults (``default_endpoints``): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
+``tcpin:127.0.0.1:5760``; instance I adds ``10 * I`` to every default port (14560, 14550, 5770
+for instance 1), the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are used as given.
+
+Framing is pymavlink's: every channel owns a ``MAVLink`` parser object (``parse_buffer``, robust
+parsing) used only by the I/O thread, and a separate ``MAVLink`` packer object (its own sequence
+numbers) used only by the thread that calls :meth:`MavlinkEndpoint.send`. Nothing here blocks
+the caller: sockets are non-blocking, received messages go to a bounded queue drained with
+:meth:`poll`, a TCP client that does not read has its backlog capped (excess counted and dropped).
+
+Bad input never raises: bad prefix/CRC/length frames, unknown message ids, messages addressed to
+another system or component, and our own messages echoed back are counted in
+:class:`EndpointStats` and dropped. Heartbeats from ground stations (MAV_TYPE_GCS) are tracked
+per channel (:meth:`MavlinkEndpoint.gcs_seen`).
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import os
+import select
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
+PORT_STEP_PER_INSTANCE = 10
+MAX_UDP_PEERS = 16
+MAX_TCP_CLIENTS = 32
+RX_QUEUE_MAX = 5000
+TCP_BACKLOG_MAX_BYTES = 512 * 1024
+TCP_RECONNECT_S = 1.0
+
+
+def default_endpoints(instance: int = 0) -> list[str]:
+    """The default endpoints of vehicle ``instance`` (ports shifted by 10 per instance)."""
+    out = []
+    for url in DEFAULT_ENDPOINTS:
+        kind, host, port = parse_endpoint(url)
+        out.append(f"{kind}:{host}:{port + PORT_STEP_PER_INSTANCE * instance}")
+    return out
+
+
+def parse_endpoint(url: str) -> tuple[str, str, int]:
+    """``"tcpin:127.0.0.1:5760"`` -> ("tcpin", "127.0.0.1", 5760); ValueError if malformed."""
+    parts = url.strip().split(":")
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcpin", "tcp", "udp"):
+        raise ValueError(f"bad MAVLink endpoint {url!r}: expected udpout|udpin|tcpin|tcp:HOST:PORT")
+    kind, host, port_s = parts
+    if kind == "udp":
+        kind = "udpin"
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"bad MAVLink endpoint {url!r}: port {port_s!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"bad MAVLink endpoint {url!r}: port out of range")
+    return kind, host, port
+
+
+@dataclass
+class EndpointStats:
+    """Counters since start (read them from any thread; they are plain ints)."""
+
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    bad_frames: int = 0  # bad prefix, CRC, length, incompat flags (pymavlink MAVLink_bad_data)
+    unknown_messages: int = 0  # valid frame, message id not in the dialect
+    other_target: int = 0  # addressed to another system/component
+    own_echo: int = 0  # our own system/component id (loopback or a clone)
+    parse_errors: int = 0  # exceptions inside the parser (parser reset)
+    rx_dropped: int = 0  # receive queue full
+    tx_messages: int = 0
+    tx_dropped: int = 0  # TCP backlog full or socket error
+    tcp_accepted: int = 0
+    tcp_closed: int = 0
+
+
+@dataclass
+class Channel:
+    """One conversation partner: a UDP destination/peer or one TCP client."""
+
+    link_id: int
+    name: str  # e.g. "udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760#3"
+    kind: str
+    sock: socket.socket | None
+    parser: Any
+    packer: Any
+    addr: tuple[str, int] | None = None
+    outbuf: bytearray = field(default_factory=bytearray)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    alive: bool = True
+    gcs_last_heartbeat_wall_s: float | None = None
+    gcs_system: int | None = None
+    last_rx_wall_s: float | None = None
+    rx_messages: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Received:
+    link_id: int
+    msg: Any
+    wall_s: float
+
+
+def _new_mav(system_id: int, component_id: int) -> Any:
+    mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    mav.robust_parsing = True
+    return mav
+
+
+def _target_of(msg: Any) -> tuple[int | None, int | None]:
+    ts = getattr(msg, "target_system", None)
+    tc = getattr(msg, "target_component", None)
+    return ts, tc
+
+
+class MavlinkEndpoint:
+    """All MAVLink links of one vehicle.
+
+    Args:
+        urls: endpoint strings (see the module docstring).
+        system_id, component_id: our MAVLink identity (component 1 = MAV_COMP_ID_AUTOPILOT1).
+        clock: wall clock used for receive timestamps and GCS tracking (injectable for tests).
+    """
+
+    def __init__(
+        self,
+        urls: list[str] | tuple[str, ...],
+        system_id: int = 1,
+        component_id: int = 1,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.urls = [str(u) for u in urls]
+        self.specs = [parse_endpoint(u) for u in self.urls]
+        self.system_id = int(system_id)
+        self.component_id = int(component_id)
+        self.clock = clock
+        self.stats = EndpointStats()
+        self._channels: dict[int, Channel] = {}
+        self._chan_lock = threading.Lock()
+        self._next_id = 0
+        self._listeners: list[tuple[socket.socket, str]] = []
+        self._udp: list[tuple[socket.socket, str, str, tuple[str, int]]] = []  # sock, kind, name, dest/bind
+        self._tcp_out: list[dict[str, Any]] = []
+        self._rx: collections.deque[Received] = collections.deque()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self.bound_addresses: dict[str, tuple[str, int]] = {}
+        self._gcs_last_wall_s: float | None = None
+
+    # ---- lifecycle ----------------------------------------------------------------------
+    def start(self) -> "MavlinkEndpoint":
+        """Open every socket (OSError if a port cannot be bound) and start the I/O thread."""
+        try:
+            for url, (kind, host, port) in zip(self.urls, self.specs):
+                if kind == "udpout":
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    s.setblocking(False)
+                    s.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+                    ch = self._add_channel(url, kind, s, addr=(host, port))
+                    self._udp.append((s, kind, url, (host, port)))
+                    self.bound_addresses[url] = s.getsockname()
+                    del ch
+                elif kind == "udpin":
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                    s.setblocking(False)
+                    s.bind((host, port))
+                    self._udp.append((s, kind, url, (host, port)))
+                    self.bound_addresses[url] = s.getsockname()
+                elif kind == "tcpin":
+                    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                    s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                    s.bind((host, port))
+                    s.listen(8)
+                    s.setblocking(False)
+                    self._listeners.append((s, url))
+                    self.bound_addresses[url] = s.getsockname()
+                elif kind == "tcp":
+                    self._tcp_out.append({"url": url, "addr": (host, port), "chan": None, "next_try": 0.0,
+                                          "connecting": None})
+        except OSError:
+            self.close()
+            raise
+        self._thread = threading.Thread(target=self._run, name="mavlink-io", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the I/O thread and close every socket (idempotent)."""
+        self._stop.set()
+        self._wake()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._thread = None
+        with self._chan_lock:
+            chans = list(self._channels.values())
+            self._channels.clear()
+        closed: set[int] = set()
+        for ch in chans:
+            ch.alive = False
+            if ch.sock is not None and id(ch.sock) not in closed:
+                closed.add(id(ch.sock))
+                _close(ch.sock)
+        for s, _ in self._listeners:
+            _close(s)
+        for s, *_ in self._udp:
+            _close(s)
+        for t in self._tcp_out:
+            if t.get("connecting") is not None:
+                _close(t["connecting"])
+        self._listeners.clear()
+        self._udp.clear()
+        for s in (self._wake_r, self._wake_w):
+            _close(s)
+
+    def __enter__(self) -> "MavlinkEndpoint":
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ---- public API (caller's thread) ---------------------------------------------------
+    def poll(self, max_messages: int = 500) -> list[Received]:
+        """Received messages (oldest first), at most ``max_messages``; never blocks."""
+        out = []
+        rx = self._rx
+        while rx and len(out) < max_messages:
+            out.append(rx.popleft())
+        return out
+
+    def channels(self) -> list[Channel]:
+        with self._chan_lock:
+            return [c for c in self._channels.values() if c.alive]
+
+    def channel(self, link_id: int) -> Channel | None:
+        with self._chan_lock:
+            return self._channels.get(link_id)
+
+    def send(self, msg: Any, link_id: int | None = None) -> None:
+        """Pack ``msg`` with pymavlink and send it on one channel, or on every channel."""
+        if link_id is None:
+            targets = self.channels()
+        else:
+            ch = self.channel(link_id)
+            targets = [ch] if ch is not None and ch.alive else []
+        for ch in targets:
+            try:
+                buf = msg.pack(ch.packer)
+                ch.packer.seq = (ch.packer.seq + 1) % 256
+            except Exception:
+                self.stats.tx_dropped += 1
+                continue
+            self._write(ch, bytes(buf))
+
+    def gcs_seen(self) -> float | None:
+        """Wall time of the latest GCS heartbeat on any channel, including channels that have
+        closed since (a GCS whose TCP connection dropped is a lost GCS); None if never."""
+        return self._gcs_last_wall_s
+
+    def bound_address(self, url: str) -> tuple[str, int]:
+        return self.bound_addresses[url]
+
+    # ---- internals ----------------------------------------------------------------------
+    def _add_channel(self, name: str, kind: str, sock: socket.socket | None, addr: tuple[str, int] | None = None) -> Channel:
+        with self._chan_lock:
+            link_id = self._next_id
+            self._next_id += 1
+            ch = Channel(link_id, name, kind, sock, _new_mav(self.system_id, self.component_id),
+                         _new_mav(self.system_id, self.component_id), addr=addr)
+            self._channels[link_id] = ch
+        return ch
+
+    def _drop_channel(self, ch: Channel) -> None:
+        ch.alive = False
+        with self._chan_lock:
+            self._channels.pop(ch.link_id, None)
+        if ch.kind in ("tcpin", "tcp") and ch.sock is not None:
+            _close(ch.sock)
+            self.stats.tcp_closed += 1
+
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    def _write(self, ch: Channel, buf: bytes) -> None:
+        if ch.sock is None:
+            return
+        if ch.kind in ("udpout", "udpin"):
+            try:
+                ch.sock.sendto(buf, ch.addr)
+                self.stats.tx_messages += 1
+            except OSError:
+                self.stats.tx_dropped += 1
+            return
+        with ch.lock:
+            if ch.outbuf:
+                if len(ch.outbuf) + len(buf) > TCP_BACKLOG_MAX_BYTES:
+                    self.stats.tx_dropped += 1
+                    return
+                ch.outbuf.extend(buf)
+                self.stats.tx_messages += 1
+                return
+            try:
+                n = ch.sock.send(buf)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError:
+                self.stats.tx_dropped += 1
+                ch.alive = False
+                self._wake()
+                return
+            self.stats.tx_messages += 1
+            if n < len(buf):
+                ch.outbuf.extend(buf[n:])
+                self._wake()
+
+    def _deliver(self, ch: Channel, data: bytes, now: float) -> None:
+        self.stats.rx_bytes += len(data)
+        try:
+            msgs = ch.parser.parse_buffer(data) or []
+        except Exception:
+            self.stats.parse_errors += 1
+            ch.parser = _new_mav(self.system_id, self.component_id)
+            return
+        for m in msgs:
+            mtype = m.get_type()
+            if mtype == "BAD_DATA":
+                self.stats.bad_frames += 1
+                continue
+            if mtype.startswith("UNKNOWN_"):
+                self.stats.unknown_messages += 1
+                continue
+            src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
+            if src_sys == self.system_id and src_comp == self.component_id:
+                self.stats.own_echo += 1
+                continue
+            ts, tc = _target_of(m)
+            if (ts not in (None, 0, self.system_id)) or (tc not in (None, 0, self.component_id, mavlink.MAV_COMP_ID_ALL)):
+                if mtype != "HEARTBEAT":
+                    self.stats.other_target += 1
+                    continue
+            ch.rx_messages += 1
+            ch.last_rx_wall_s = now
+            if mtype == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS:
+                ch.gcs_last_heartbeat_wall_s = now
+                ch.gcs_system = src_sys
+                self._gcs_last_wall_s = now
+            self.stats.rx_messages += 1
+            if len(self._rx) >= RX_QUEUE_MAX:
+                self.stats.rx_dropped += 1
+                continue
+            self._rx.append(Received(ch.link_id, m, now))
+
+    def _udp_channel_for(self, sock: socket.socket, kind: str, name: str, addr: tuple[str, int]) -> Channel | None:
+        with self._chan_lock:
+            for ch in self._channels.values():
+                if ch.sock is sock and (kind == "udpout" or ch.addr == addr):
+                    return ch
+            peers = sum(1 for c in self._channels.values() if c.sock is sock)
+        if kind == "udpout":
+            return None
+        if peers >= MAX_UDP_PEERS:
+            return None
+        return self._add_channel(f"{name}#{addr[0]}:{addr[1]}", kind, sock, addr=addr)
+
+    def _service_tcp_out(self, now: float) -> None:
+        for t in self._tcp_out:
+            ch = t["chan"]
+            if ch is not None and ch.alive:
+                continue
+            if ch is not None and not ch.alive:
+                self._drop_channel(ch)
+                t["chan"] = None
+                t["next_try"] = now + TCP_RECONNECT_S
+            if t["connecting"] is None and now >= t["next_try"]:
+                s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+                s.setblocking(False)
+                err = s.connect_ex(t["addr"])
+                if err in (0, errno.EINPROGRESS, errno.EWOULDBLOCK):
+                    t["connecting"] = s
+                    t["since"] = now
+                else:
+                    _close(s)
+                    t["next_try"] = now + TCP_RECONNECT_S
+            elif t["connecting"] is not None:
+                s = t["connecting"]
+                err = s.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+                try:
+                    s.getpeername()
+                    connected = True
+                except OSError:
+                    connected = False
+                if connected and err == 0:
+                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                    t["chan"] = self._add_channel(t["url"], "tcp", s)
+                    t["connecting"] = None
+                elif err != 0 or now - t["since"] > 3.0:
+                    _close(s)
+                    t["connecting"] = None
+                    t["next_try"] = now + TCP_RECONNECT_S
+
+    def _run(self) -> None:
+        buf_size = 65536
+        while not self._stop.is_set():
+            now = self.clock()
+            if self._tcp_out:
+                self._service_tcp_out(now)
+            tcp_chans = [c for c in self.channels() if c.kind in ("tcpin", "tcp")]
+            for c in list(tcp_chans):
+                if not c.alive:
+                    self._drop_channel(c)
+                    tcp_chans.remove(c)
+            rlist: list[Any] = [self._wake_r]
+            rlist += [s for s, _ in self._listeners]
+            rlist += [s for s, *_ in self._udp]
+            rlist += [c.sock for c in tcp_chans]
+            wlist = [c.sock for c in tcp_chans if c.outbuf]
+            wlist += [t["connecting"] for t in self._tcp_out if t.get("connecting") is not None]
+            try:
+                readable, writable, _ = select.select(rlist, wlist, [], 0.05)
+            except (OSError, ValueError):
+                # A socket closed under us: rebuild the lists on the next round.
+                time.sleep(0.005)
+                continue
+            now = self.clock()
+            for s in readable:
+                if s is self._wake_r:
+                    try:
+                        while self._wake_r.recv(4096):
+                            pass
+                    except OSError:
+                        pass
+                    continue
+                listener = next((url for ls, url in self._listeners if ls is s), None)
+                if listener is not None:
+                    self._accept(s, listener)
+                    continue
+                udp = next((u for u in self._udp if u[0] is s), None)
+                if udp is not None:
+                    self._read_udp(udp, now, buf_size)
+                    continue
+                ch = next((c for c in tcp_chans if c.sock is s), None)
+                if ch is not None:
+                    try:
+                        data = s.recv(buf_size)
+                    except (BlockingIOError, InterruptedError):
+                        continue
+                    except OSError:
+                        data = b""
+                    if not data:
+                        self._drop_channel(ch)
+                        continue
+                    self._deliver(ch, data, now)
+            for s in writable:
+                ch = next((c for c in tcp_chans if c.sock is s), None)
+                if ch is None:
+                    continue
+                with ch.lock:
+                    try:
+                        n = s.send(ch.outbuf)
+                        del ch.outbuf[:n]
+                    except (BlockingIOError, InterruptedError):
+                        pass
+                    except OSError:
+                        ch.outbuf.clear()
+                        ch.alive = False
+
+    def _accept(self, listener: socket.socket, url: str) -> None:
+        for _ in range(8):
+            try:
+                conn, addr = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            open_clients = sum(1 for c in self.channels() if c.kind == "tcpin")
+            if open_clients >= MAX_TCP_CLIENTS:
+                _close(conn)
+                continue
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.stats.tcp_accepted += 1
+            self._add_channel(f"{url}#{addr[0]}:{addr[1]}", "tcpin", conn, addr=addr)
+
+    def _read_udp(self, udp: tuple[socket.socket, str, str, tuple[str, int]], now: float, buf_size: int) -> None:
+        s, kind, name, _ = udp
+        for _ in range(64):
+            try:
+                data, addr = s.recvfrom(buf_size)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. ICMP port unreachable reported on the socket
+            ch = self._udp_channel_for(s, kind, name, addr)
+            if ch is None:
+                self.stats.rx_bytes += len(data)
+                continue
+            self._deliver(ch, data, now)
+
+
+def _close(s: socket.socket) -> None:
+    try:
+        s.close()
+    except OSError:
+        pass

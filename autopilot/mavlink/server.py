@@ -1,0 +1,458 @@
+"""The vehicle's MAVLink server: endpoint + telemetry + mission/parameter/command protocols,
+wired to the :class:`~autopilot.commander.Commander`.
+
+The process calls :meth:`MavlinkServer.service` from its control loop (same thread as the
+commander, so no locks), with the simulated time, the wall clock and a fresh
+:class:`VehicleSnapshot`. One call handles at most ``max_messages`` received messages (a flood
+cannot stall the loop; the rest waits in the endpoint's bounded queue), runs protocol timers,
+sends the telemetry that is due, and forwards the commander's events (STATUSTEXT,
+MISSION_ITEM_REACHED, MISSION_CURRENT).
+
+Messages handled besides the protocols: HEARTBEAT (GCS tracking), SET_MODE (id 11; ArduCopter
+custom_mode), REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED and
+LOCAL_OFFSET_NED, position targets) and SET_POSITION_TARGET_GLOBAL_INT (GLOBAL_INT,
+GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from autopilot import frames  # noqa: E402
+from autopilot.commander import Commander, Decision, Result  # noqa: E402
+from autopilot.mavlink.commands import (  # noqa: E402
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    IN_PROGRESS,
+    UNSUPPORTED,
+    Command,
+    CommandDispatcher,
+    Outcome,
+)
+from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
+from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
+from autopilot.mavlink.params import ParamProtocol  # noqa: E402
+from autopilot.mavlink.telemetry import (  # noqa: E402
+    StreamScheduler,
+    TelemetryBuilder,
+    VehicleSnapshot,
+    statustext_messages,
+)
+from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  # noqa: E402
+from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.navigation.mission import MissionStore  # noqa: E402
+from autopilot.parameters import ParameterRegistry  # noqa: E402
+
+FORCE_MAGIC = 21196
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 official (FIRMWARE_VERSION_TYPE_OFFICIAL)
+
+def _int(v: float, default: int = -1) -> int:
+    """A command parameter as an int; ``default`` for NaN, infinities and absurd sizes."""
+    if not math.isfinite(v) or abs(v) > 2**31:
+        return default
+    return int(v)
+
+
+_POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+               | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+
+
+@dataclass
+class ServerCounters:
+    handled: int = 0
+    ignored: int = 0
+    position_targets: int = 0
+    position_targets_refused: int = 0
+    handler_errors: int = 0
+
+
+class _Calibration:
+    """MAV_CMD_PREFLIGHT_CALIBRATION as a long-running command: the estimator re-aligns."""
+
+    def __init__(self, converged: Callable[[], bool], started_s: float, expected_s: float = 2.0,
+                 timeout_s: float = 30.0) -> None:
+        self.converged = converged
+        self.t0 = started_s
+        self.expected_s = expected_s
+        self.timeout_s = timeout_s
+
+    def poll(self, now_s: float) -> tuple[bool, int, int]:
+        dt = now_s - self.t0
+        if dt > 0.2 and self.converged():
+            return True, ACCEPTED, 100
+        if dt > self.timeout_s:
+            return True, FAILED, 0
+        return False, IN_PROGRESS, int(min(95, 100 * dt / self.expected_s))
+
+
+class MavlinkServer:
+    """One vehicle's MAVLink surface (see the module docstring).
+
+    Args:
+        endpoint: started or not; :meth:`start` starts it.
+        commander: the vehicle state machine.
+        mission_store: the navigation mission store (shared with the commander).
+        registry: parameters.
+        local_frame: home geodesy.
+        on_param_changed: ``callback(spec)`` after a PARAM_SET took effect.
+        on_calibrate: starts an estimator re-alignment (None: calibration unsupported).
+        wall_clock / unix_clock: injectable clocks (MAVLink timeouts use the wall clock).
+    """
+
+    def __init__(self, endpoint: MavlinkEndpoint, commander: Commander, mission_store: MissionStore,
+                 registry: ParameterRegistry, local_frame: LocalFrame, *,
+                 on_param_changed: Callable[[Any], None] = lambda spec: None,
+                 on_calibrate: Callable[[], None] | None = None,
+                 wall_clock: Callable[[], float] = time.monotonic,
+                 unix_clock: Callable[[], float] = time.time) -> None:
+        self.endpoint = endpoint
+        self.commander = commander
+        self.store = mission_store
+        self.registry = registry
+        self.frame = local_frame
+        self.wall_clock = wall_clock
+        self.unix_clock = unix_clock
+        self.on_calibrate = on_calibrate
+        sysid, compid = endpoint.system_id, endpoint.component_id
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.scheduler = StreamScheduler()
+        self.builder = TelemetryBuilder(local_frame, self.mav)
+        self.missions = MissionProtocol(
+            mission_store, self._send, sysid, compid,
+            flying_mission=lambda: commander.mission_flying,
+            on_changed=commander.mission_changed,
+            on_set_current=lambda seq: commander.set_mission_current(seq),
+            statustext=self.statustext,
+            mission_current=lambda: self.mav.mission_current_encode(*self._mc_fields()),
+        )
+        self.params = ParamProtocol(registry, self._send, sysid, compid, flying=lambda: commander.flying,
+                                    on_changed=on_param_changed, statustext=self.statustext)
+        self.commands = CommandDispatcher(self, self._send, sysid, compid, statustext=self.statustext)
+        self.counters = ServerCounters()
+        self._text_id = 0
+        self._snapshot: VehicleSnapshot | None = None
+        self._after_ack: list[tuple[Any, int | None]] = []
+        self._known_links: set[int] = set()
+        self._last_refusal_wall = -math.inf
+        self._last_error_wall = -math.inf
+
+    # ---- lifecycle ----------------------------------------------------------------------
+    def start(self) -> "MavlinkServer":
+        if self.endpoint._thread is None:
+            self.endpoint.start()
+        return self
+
+    def close(self) -> None:
+        self.endpoint.close()
+
+    # ---- sending ------------------------------------------------------------------------
+    def _send(self, msg: Any, link_id: int | None) -> None:
+        self.endpoint.send(msg, link_id)
+
+    def statustext(self, severity: int, text: str) -> None:
+        self._text_id = (self._text_id + 1) & 0xFFFF
+        for m in statustext_messages(self.mav, int(severity), text, self._text_id):
+            self.endpoint.send(m, None)
+
+    # ---- the service call -----------------------------------------------------------------
+    def service(self, snapshot: VehicleSnapshot, sim_s: float | None = None, wall_s: float | None = None,
+                max_messages: int = 200) -> None:
+        """Handle received messages, timers, commander events and due telemetry."""
+        wall = self.wall_clock() if wall_s is None else wall_s
+        sim = snapshot.t_us * 1e-6 if sim_s is None else sim_s
+        self._snapshot = snapshot
+        for rx in self.endpoint.poll(max_messages):
+            try:
+                self._handle(rx.msg, rx.link_id, wall)
+            except Exception as exc:  # nothing a client sends may break the loop
+                self.counters.ignored += 1
+                self.counters.handler_errors += 1
+                if wall - self._last_error_wall > 5.0:
+                    self._last_error_wall = wall
+                    self.statustext(mavlink.MAV_SEVERITY_ERROR,
+                                    f"MAVLink {rx.msg.get_type()} handler error: {type(exc).__name__}")
+        self.missions.tick(wall)
+        self.commands.tick(wall)
+        self.params.service()
+        self.forward_events()
+        self._send_telemetry(snapshot, sim, wall)
+
+    def forward_events(self) -> None:
+        for ev in self.commander.drain_events():
+            if ev.kind == "statustext":
+                self.statustext(int(ev.severity), ev.text)
+            elif ev.kind == "item_reached":
+                self.endpoint.send(self.mav.mission_item_reached_encode(ev.seq & 0xFFFF), None)
+            elif ev.kind in ("mission_current", "mission_complete"):
+                self._send_mission_current(None)
+
+    def _send_mission_current(self, link_id: int | None) -> None:
+        seq, total, state = self.commander.mission_progress()
+        in_auto = 1 if self.commander.mode == FlightMode.AUTO else 0
+        self.endpoint.send(self.mav.mission_current_encode(seq, total, int(state), in_auto), link_id)
+
+    def _send_telemetry(self, s: VehicleSnapshot, sim: float, wall: float) -> None:
+        links = [c.link_id for c in self.endpoint.channels()]
+        gone = self._known_links - set(links)
+        for link in gone:
+            self.scheduler.forget(link)
+            self.params.forget(link)
+        self._known_links = set(links)
+        due = self.scheduler.due(links, sim, wall)
+        unix = self.unix_clock()
+        for name, targets in due.items():
+            if name == "MISSION_CURRENT":
+                for link in targets:
+                    self._send_mission_current(link)
+                continue
+            msg = self.builder.build(name, s, unix)
+            if msg is None:
+                continue
+            for link in targets:
+                self.endpoint.send(msg, link)
+
+    # ---- message dispatch -------------------------------------------------------------------
+    def _handle(self, msg: Any, link_id: int, wall: float) -> None:
+        mtype = msg.get_type()
+        if self.missions.handle(msg, link_id, wall):
+            self.counters.handled += 1
+            return
+        if self.params.handle(msg, link_id, wall):
+            self.counters.handled += 1
+            return
+        if mtype in CommandDispatcher.MESSAGE_TYPES:
+            self.counters.handled += 1
+            self._after_ack = []
+            self.commands.handle(msg, link_id, wall)
+            for m, link in self._after_ack:
+                self.endpoint.send(m, link)
+            self._after_ack = []
+            return
+        handler = getattr(self, "_on_" + mtype.lower(), None)
+        if handler is None:
+            self.counters.ignored += 1
+            return
+        self.counters.handled += 1
+        handler(msg, link_id, wall)
+
+    def _on_heartbeat(self, msg: Any, link_id: int, wall: float) -> None:
+        pass  # GCS tracking is done by the endpoint
+
+    def _on_set_mode(self, msg: Any, link_id: int, wall: float) -> None:
+        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "SET_MODE without CUSTOM_MODE_ENABLED not supported")
+            return
+        self.commander.set_mode(decode_arducopter(msg.custom_mode))
+
+    def _on_request_data_stream(self, msg: Any, link_id: int, wall: float) -> None:
+        self.scheduler.request_data_stream(link_id, int(msg.req_stream_id), float(msg.req_message_rate),
+                                           bool(msg.start_stop))
+
+    def _refuse_target(self, why: str, wall: float) -> None:
+        self.counters.position_targets_refused += 1
+        if wall - self._last_refusal_wall > 2.0:
+            self._last_refusal_wall = wall
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Position target ignored: {why}")
+
+    def _target_yaw(self, msg: Any) -> float | None:
+        if msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE or not math.isfinite(msg.yaw):
+            return None
+        return frames.wrap_pi(math.pi / 2 - float(msg.yaw))
+
+    def _on_set_position_target_local_ned(self, msg: Any, link_id: int, wall: float) -> None:
+        self.counters.position_targets += 1
+        if msg.type_mask & _POS_IGNORE:
+            self._refuse_target("only position targets are supported", wall)
+            return
+        ned = np.array([msg.x, msg.y, msg.z], float)
+        if msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED:
+            target = frames.ned_to_enu(ned)
+        elif msg.coordinate_frame == mavlink.MAV_FRAME_LOCAL_OFFSET_NED:
+            target = self.commander.pos_m + frames.ned_to_enu(ned)
+        else:
+            self._refuse_target(f"frame {msg.coordinate_frame} not supported", wall)
+            return
+        d = self.commander.guided_target(target, self._target_yaw(msg))
+        if not d.ok:
+            self._refuse_target(d.reason, wall)
+
+    def _on_set_position_target_global_int(self, msg: Any, link_id: int, wall: float) -> None:
+        self.counters.position_targets += 1
+        if msg.type_mask & _POS_IGNORE:
+            self._refuse_target("only position targets are supported", wall)
+            return
+        if msg.coordinate_frame in (mavlink.MAV_FRAME_GLOBAL_INT, mavlink.MAV_FRAME_GLOBAL):
+            rel = False
+        elif msg.coordinate_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+            rel = True
+        else:
+            self._refuse_target(f"frame {msg.coordinate_frame} not supported", wall)
+            return
+        if abs(msg.lat_int) > 900_000_000 or abs(msg.lon_int) > 1_800_000_000 or not math.isfinite(msg.alt):
+            self._refuse_target("lat/lon/alt out of range", wall)
+            return
+        target = self.frame.global_int_to_enu(int(msg.lat_int), int(msg.lon_int), float(msg.alt), rel)
+        d = self.commander.guided_target(target, self._target_yaw(msg))
+        if not d.ok:
+            self._refuse_target(d.reason, wall)
+
+    # ---- commands (CommandTarget) -----------------------------------------------------------
+    def _decision(self, d: Decision) -> Outcome:
+        return Outcome(int(d.result))
+
+    def _post(self, msg: Any, link: int | None) -> None:
+        self._after_ack.append((msg, link))
+
+    def autopilot_version_msg(self) -> Any:
+        uid = 0x5349544C00000000 | self.endpoint.system_id  # "SITL" + system id
+        return self.mav.autopilot_version_encode(
+            CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid,
+        )
+
+    def _message_by_id(self, msg_id: int) -> Any | None:
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self.autopilot_version_msg()
+        if msg_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            seq, total, state = self.commander.mission_progress()
+            return self.mav.mission_current_encode(seq, total, int(state),
+                                                   1 if self.commander.mode == FlightMode.AUTO else 0)
+        from autopilot.mavlink.telemetry import STREAMABLE
+
+        name = STREAMABLE.get(msg_id)
+        if name is None or self._snapshot is None:
+            return None
+        return self.builder.build(name, self._snapshot, self.unix_clock())
+
+    def execute(self, cmd: Command, now_s: float) -> Outcome:
+        c = self.commander
+        n = cmd.command
+        if n == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = _int(round(cmd.param2) if math.isfinite(cmd.param2) else cmd.param2) == FORCE_MAGIC
+            if cmd.param1 == 1.0:
+                return self._decision(c.arm(force))
+            if cmd.param1 == 0.0:
+                return self._decision(c.disarm(force))
+            return Outcome(mavlink.MAV_RESULT_DENIED, "ARM_DISARM param1 must be 0 or 1")
+        if n == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt = cmd.z
+            if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+                alt = cmd.z - self.frame.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
+            return self._decision(c.takeoff(alt))
+        if n == mavlink.MAV_CMD_NAV_LAND:
+            return self._decision(c.land())
+        if n == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self._decision(c.rtl())
+        if n == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
+            return self._decision(c.set_mode(FlightMode.LOITER))
+        if n == mavlink.MAV_CMD_MISSION_START:
+            return self._decision(c.mission_start(max(0, _int(cmd.param1, 0))))
+        if n == mavlink.MAV_CMD_DO_SET_MODE:
+            return self._decision(c.set_mode(decode_do_set_mode(cmd.param1, cmd.param2, cmd.param3)))
+        if n == mavlink.MAV_CMD_DO_PAUSE_CONTINUE:
+            return self._decision(c.set_mode(FlightMode.AUTO if cmd.param1 == 1.0 else FlightMode.LOITER))
+        if n == mavlink.MAV_CMD_DO_CHANGE_SPEED:
+            kind = {0: "cruise", 1: "cruise", 2: "climb", 3: "descent"}.get(_int(cmd.param1))
+            if kind is None:
+                return Outcome(DENIED, f"DO_CHANGE_SPEED speed type {cmd.param1:g} not supported")
+            return self._decision(c.change_speed(kind, cmd.param2))
+        if n == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = _int(cmd.param1)
+            if seq < 0:
+                return Outcome(DENIED, "DO_SET_MISSION_CURRENT: bad seq")
+            if not self.missions.set_current(seq):
+                return Outcome(DENIED, f"no mission item {seq}")
+            self._post(self.mav.mission_current_encode(*self._mc_fields()), None)
+            return Outcome(ACCEPTED)
+        if n == mavlink.MAV_CMD_DO_REPOSITION:
+            if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
+                return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
+            rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.frame.home.alt_amsl_m)
+            target = (self.frame.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.frame.global_to_enu(cmd.x, cmd.y, alt))
+            if c.mode != FlightMode.GUIDED and c.flying:
+                c.set_mode(FlightMode.GUIDED)
+            yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))
+            return self._decision(c.guided_target(target, yaw))
+        if n == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, _int(cmd.param1), cmd.param2)
+            return Outcome(ACCEPTED if ok else UNSUPPORTED)
+        if n == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = _int(cmd.param1)
+            self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)), cmd.link_id)
+            return Outcome(ACCEPTED)
+        if n == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            m = self._message_by_id(_int(cmd.param1))
+            if m is None:
+                return Outcome(UNSUPPORTED)
+            self._post(m, cmd.link_id)
+            return Outcome(ACCEPTED)
+        if n == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._post(self.autopilot_version_msg(), cmd.link_id)
+            return Outcome(ACCEPTED)
+        if n == mavlink.MAV_CMD_GET_HOME_POSITION:
+            m = self._message_by_id(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            if m is not None:
+                self._post(m, cmd.link_id)
+            return Outcome(ACCEPTED)
+        if n == mavlink.MAV_CMD_DO_SET_HOME:
+            return Outcome(DENIED, "Home is fixed (config [home])", mavlink.MAV_SEVERITY_WARNING)
+        if n == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
+            if self.on_calibrate is None:
+                return Outcome(UNSUPPORTED)
+            if c.armed:
+                return Outcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Calibration refused: armed")
+            self.on_calibrate()
+            nav_ok = lambda: c.nav is not None and c.nav.converged and c.nav.healthy  # noqa: E731
+            return Outcome(IN_PROGRESS, "Estimator re-alignment started", running=_Calibration(nav_ok, now_s))
+        return Outcome(UNSUPPORTED)
+
+    def _mc_fields(self) -> tuple[int, int, int, int]:
+        seq, total, state = self.commander.mission_progress()
+        return seq, total, int(state), 1 if self.commander.mode == FlightMode.AUTO else 0
+
+
+def make_snapshot(commander: Commander, t_us: int, *, truth: Any = None, target: Any = None,
+                  position_fix_m: Any = None, max_thrust_n: float = 125.0, load_fraction: float = 0.0,
+                  comm_errors: int = 0, baro_present: bool = False) -> VehicleSnapshot:
+    """The telemetry snapshot of the commander's view of the vehicle at ``t_us``."""
+    from autopilot.mavlink.telemetry import HealthFlags, MissionProgress
+
+    c = commander
+    nav = c.nav
+    seq, total, state = c.mission_progress()
+    health = HealthFlags(
+        plant_link_ok=c.plant_ok, imu_ok=c.sensors.imu_ok, position_ok=c.sensors.position_ok,
+        heading_ok=c.sensors.heading_ok, baro_present=baro_present,
+        estimator_ok=nav is not None and nav.healthy, estimator_converged=nav is not None and nav.converged,
+        prearm_ok=c.arming_check() is None, motors_ok=c.plant_ok,
+        fence_enabled=bool(c.fs.fence_enabled), fence_ok=c.fence_ok,
+    )
+    return VehicleSnapshot(
+        t_us=int(t_us), armed=c.armed, mode=c.mode, system_status=int(c.system_state),
+        landed_state=int(c.landed_state), nav=nav, truth=truth, target=target, health=health,
+        mission=MissionProgress(seq, total, int(state), c.mode == FlightMode.AUTO),
+        position_fix_m=position_fix_m, max_thrust_n=max_thrust_n, load_fraction=load_fraction,
+        comm_errors=comm_errors,
+    )
+
+
+__all__ = ["MavlinkServer", "Result", "make_snapshot"]

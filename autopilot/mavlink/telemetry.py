@@ -1,0 +1,496 @@
+"""Telemetry: the vehicle snapshot, the stream scheduler and the MAVLink message builders.
+
+The flight-controller side publishes a :class:`VehicleSnapshot` (project frames: world ENU,
+body FLU); :class:`TelemetryBuilder` turns it into MAVLink messages (NED/FRD through
+``autopilot.frames``, global positions through ``autopilot.navigation.geodesy``);
+:class:`StreamScheduler` decides which message is due on which link.
+
+Clocks: link-level status messages (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME,
+MISSION_CURRENT) are scheduled on the **wall** clock, so a ground station's heartbeat timeout
+works at any simulation speed and when the plant stalls. State streams (attitude, position,
+targets, SIM_STATE, ...) are scheduled on **simulated** time, as ArduPilot SITL does with
+``--speedup``: a recording gets the requested resolution in simulated time. ``time_boot_ms``
+fields carry simulated milliseconds since the plant started; SYSTEM_TIME.time_unix_usec is the
+wall clock.
+
+Rates are per link (a MAV_CMD_SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM changes the link it
+came on, as in ArduPilot and PX4), starting from ``DEFAULT_RATES_HZ``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from autopilot import frames  # noqa: E402
+from autopilot.modes import FlightMode  # noqa: E402
+from autopilot.nav_state import NavState  # noqa: E402
+from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.samples import TruthState  # noqa: E402
+
+# ------------------------------------------------------------------------------------------
+# Snapshot
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class TargetSnapshot:
+    """What the controllers track: the outer-MPC reference and the inner-MPC attitude target.
+
+    World ENU; ``euler_rad`` is the attitude reference (phi_r, theta_r, psi_r) the outer MPC
+    hands the inner MPC, ``thrust_n`` the collective thrust U1.
+    """
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray | None = None
+    acc_m_s2: np.ndarray | None = None
+    yaw_rad: float = 0.0
+    euler_rad: np.ndarray | None = None
+    thrust_n: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class HealthFlags:
+    """Subsystem health as SYS_STATUS reports it (True = healthy/ok)."""
+
+    plant_link_ok: bool = True
+    imu_ok: bool = True
+    position_ok: bool = True  # reported as the GPS sensor (MAVSDK is_global_position_ok)
+    heading_ok: bool = True  # reported as the magnetometer
+    baro_present: bool = False
+    baro_ok: bool = True
+    estimator_ok: bool = True
+    estimator_converged: bool = True
+    prearm_ok: bool = False  # every arming check passes (MAVSDK is_armable)
+    motors_ok: bool = True
+    fence_enabled: bool = False
+    fence_ok: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class MissionProgress:
+    """MISSION_CURRENT content (seq is the current item, total the item count)."""
+
+    seq: int = 0
+    total: int = 0
+    state: int = mavlink.MISSION_STATE_NO_MISSION
+    in_auto: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSnapshot:
+    """Everything telemetry reports, at simulated time ``t_us``."""
+
+    t_us: int
+    armed: bool = False
+    mode: FlightMode = FlightMode.LOITER
+    system_status: int = mavlink.MAV_STATE_STANDBY
+    landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND
+    nav: NavState | None = None
+    truth: TruthState | None = None
+    target: TargetSnapshot | None = None
+    health: HealthFlags = field(default_factory=HealthFlags)
+    mission: MissionProgress = field(default_factory=MissionProgress)
+    position_fix_m: np.ndarray | None = None  # latest raw position sample (ENU), for GPS_RAW_INT
+    max_thrust_n: float = 125.0  # normalises ATTITUDE_TARGET.thrust
+    load_fraction: float = 0.0  # control loop busy fraction (SYS_STATUS.load)
+    comm_errors: int = 0
+
+
+# ------------------------------------------------------------------------------------------
+# Scheduler
+# ------------------------------------------------------------------------------------------
+
+WALL_CLOCK_MESSAGES = frozenset(
+    {"HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME", "MISSION_CURRENT"}
+)
+
+#: Default stream rates (Hz) per link; 0 = off until requested.
+DEFAULT_RATES_HZ: dict[str, float] = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 1.0,
+    "SYSTEM_TIME": 1.0,
+    "MISSION_CURRENT": 1.0,
+    "HOME_POSITION": 0.5,
+    "ATTITUDE": 10.0,
+    "ATTITUDE_QUATERNION": 10.0,
+    "LOCAL_POSITION_NED": 10.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "GPS_RAW_INT": 2.0,
+    "ESTIMATOR_STATUS": 1.0,
+    "POSITION_TARGET_LOCAL_NED": 10.0,
+    "ATTITUDE_TARGET": 10.0,
+    "SIM_STATE": 10.0,
+}
+
+#: Messages this vehicle can stream (by MAVLink id).
+STREAMABLE: dict[int, str] = {
+    getattr(mavlink, f"MAVLINK_MSG_ID_{name}"): name for name in DEFAULT_RATES_HZ
+}
+
+#: Legacy REQUEST_DATA_STREAM groups (ArduPilot's grouping where it overlaps).
+DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    mavlink.MAV_DATA_STREAM_RAW_SENSORS: ("GPS_RAW_INT",),
+    mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "EXTENDED_SYS_STATE", "MISSION_CURRENT", "GPS_RAW_INT",
+                                              "POSITION_TARGET_LOCAL_NED"),
+    mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ATTITUDE_TARGET",),
+    mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION", "SIM_STATE"),
+    mavlink.MAV_DATA_STREAM_EXTRA2: (),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "ESTIMATOR_STATUS", "HOME_POSITION"),
+}
+
+MAX_RATE_HZ = 250.0
+
+
+class StreamScheduler:
+    """Per-link message intervals and due times."""
+
+    def __init__(self, defaults: dict[str, float] | None = None) -> None:
+        self.defaults = dict(DEFAULT_RATES_HZ if defaults is None else defaults)
+        self._rates: dict[int, dict[str, float]] = {}
+        self._next: dict[tuple[int, str], float] = {}
+
+    def rates(self, link_id: int) -> dict[str, float]:
+        if link_id not in self._rates:
+            self._rates[link_id] = dict(self.defaults)
+        return self._rates[link_id]
+
+    def set_rate(self, link_id: int, name: str, rate_hz: float) -> None:
+        """0 turns the stream off; rates are clamped to MAX_RATE_HZ."""
+        rate = max(0.0, min(float(rate_hz), MAX_RATE_HZ))
+        self.rates(link_id)[name] = rate
+        self._next.pop((link_id, name), None)
+
+    def reset_rate(self, link_id: int, name: str) -> None:
+        self.set_rate(link_id, name, self.defaults.get(name, 0.0))
+
+    def set_interval_us(self, link_id: int, msg_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, >0 interval. False if the
+        message cannot be streamed."""
+        name = STREAMABLE.get(int(msg_id))
+        if name is None:
+            return False
+        if interval_us < 0:
+            self.set_rate(link_id, name, 0.0)
+        elif interval_us == 0:
+            self.reset_rate(link_id, name)
+        else:
+            self.set_rate(link_id, name, 1e6 / float(interval_us))
+        return True
+
+    def interval_us(self, link_id: int, msg_id: int) -> int:
+        """MESSAGE_INTERVAL answer: -1 off, 0 not supported, else the interval."""
+        name = STREAMABLE.get(int(msg_id))
+        if name is None:
+            return 0
+        rate = self.rates(link_id).get(name, 0.0)
+        return -1 if rate <= 0 else int(round(1e6 / rate))
+
+    def request_data_stream(self, link_id: int, stream_id: int, rate_hz: float, start: bool) -> None:
+        """Legacy REQUEST_DATA_STREAM (MAVProxy sends MAV_DATA_STREAM_ALL at 4 Hz on connect)."""
+        if stream_id == mavlink.MAV_DATA_STREAM_ALL:
+            names: Iterable[str] = {n for g in DATA_STREAM_GROUPS.values() for n in g}
+        else:
+            names = DATA_STREAM_GROUPS.get(int(stream_id), ())
+        for name in names:
+            if not start:
+                self.set_rate(link_id, name, 0.0)
+            elif rate_hz > 0:
+                self.set_rate(link_id, name, rate_hz)
+
+    def due(self, link_ids: Iterable[int], sim_s: float, wall_s: float) -> dict[str, list[int]]:
+        """Message name -> links on which it is due now (and advance their due times)."""
+        out: dict[str, list[int]] = {}
+        for link in link_ids:
+            for name, rate in self.rates(link).items():
+                if rate <= 0:
+                    continue
+                now = wall_s if name in WALL_CLOCK_MESSAGES else sim_s
+                key = (link, name)
+                nxt = self._next.get(key)
+                period = 1.0 / rate
+                if nxt is None or now >= nxt or nxt - now > 2 * period:  # (also re-sync after a clock reset)
+                    out.setdefault(name, []).append(link)
+                    on_time = nxt is not None and 0.0 <= now - nxt < period
+                    self._next[key] = (nxt + period) if on_time else (now + period)
+        return out
+
+    def forget(self, link_id: int) -> None:
+        self._rates.pop(link_id, None)
+        for key in [k for k in self._next if k[0] == link_id]:
+            del self._next[key]
+
+
+# ------------------------------------------------------------------------------------------
+# Builders
+# ------------------------------------------------------------------------------------------
+
+S = mavlink  # short alias for sensor bit names
+
+SENSOR_BITS = {
+    "gyro": mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+    "accel": mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+    "mag": mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG,
+    "baro": mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+    "gps": mavlink.MAV_SYS_STATUS_SENSOR_GPS,
+    "rate_ctl": mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL,
+    "att_ctl": mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION,
+    "yaw_ctl": mavlink.MAV_SYS_STATUS_SENSOR_YAW_POSITION,
+    "z_ctl": mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL,
+    "xy_ctl": mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL,
+    "motors": mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS,
+    "fence": mavlink.MAV_SYS_STATUS_GEOFENCE,
+    "ahrs": mavlink.MAV_SYS_STATUS_AHRS,
+    "prearm": mavlink.MAV_SYS_STATUS_PREARM_CHECK,
+}
+
+AUTO_BASE_MODES = frozenset({FlightMode.AUTO, FlightMode.RTL, FlightMode.LAND})
+
+
+def heartbeat_base_mode(armed: bool, mode: FlightMode) -> int:
+    """base_mode: CUSTOM_MODE_ENABLED | STABILIZE | GUIDED (| AUTO in AUTO/RTL/LAND) | SAFETY_ARMED."""
+    base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+            | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED)
+    if mode in AUTO_BASE_MODES:
+        base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+    if armed:
+        base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return base
+
+
+def _ned_quat(euler_enu_flu: np.ndarray) -> list[float]:
+    roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(euler_enu_flu)
+    return [float(v) for v in frames.euler_to_quat(roll, pitch, yaw)]
+
+
+def _clamp_int(v: float, lo: int, hi: int) -> int:
+    if not math.isfinite(v):
+        return 0
+    return int(max(lo, min(hi, round(v))))
+
+
+class TelemetryBuilder:
+    """Builds MAVLink messages from a snapshot. ``mav`` is any pymavlink ``MAVLink`` object
+    (only its ``*_encode`` methods are used; packing happens per link in the endpoint)."""
+
+    def __init__(self, local_frame: LocalFrame, mav: Any | None = None) -> None:
+        self.frame = local_frame
+        self.mav = mav or mavlink.MAVLink(None)
+
+    def build(self, name: str, s: VehicleSnapshot, wall_unix_s: float = 0.0) -> Any | None:
+        """The message ``name`` for snapshot ``s``, or None if the snapshot lacks its data."""
+        fn = getattr(self, "_" + name.lower(), None)
+        if fn is None:
+            return None
+        return fn(s, wall_unix_s)
+
+    # -- status ------------------------------------------------------------------------------
+    def _heartbeat(self, s: VehicleSnapshot, _w: float) -> Any:
+        return self.mav.heartbeat_encode(
+            mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
+            heartbeat_base_mode(s.armed, s.mode), int(s.mode), int(s.system_status), 3,
+        )
+
+    def sensor_bits(self, s: VehicleSnapshot) -> tuple[int, int, int]:
+        h = s.health
+        b = SENSOR_BITS
+        present = (b["gyro"] | b["accel"] | b["mag"] | b["gps"] | b["rate_ctl"] | b["att_ctl"] | b["yaw_ctl"]
+                   | b["z_ctl"] | b["xy_ctl"] | b["motors"] | b["ahrs"] | b["prearm"])
+        if h.baro_present:
+            present |= b["baro"]
+        if h.fence_enabled:
+            present |= b["fence"]
+        enabled = present
+        if not s.armed:
+            enabled &= ~(b["rate_ctl"] | b["att_ctl"] | b["yaw_ctl"] | b["z_ctl"] | b["xy_ctl"] | b["motors"])
+        health = 0
+        link = h.plant_link_ok
+        if link and h.imu_ok:
+            health |= b["gyro"] | b["accel"]
+        if link and h.heading_ok:
+            health |= b["mag"]
+        if link and h.baro_present and h.baro_ok:
+            health |= b["baro"]
+        if link and h.position_ok:
+            health |= b["gps"]
+        if h.estimator_ok and link:
+            health |= b["ahrs"] | b["rate_ctl"] | b["att_ctl"] | b["yaw_ctl"] | b["z_ctl"] | b["xy_ctl"]
+        if h.motors_ok and link:
+            health |= b["motors"]
+        if h.fence_enabled and h.fence_ok:
+            health |= b["fence"]
+        if h.prearm_ok:
+            health |= b["prearm"]
+        return present, enabled, health
+
+    def _sys_status(self, s: VehicleSnapshot, _w: float) -> Any:
+        present, enabled, health = self.sensor_bits(s)
+        return self.mav.sys_status_encode(
+            present, enabled, health, _clamp_int(s.load_fraction * 1000, 0, 1000),
+            65535, -1, -1, 0, _clamp_int(s.comm_errors, 0, 65535), 0, 0, 0, 0,
+        )
+
+    def _extended_sys_state(self, s: VehicleSnapshot, _w: float) -> Any:
+        return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(s.landed_state))
+
+    def _system_time(self, s: VehicleSnapshot, wall_unix_s: float) -> Any:
+        return self.mav.system_time_encode(int(wall_unix_s * 1e6), (s.t_us // 1000) & 0xFFFFFFFF)
+
+    def _mission_current(self, s: VehicleSnapshot, _w: float) -> Any:
+        m = s.mission
+        return self.mav.mission_current_encode(
+            _clamp_int(m.seq, 0, 65535), _clamp_int(m.total, 0, 65535), int(m.state), 1 if m.in_auto else 0
+        )
+
+    def _home_position(self, s: VehicleSnapshot, _w: float) -> Any:
+        home = self.frame.home
+        return self.mav.home_position_encode(
+            int(round(home.lat_deg * 1e7)), int(round(home.lon_deg * 1e7)), int(round(home.alt_amsl_m * 1000)),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.t_us,
+        )
+
+    # -- estimated state ------------------------------------------------------------------
+    def _attitude(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        if s.nav is None:
+            return None
+        roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(s.nav.euler_rad)
+        p, q, r = frames.flu_to_frd(s.nav.body_rates_rad_s)
+        return self.mav.attitude_encode((s.t_us // 1000) & 0xFFFFFFFF, roll, pitch, yaw, p, q, r)
+
+    def _attitude_quaternion(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        if s.nav is None:
+            return None
+        q = _ned_quat(s.nav.euler_rad)
+        p, qq, r = frames.flu_to_frd(s.nav.body_rates_rad_s)
+        return self.mav.attitude_quaternion_encode((s.t_us // 1000) & 0xFFFFFFFF, *q, p, qq, r, [0.0, 0.0, 0.0, 0.0])
+
+    def _local_position_ned(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        if s.nav is None:
+            return None
+        x, y, z = frames.enu_to_ned(s.nav.pos_m)
+        vx, vy, vz = frames.enu_to_ned(s.nav.vel_m_s)
+        return self.mav.local_position_ned_encode((s.t_us // 1000) & 0xFFFFFFFF, x, y, z, vx, vy, vz)
+
+    def _global_position_int(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        if s.nav is None:
+            return None
+        lat, lon, alt_amsl = self.frame.enu_to_global_int(s.nav.pos_m, relative_alt=False)
+        v = frames.enu_to_ned(s.nav.vel_m_s)
+        yaw = frames.euler_enu_flu_to_ned_frd(s.nav.euler_rad)[2]
+        hdg = _clamp_int(math.degrees(yaw) % 360.0 * 100, 0, 35999)
+        return self.mav.global_position_int_encode(
+            (s.t_us // 1000) & 0xFFFFFFFF, lat, lon, _clamp_int(alt_amsl * 1000, -2**31, 2**31 - 1),
+            _clamp_int(float(s.nav.pos_m[2]) * 1000, -2**31, 2**31 - 1),
+            _clamp_int(v[0] * 100, -32768, 32767), _clamp_int(v[1] * 100, -32768, 32767),
+            _clamp_int(v[2] * 100, -32768, 32767), hdg,
+        )
+
+    def _gps_raw_int(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        pos = s.position_fix_m if s.position_fix_m is not None else (s.nav.pos_m if s.nav is not None else None)
+        if pos is None:
+            return self.mav.gps_raw_int_encode(s.t_us, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
+        lat, lon, alt = self.frame.enu_to_global_int(pos, relative_alt=False)
+        fix = mavlink.GPS_FIX_TYPE_RTK_FIXED if s.health.position_ok and s.health.plant_link_ok else mavlink.GPS_FIX_TYPE_NO_FIX
+        vel, cog = 65535, 65535
+        if s.nav is not None:
+            vh = float(np.hypot(s.nav.vel_m_s[0], s.nav.vel_m_s[1]))
+            vel = _clamp_int(vh * 100, 0, 65534)
+            cog = _clamp_int(math.degrees(math.atan2(s.nav.vel_m_s[0], s.nav.vel_m_s[1])) % 360.0 * 100, 0, 35999)
+        return self.mav.gps_raw_int_encode(s.t_us, fix, lat, lon, _clamp_int(alt * 1000, -2**31, 2**31 - 1),
+                                           10, 10, vel, cog, 16)
+
+    def _estimator_status(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        if s.nav is None:
+            return None
+        flags = 0
+        if s.nav.healthy:
+            flags = (mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_VELOCITY_VERT
+                     | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_VERT_ABS)
+            if s.nav.converged:
+                flags |= mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
+        else:
+            flags = mavlink.ESTIMATOR_ACCEL_ERROR
+        if not s.nav.converged:
+            flags |= mavlink.ESTIMATOR_CONST_POS_MODE
+        return self.mav.estimator_status_encode(
+            s.t_us, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s.nav.pos_std_m), float(s.nav.pos_std_m)
+        )
+
+    # -- targets ----------------------------------------------------------------------------
+    def _position_target_local_ned(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        t = s.target
+        if t is None:
+            return None
+        mask = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        x, y, z = frames.enu_to_ned(t.pos_m)
+        if t.vel_m_s is not None:
+            vx, vy, vz = frames.enu_to_ned(t.vel_m_s)
+        else:
+            vx = vy = vz = 0.0
+            mask |= (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                     | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+        if t.acc_m_s2 is not None:
+            ax, ay, az = frames.enu_to_ned(t.acc_m_s2)
+        else:
+            ax = ay = az = 0.0
+            mask |= (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                     | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+        yaw = frames.wrap_pi(math.pi / 2 - float(t.yaw_rad))
+        return self.mav.position_target_local_ned_encode(
+            (s.t_us // 1000) & 0xFFFFFFFF, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, ax, ay, az, yaw, 0.0
+        )
+
+    def _attitude_target(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        t = s.target
+        if t is None or t.euler_rad is None:
+            return None
+        mask = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+        thrust = 0.0
+        if t.thrust_n is None:
+            mask |= mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+        else:
+            thrust = max(0.0, min(1.0, float(t.thrust_n) / max(s.max_thrust_n, 1e-9)))
+        return self.mav.attitude_target_encode((s.t_us // 1000) & 0xFFFFFFFF, mask, _ned_quat(t.euler_rad),
+                                               0.0, 0.0, 0.0, thrust)
+
+    def _sim_state(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        tr = s.truth
+        if tr is None:
+            return None
+        q = _ned_quat(tr.euler_rad)
+        roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(tr.euler_rad)
+        gx, gy, gz = frames.flu_to_frd(tr.body_rates_rad_s)
+        g = self.frame.enu_to_global(tr.pos_m)
+        vn, ve, vd = frames.enu_to_ned(tr.vel_m_s)
+        return self.mav.sim_state_encode(
+            *q, roll, pitch, yaw, 0.0, 0.0, 0.0, gx, gy, gz,
+            float(g.lat_deg), float(g.lon_deg), float(g.alt_amsl_m), 0.0, 0.0, vn, ve, vd,
+            int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)),
+        )
+
+
+# ------------------------------------------------------------------------------------------
+# STATUSTEXT
+# ------------------------------------------------------------------------------------------
+
+STATUSTEXT_LEN = 50
+
+
+def statustext_messages(mav: Any, severity: int, text: str, text_id: int) -> list[Any]:
+    """One STATUSTEXT, or several chunks (MAVLink 2 id/chunk_seq) for text over 50 chars."""
+    data = text.encode("utf-8", "replace")
+    if len(data) <= STATUSTEXT_LEN:
+        return [mav.statustext_encode(int(severity), data, 0, 0)]
+    chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
+    return [mav.statustext_encode(int(severity), c, text_id & 0xFFFF or 1, i) for i, c in enumerate(chunks)]

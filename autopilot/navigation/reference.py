@@ -1,0 +1,82 @@
+"""Reference sources: the time-parametrized path the outer MPC tracks, with preview.
+
+:class:`ReferenceSource` is the interface (the mission trajectory generator implements it too);
+:class:`HelixReference` is the paper's timed helix (Eq. 19)::
+
+    x_r = cos(t/2),  y_r = sin(t/2),  z_r = t/10        (|v| = sqrt(0.5^2 + 0.1^2) m/s)
+
+Times are simulated seconds from the start of the flight (the flight core derives them from the
+sample timestamps). Frames: world ENU, yaw psi about z (rad).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+import numpy as np
+
+
+class ReferenceSource(Protocol):
+    """A position/yaw reference with preview over the MPC horizon."""
+
+    def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
+        """Positions r(t_s + i dt_s), i = 0..n-1, shape (n, 3), world ENU (m)."""
+        ...
+
+    def yaw_rad(self, t_s: float) -> float:
+        """Yaw reference psi_r(t_s) (rad)."""
+        ...
+
+
+class HelixReference:
+    """Eq. 19 generalised: center + radius (cos(w t), sin(w t)) + climb t, yaw held constant.
+
+    Defaults are the paper's: radius 1 m, w = 0.5 rad/s, climb 0.1 m/s, center (0, 0, 0),
+    yaw 0 rad.
+    """
+
+    def __init__(self, radius_m: float = 1.0, angular_rate_rad_s: float = 0.5,
+                 climb_rate_m_s: float = 0.1, center_m: Sequence[float] = (0.0, 0.0, 0.0),
+                 yaw_rad: float = 0.0, start_time_s: float = 0.0) -> None:
+        self.radius_m = float(radius_m)
+        self.w = float(angular_rate_rad_s)
+        self.climb = float(climb_rate_m_s)
+        self.center = np.asarray(center_m, float).reshape(3)
+        self.yaw = float(yaw_rad)
+        self.t0 = float(start_time_s)
+
+    def position(self, t_s: float) -> np.ndarray:
+        return self.preview(t_s, 0.0, 1)[0]
+
+    def velocity(self, t_s: float) -> np.ndarray:
+        tau = t_s - self.t0
+        return np.array([-self.radius_m * self.w * np.sin(self.w * tau),
+                         self.radius_m * self.w * np.cos(self.w * tau), self.climb])
+
+    def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
+        tau = (t_s - self.t0) + dt_s * np.arange(n)
+        out = np.empty((n, 3))
+        out[:, 0] = self.center[0] + self.radius_m * np.cos(self.w * tau)
+        out[:, 1] = self.center[1] + self.radius_m * np.sin(self.w * tau)
+        out[:, 2] = self.center[2] + self.climb * tau
+        return out
+
+    def yaw_rad(self, t_s: float) -> float:
+        return self.yaw
+
+
+class HoverReference:
+    """Hold one position and yaw."""
+
+    def __init__(self, position_m: Sequence[float], yaw_rad: float = 0.0) -> None:
+        self.p = np.asarray(position_m, float).reshape(3)
+        self.yaw = float(yaw_rad)
+
+    def position(self, t_s: float) -> np.ndarray:
+        return self.p.copy()
+
+    def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
+        return np.tile(self.p, (n, 1))
+
+    def yaw_rad(self, t_s: float) -> float:
+        return self.yaw

@@ -1,0 +1,366 @@
+"""The autopilot process: plant link + EKF + flight core + commander + MAVLink server.
+
+One loop, driven by the plant's sensor frames (``autopilot.plant_link``):
+
+1. take the next sensor frame (wait at most ``LOOP_IDLE_S`` of wall time);
+2. plant restarted (new epoch) -> re-initialise estimator and controllers, commander resets;
+   a frame already answered (lockstep re-send) -> re-send the same answer;
+3. flight core step (EKF update, outer/inner MPC, mixer) on the commander's reference;
+4. commander step (modes, landing detection, failsafes) on the frame time;
+5. rotor command out (zeros while the motors are disabled);
+6. MAVLink service (received messages, protocol timers, telemetry, events).
+
+When no frame arrives, steps 4 and 6 still run on the wall clock, so heartbeats continue and the
+plant-link failsafe fires (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
+never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
+MAVLink timeouts, heartbeats) uses it.
+
+Parameter changes (PARAM_SET): failsafe and navigation settings apply at once; controller,
+estimator and vehicle-model settings rebuild the estimator and controllers at once when
+disarmed, and at the next disarm when set in flight (a STATUSTEXT says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from autopilot.commander import Commander, LinkStatus, NavigationPlanner, SensorHealth, Severity  # noqa: E402
+from autopilot.configuration import add_config_arguments, config_from_args  # noqa: E402
+from autopilot.configuration.schema import Config  # noqa: E402
+from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints  # noqa: E402
+from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
+from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
+from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.navigation.mission import MissionStore  # noqa: E402
+from autopilot.parameters import ParameterRegistry  # noqa: E402
+
+log = logging.getLogger("autopilot")
+
+LOOP_IDLE_S = 0.02
+SENSOR_STALE_S = 0.5  # a slow sensor silent this long (simulated time) is unhealthy
+
+
+def build_estimator(config: Config, kind: str) -> Any:
+    if kind == "truth":
+        from autopilot.control.truth_estimator import TruthEstimator
+
+        return TruthEstimator(config)
+    from autopilot.estimation import make_estimator
+
+    return make_estimator(config)
+
+
+@dataclass
+class LoopStats:
+    frames: int = 0
+    resends: int = 0
+    plant_restarts: int = 0
+    step_s: list = field(default_factory=list)
+
+    def summary(self) -> str:
+        if not self.step_s:
+            return "no frames"
+        a = np.array(self.step_s[-20000:]) * 1e3
+        return (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
+                f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
+
+
+class AutopilotProcess:
+    """Everything of one vehicle instance (see the module docstring)."""
+
+    def __init__(self, config: Config, *, instance: int = 0, mavlink_urls: list[str] | None = None,
+                 estimator: str | None = None, connect: list[str] | None = None, listen: list[str] | None = None,
+                 log_dir: Path | None = None) -> None:
+        from autopilot.plant_link import plant_endpoint
+
+        self.instance = int(instance)
+        self.estimator_kind = estimator or config.estimator.kind
+        self.registry = ParameterRegistry(config)
+        self.config = self.registry.config
+        self.frame_geo = LocalFrame.from_config(config.home)
+        nav_cfg = self.registry.section("navigation")
+        self.store = MissionStore(self.frame_geo, nav_cfg)
+        self.planner = NavigationPlanner(nav_cfg)
+        ini = config.scenario.initial
+        self.commander = Commander(self.registry.section("failsafe"), self.planner, self.store,
+                                   initial_pos_m=ini.position_m, initial_yaw_rad=ini.euler_rad[2])
+        self._build_core()
+        urls = list(mavlink_urls) if mavlink_urls else default_endpoints(self.instance)
+        self.endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1)
+        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.frame_geo,
+                                    on_param_changed=self._param_changed, on_calibrate=self._calibrate)
+        link = config.link
+        self.connect = connect or [plant_endpoint(link.listen_host, link.base_port, self.instance)]
+        self.listen = listen or []
+        self.log_dir = Path(log_dir) if log_dir else None
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self._rebuild_pending = False
+        self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
+        self._plant_epoch: int | None = None
+        self._last_frame_wall: float | None = None
+        self._last_t_us = 0
+        self._last_pos_t_us: int | None = None
+        self._last_head_t_us: int | None = None
+        self._last_pos_fix: np.ndarray | None = None
+        self._truth: dict[int, Any] = {}
+        self._latest_truth: Any = None
+        self._was_armed = False
+        self._csv = None
+
+    # ---- components -----------------------------------------------------------------------
+    def _build_core(self) -> None:
+        from autopilot.flight_core import FlightCore
+
+        self.estimator = build_estimator(self.config, self.estimator_kind)
+        self.core = FlightCore(self.config, self.estimator, self.commander.reference)
+        self.core.u[0] = 0.0  # motors off until armed (the estimator sees the real thrust)
+
+    def _param_changed(self, spec: Any) -> None:
+        section = spec.path[0]
+        self.config = self.registry.config
+        if section == "failsafe":
+            self.commander.fs = self.registry.section("failsafe")
+        elif section == "navigation":
+            nav_cfg = self.registry.section("navigation")
+            self.planner.cfg = nav_cfg
+            self.store.cfg = nav_cfg
+        elif section in ("controller", "estimator", "vehicle", "home"):
+            if self.commander.armed:
+                self._rebuild_pending = True
+                self.server.statustext(Severity.NOTICE, f"{spec.param_id} applies at the next disarm")
+            else:
+                self._rebuild()
+
+    def _rebuild(self) -> None:
+        self._rebuild_pending = False
+        self.frame_geo = LocalFrame.from_config(self.config.home)
+        self._build_core()
+
+    def _calibrate(self) -> None:
+        self.estimator.reset()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> int:
+        from autopilot.plant_link import PlantLinkClient
+
+        def on_truth(msg: Any) -> None:
+            self._latest_truth = msg.truth
+            self._truth[msg.frame] = msg.truth
+            if len(self._truth) > 64:
+                for k in sorted(self._truth)[:-32]:
+                    self._truth.pop(k, None)
+
+        self.server.start()
+        log.info("MAVLink endpoints: %s (system id %d)", ", ".join(self.endpoint.urls), self.endpoint.system_id)
+        link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
+                               listen=self.listen, connect_timeout_s=None, on_truth=on_truth)
+        frames = link.sensors
+        self._open_log()
+        t_start = time.monotonic()
+        try:
+            link.open()
+            link.send_hello()
+            while not self._stop.is_set():
+                if duration_s is not None and time.monotonic() - t_start > duration_s:
+                    break
+                try:
+                    msg = frames.get(timeout=LOOP_IDLE_S)
+                except queue.Empty:
+                    msg = None
+                if msg is None:
+                    self._idle_step()
+                    continue
+                self._frame_step(link, msg)
+        finally:
+            try:
+                link.close()
+            finally:
+                self.server.close()
+                if self._csv is not None:
+                    self._csv.close()
+        log.info("autopilot stopped: %s", self.stats.summary())
+        return 0
+
+    def _open_log(self) -> None:
+        if self.log_dir is None:
+            return
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._csv = open(self.log_dir / f"autopilot-{self.instance}.csv", "w", buffering=1)
+        self._csv.write("t_s,mode,armed,landed,x,y,z,ref_x,ref_y,ref_z,vx,vy,vz,u1_n\n")
+
+    def _link_status(self, wall: float) -> LinkStatus:
+        plant_silence = math.inf if self._last_frame_wall is None else wall - self._last_frame_wall
+        gcs = self.endpoint.gcs_seen()
+        return LinkStatus(plant_silence, None if gcs is None else wall - gcs)
+
+    def _idle_step(self) -> None:
+        wall = time.monotonic()
+        self.commander.step(self._last_t_us, None, self._link_status(wall))
+        self.server.service(self._snapshot(self._last_t_us), wall_s=wall)
+
+    def _sensor_health(self, t_us: int) -> SensorHealth:
+        def fresh(last: int | None) -> bool:
+            return last is not None and (t_us - last) * 1e-6 <= SENSOR_STALE_S
+
+        return SensorHealth(imu_ok=True, position_ok=fresh(self._last_pos_t_us), heading_ok=fresh(self._last_head_t_us))
+
+    def _frame_step(self, link: Any, msg: Any) -> None:
+        wall = time.monotonic()
+        t0 = time.perf_counter()
+        frame = msg.frame
+        if self._plant_epoch is not None and msg.epoch != self._plant_epoch:
+            self.stats.plant_restarts += 1
+            log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self._plant_epoch, msg.epoch)
+            self.commander.plant_restarted()
+            self._build_core()
+            self._last_answer = None
+            self._last_pos_t_us = self._last_head_t_us = None
+        self._plant_epoch = msg.epoch
+        last = self._last_answer
+        if last is not None and last[0] == msg.epoch and frame.frame <= last[1]:
+            if frame.frame == last[1]:
+                link.send_command(msg, last[2])  # lockstep re-send: same answer
+            self.stats.resends += 1
+            self._last_frame_wall = wall
+            return
+        self._last_frame_wall = wall
+        self._last_t_us = frame.t_us
+        if frame.position is not None:
+            self._last_pos_t_us = frame.t_us
+            self._last_pos_fix = np.asarray(frame.position.pos_m, float)
+        if frame.heading is not None:
+            self._last_head_t_us = frame.t_us
+        truth = self._truth.get(frame.frame, self._latest_truth)
+        c = self.commander
+        self.core.reference = c.reference
+        try:
+            self.core.step(frame, truth)
+        except ValueError as exc:  # e.g. truth estimator without truth yet
+            log.debug("core step skipped: %s", exc)
+        c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us))
+        if c.armed and not self._was_armed:
+            self.core.inner.reset()
+            self.core.outer.reset()
+            self.core.u[0] = self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2 * 0.5
+        if not c.armed and self._was_armed and self._rebuild_pending:
+            self._rebuild()
+        self._was_armed = c.armed
+        if c.motors_enabled:
+            omega = np.asarray(self.core.omega_rad_s, float)
+        else:
+            omega = np.zeros(4)
+            self.core.u[0] = 0.0
+        link.send_command(msg, omega)
+        self._last_answer = (msg.epoch, frame.frame, omega)
+        self.stats.frames += 1
+        self.server.service(self._snapshot(frame.t_us, truth), wall_s=wall)
+        self.stats.step_s.append(time.perf_counter() - t0)
+        if len(self.stats.step_s) > 100000:
+            del self.stats.step_s[:50000]
+        if self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None:
+            n = self.core.nav
+            r = self.core.reference_m
+            self._csv.write(f"{frame.t_us * 1e-6:.4f},{c.mode.name},{int(c.armed)},{int(c.landed_state)},"
+                            f"{n.pos_m[0]:.4f},{n.pos_m[1]:.4f},{n.pos_m[2]:.4f},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},"
+                            f"{n.vel_m_s[0]:.4f},{n.vel_m_s[1]:.4f},{n.vel_m_s[2]:.4f},{self.core.u[0]:.4f}\n")
+
+    def _snapshot(self, t_us: int, truth: Any = None) -> Any:
+        c = self.commander
+        target = None
+        ref = c.reference
+        t = t_us * 1e-6
+        try:
+            st = ref.state(t) if hasattr(ref, "state") else None
+            if st is not None:
+                target = TargetSnapshot(st.pos_enu_m, st.vel_enu_m_s, st.acc_enu_m_s2, st.yaw_rad,
+                                        np.asarray(self.core.attitude_ref_rad, float), float(self.core.u[0]))
+        except Exception:  # a reference without state(): position only
+            target = TargetSnapshot(np.asarray(ref.preview(t, 0.0, 1)[0]), yaw_rad=ref.yaw_rad(t))
+        v = self.config.vehicle
+        return make_snapshot(c, t_us, truth=truth or self._latest_truth, target=target,
+                             position_fix_m=self._last_pos_fix, max_thrust_n=v.max_total_thrust_n,
+                             comm_errors=self.endpoint.stats.bad_frames,
+                             baro_present=self.config.sensors.baro.enabled)
+
+
+# ---- CLI ------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="autopilot",
+        description="MAVLink autopilot flying the cascade MPC on a plant over the zenoh plant link.",
+    )
+    add_config_arguments(p)
+    p.add_argument("--instance", type=int, default=0, metavar="I",
+                   help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I")
+    p.add_argument("--mavlink", action="append", default=None, metavar="ENDPOINT",
+                   help="MAVLink endpoint (repeatable): udpout:H:P, udpin:H:P, tcpin:H:P, tcp:H:P; default "
+                        "udpout:127.0.0.1:14550, udpout:127.0.0.1:14540, tcpin:127.0.0.1:5760 (+10*I)")
+    p.add_argument("--estimator", choices=["ekf", "truth"], default=None,
+                   help="state source (default: config estimator.kind)")
+    p.add_argument("--connect", action="append", default=None, metavar="ZENOH_ENDPOINT",
+                   help="zenoh endpoint of the plant (default tcp/<link.listen_host>:<link.base_port+I>)")
+    p.add_argument("--listen", action="append", default=None, metavar="ZENOH_ENDPOINT",
+                   help="zenoh endpoint to listen on as well (optional)")
+    p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write autopilot-<I>.csv and autopilot.log here")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (wall clock)")
+    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handlers: list[logging.Handler] = [logging.StreamHandler(sys.stderr)]
+    if args.log is not None:
+        args.log.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(args.log / "autopilot.log"))
+    logging.basicConfig(level=args.log_level, format="%(asctime)s autopilot %(levelname)s %(message)s",
+                        handlers=handlers)
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        print(f"autopilot: {exc}", file=sys.stderr)
+        return 2
+    try:
+        proc = AutopilotProcess(config, instance=args.instance, mavlink_urls=args.mavlink, estimator=args.estimator,
+                                connect=args.connect, listen=args.listen, log_dir=args.log)
+    except ValueError as exc:
+        print(f"autopilot: {exc}", file=sys.stderr)
+        return 2
+
+    def _signal(signum: int, _frame: Any) -> None:
+        log.info("signal %d: stopping", signum)
+        proc.stop()
+
+    signal.signal(signal.SIGINT, _signal)
+    signal.signal(signal.SIGTERM, _signal)
+    try:
+        return proc.run(args.duration)
+    except OSError as exc:
+        print(f"autopilot: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,227 @@
+"""Commander state machine on simulated time, with the real navigation planner and a kinematic
+vehicle that follows its reference exactly (no control loop: fast and deterministic)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopilot.commander import Commander, LandedState, LinkStatus, NavigationPlanner, Result, SensorHealth
+from autopilot.failsafe_config import GCS_ACTION_RTL, FailsafeConfig
+from autopilot.modes import FlightMode, decode_do_set_mode
+from autopilot.nav_state import NavState
+from autopilot.navigation.config import NavigationConfig
+from autopilot.navigation.geodesy import LocalFrame
+from autopilot.navigation.mission import MissionItem, MissionStore
+
+DT_US = 20_000
+FRAME = LocalFrame(47.397742, 8.545594, 488.0)
+
+
+class Sim:
+    def __init__(self, fs: FailsafeConfig | None = None, nav_cfg: NavigationConfig | None = None) -> None:
+        self.nav_cfg = nav_cfg or NavigationConfig(climb_speed_m_s=1.0, land_speed_m_s=1.0, cruise_speed_m_s=2.0,
+                                                   accel_m_s2=2.0)
+        self.store = MissionStore(FRAME, self.nav_cfg)
+        self.c = Commander(fs or FailsafeConfig(), NavigationPlanner(self.nav_cfg), self.store)
+        self.t_us = 0
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.converged = True
+        self.healthy = True
+        self.plant_silence_s = 0.0
+        self.gcs_silence_s: float | None = None
+        self.events: list = []
+        self.offset = np.zeros(3)  # added to the position the vehicle flies (drift)
+
+    def nav(self) -> NavState:
+        return NavState(self.t_us, self.pos.copy(), self.vel.copy(), np.zeros(3), np.array([1.0, 0, 0, 0]),
+                        np.zeros(3), converged=self.converged, healthy=self.healthy)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.t_us += DT_US
+            if self.c.motors_enabled:
+                ref = self.c.reference.preview(self.t_us * 1e-6, 0.0, 1)[0] + self.offset
+                new = np.array([ref[0], ref[1], max(ref[2], 0.0)])
+            else:
+                new = np.array([self.pos[0], self.pos[1], max(self.pos[2] - 0.2, 0.0)])  # falls
+            self.vel = (new - self.pos) / (DT_US * 1e-6)
+            self.pos = new
+            self.c.step(self.t_us, self.nav(), LinkStatus(self.plant_silence_s, self.gcs_silence_s), SensorHealth())
+            self.events += self.c.drain_events()
+
+    def run_until(self, cond, timeout_s: float) -> bool:
+        for _ in range(int(timeout_s / (DT_US * 1e-6))):
+            self.step()
+            if cond():
+                return True
+        return False
+
+    def texts(self) -> list[str]:
+        self.events += self.c.drain_events()
+        return [e.text for e in self.events if e.kind == "statustext"]
+
+    def boot(self) -> "Sim":
+        self.step(5)
+        return self
+
+
+def _items(*alts_and_offsets, frame=6):
+    items = []
+    for seq, (north_m, east_m, alt) in enumerate(alts_and_offsets):
+        lat, lon, _ = FRAME.enu_to_global_int(np.array([east_m, north_m, 0.0]), relative_alt=True)
+        items.append(MissionItem(seq, frame, 16, x=lat, y=lon, z=float(alt)))
+    return items
+
+
+def test_arming_checks_name_the_failed_check() -> None:
+    s = Sim()
+    s.converged = False
+    s.boot()
+    d = s.c.arm()
+    assert d.result == Result.DENIED and "estimator not converged" in d.reason
+    assert any("estimator not converged" in t for t in s.texts())
+    assert not s.c.armed
+    # force arm skips the estimator check
+    assert s.c.arm(force=True).ok and s.c.armed
+    s.c.disarm()
+    s.converged = True
+    s.plant_silence_s = 5.0
+    s.step()
+    d = s.c.arm(force=True)
+    assert d.result == Result.FAILED and "plant link" in d.reason
+    s.plant_silence_s = 0.0
+    s.step()
+    assert s.c.set_mode(FlightMode.AUTO).result == Result.DENIED  # no mission
+    assert s.c.set_mode(FlightMode.STABILIZE).result == Result.UNSUPPORTED
+    s.healthy = False
+    s.step()
+    assert "unhealthy" in s.c.arm().reason
+
+
+def test_arm_takeoff_land_auto_disarm() -> None:
+    s = Sim().boot()
+    assert s.c.takeoff(3.0).result == Result.DENIED  # not armed
+    assert s.c.arm().ok and s.c.motors_enabled
+    assert s.c.takeoff(3.0).ok and s.c.mode == FlightMode.GUIDED
+    assert s.c.landed_state == LandedState.TAKEOFF
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    assert s.pos[2] == pytest.approx(3.0, abs=0.05)
+    assert s.c.takeoff(5.0).result == Result.DENIED  # already flying
+    assert s.c.disarm().result == Result.DENIED  # flying, no force
+    assert s.c.land().ok and s.c.mode == FlightMode.LAND
+    assert s.run_until(lambda: not s.c.armed, 15.0)
+    assert s.c.landed_state == LandedState.ON_GROUND and not s.c.motors_enabled
+    assert "Landed" in s.texts() and any("Disarmed (landed)" in t for t in s.texts())
+
+
+def test_idle_auto_disarm() -> None:
+    s = Sim(FailsafeConfig(auto_disarm_idle_s=2.0)).boot()
+    s.c.arm()
+    assert s.run_until(lambda: not s.c.armed, 3.0)
+    assert any("idle" in t for t in s.texts())
+
+
+def test_px4_takeoff_mode_and_guided_goto_and_loiter() -> None:
+    s = Sim().boot()
+    s.c.arm()
+    assert s.c.set_mode(decode_do_set_mode(1, 4, 2)).ok  # MAVSDK AUTO/TAKEOFF
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    assert s.c.guided_target([4.0, -3.0, 5.0], 0.3).ok
+    assert s.run_until(lambda: np.linalg.norm(s.pos - [4.0, -3.0, 5.0]) < 0.02, 15.0)
+    assert s.c.set_mode(FlightMode.LOITER).ok
+    assert s.c.guided_target([0, 0, 5], None).result == Result.DENIED  # not GUIDED
+    s.step(50)
+    assert np.linalg.norm(s.pos - [4.0, -3.0, 5.0]) < 0.05
+
+
+def test_auto_mission_from_the_ground_items_reached_in_order_and_complete() -> None:
+    s = Sim().boot()
+    res = s.store.replace(_items((0, 0, 3), (3, 0, 3), (3, 3, 4)) + [MissionItem(3, 6, 21)])  # + LAND here (lat = lon = 0)
+    assert res.accepted
+    assert s.c.set_mode(FlightMode.AUTO).ok and not s.c.armed
+    assert s.c.arm().ok  # arming in AUTO starts the mission
+    assert s.c.landed_state == LandedState.TAKEOFF
+    assert s.run_until(lambda: not s.c.armed, 60.0)
+    reached = [e.seq for e in s.events if e.kind == "item_reached"]
+    assert reached == [0, 1, 2, 3]
+    assert any(e.kind == "mission_complete" for e in s.events)
+    assert s.c.mission_progress()[2] == 5  # MISSION_STATE_COMPLETE
+    assert np.linalg.norm(s.pos[:2] - [3.0, 3.0]) < 0.05 and s.pos[2] == 0.0
+
+
+def test_mission_start_command_and_set_current_and_upload_while_flying() -> None:
+    s = Sim().boot()
+    s.store.replace(_items((0, 0, 3), (2, 0, 3), (4, 0, 3)))
+    assert s.c.mission_start().result == Result.DENIED  # not armed
+    s.c.arm()
+    assert s.c.mission_start().ok and s.c.mode == FlightMode.AUTO
+    assert s.run_until(lambda: 0 in [e.seq for e in s.events if e.kind == "item_reached"], 20.0)
+    assert s.c.mission_flying
+    # a new mission uploaded meanwhile does not change the flown trajectory
+    s.store.replace(_items((0, 0, 3), (-5, 0, 3)))
+    s.c.mission_changed()
+    assert any("next AUTO entry" in t for t in s.texts())
+    assert s.run_until(lambda: s.c.mission_progress()[2] == 5 or 2 in [e.seq for e in s.events if e.kind == "item_reached"], 30)
+    assert np.linalg.norm(s.pos[:2] - [0.0, 4.0]) < 0.1  # the old mission's last point (north 4 m)
+
+
+def test_plant_link_loss_cuts_motors() -> None:
+    s = Sim().boot()
+    s.c.arm()
+    s.c.takeoff(3.0)
+    s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
+    s.plant_silence_s = 1.0
+    s.step()
+    assert not s.c.motors_enabled and not s.c.armed
+    assert any("Plant link lost" in t for t in s.texts())
+    assert s.c.system_state == 6  # EMERGENCY
+
+
+def test_gcs_failsafe_only_when_enabled_and_after_a_gcs_was_seen() -> None:
+    for action, expect in ((0, FlightMode.GUIDED), (GCS_ACTION_RTL, FlightMode.RTL)):
+        s = Sim(FailsafeConfig(gcs_action=action, gcs_timeout_s=2.0)).boot()
+        s.c.arm()
+        s.c.takeoff(3.0)
+        s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
+        s.gcs_silence_s = None  # never seen: nothing happens
+        s.step(10)
+        assert s.c.mode == FlightMode.GUIDED
+        s.gcs_silence_s = 1.0
+        s.step()
+        s.gcs_silence_s = 3.0
+        s.step()
+        assert s.c.mode == expect
+
+
+def test_estimator_failsafe_lands_and_fence_rtl() -> None:
+    s = Sim(FailsafeConfig(estimator_timeout_s=0.5)).boot()
+    s.c.arm()
+    s.c.takeoff(3.0)
+    s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
+    s.healthy = False
+    s.step(30)
+    assert s.c.mode == FlightMode.LAND
+    assert any("estimator unhealthy" in t for t in s.texts())
+
+    s = Sim(FailsafeConfig(fence_radius_m=5.0)).boot()
+    s.c.arm()
+    s.c.takeoff(3.0)
+    s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
+    assert s.c.guided_target([8.0, 0.0, 3.0]).result == Result.DENIED  # target outside the fence
+    assert s.c.guided_target([4.0, 0.0, 3.0]).ok
+    s.offset = np.array([3.0, 0.0, 0.0])  # the vehicle drifts (wind) beyond the fence
+    assert s.run_until(lambda: s.c.mode == FlightMode.RTL, 20)
+    s.offset = np.zeros(3)
+    assert any("fence" in t for t in s.texts())
+    assert s.run_until(lambda: not s.c.armed, 40)
+    assert np.linalg.norm(s.pos[:2]) < 0.1
+
+
+def test_forced_disarm_in_flight() -> None:
+    s = Sim().boot()
+    s.c.arm()
+    s.c.takeoff(2.0)
+    s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
+    assert s.c.disarm(force=True).ok and not s.c.motors_enabled
