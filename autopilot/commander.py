@@ -685,6 +685,11 @@ class Commander:
         if (self.flying and not self._latch.estimator_triggered
                 and self.t_s - self._latch.estimator_bad_since_s >= self.fs.estimator_timeout_s):
             self._latch.estimator_triggered = True
+            if self._reference_z_now() <= 0.0:
+                # Already descending onto the ground (LAND, RTL or a mission's land item):
+                # switching to LAND would change nothing but the mission state.
+                self.say("Estimator unhealthy while landing", Severity.WARNING)
+                return
             self.say("Failsafe: estimator unhealthy -> LAND", Severity.CRITICAL)
             if self.mode != FlightMode.LAND:
                 self._enter(FlightMode.LAND, "estimator failsafe")

@@ -276,7 +276,7 @@ class InnerMpcConfig:
     angle_limit_rad: float = param(math.pi / 4, unit="rad", lo=0.01, hi=1.5, doc="soft output limit |phi|, |theta| (Eq. 18 corrected)")
     min_rotor_speed_rad_s: float = param(0.0, unit="rad/s", lo=0.0, hi=1e4, doc="lower rotor-speed limit in the QP (keeps some authority)")
     motor_time_constant_s: float = param(0.02, unit="s", lo=0.0, hi=1.0, doc="rotor lag in the inner model (0: Eq. 3 alone)")
-    relinearize_tolerance: float = param(0.01, unit="rad, rad/s", lo=0.0, hi=10.0, doc="rebuild the model when the linearization point moved more than this (0: every step)")
+    relinearize_tolerance: float = param(0.05, unit="rad, rad/s", lo=0.0, hi=10.0, doc="rebuild the model when the linearization point moved more than this (0: every step)")
     slack_weight_quadratic: float = param(1e3, lo=0.0, hi=1e9, doc="rho of the soft-limit slack penalty rho s^2 (objective normalised to unit Hessian diagonal)")
     soft_limit_stride: int = param(3, lo=1, hi=200, doc="apply the soft angle limits every this many prediction steps (ending at Hp)")
     slack_weight_linear: float = param(1e2, lo=0.0, hi=1e9, doc="lambda of the soft-limit slack penalty lambda s (normalised objective)")
@@ -299,7 +299,7 @@ class OuterMpcConfig:
     du_max_thrust_n: float = param(5.0, unit="N", lo=1e-6, hi=1e4, doc="|Delta U1| per outer step")
     du_max_angle_rad: float = param(0.03, unit="rad", lo=1e-6, hi=1.5, doc="|Delta phi_r|, |Delta theta_r| per outer step")
     angle_limit_rad: float = param(math.pi / 4, unit="rad", lo=0.01, hi=1.5, doc="|phi_r|, |theta_r| limit (Eq. 18 corrected)")
-    relinearize_tolerance: float = param(0.005, unit="rad, U1/(m g)", lo=0.0, hi=10.0, doc="rebuild the lag model when (U1/mg, phi, theta, psi) moved more than this (0: every step)")
+    relinearize_tolerance: float = param(0.02, unit="rad, U1/(m g)", lo=0.0, hi=10.0, doc="rebuild the lag model when (U1/mg, phi, theta, psi) moved more than this (0: every step)")
     attitude_time_constant_s: float = param(0.04, unit="s", lo=0.0, hi=5.0, doc="first-order attitude response in the outer model (0: references act instantly, as the paper)")
 
     def validate(self) -> None:

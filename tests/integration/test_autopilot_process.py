@@ -18,10 +18,10 @@ from helpers.processes import free_tcp_port, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
-#: State source of the flight tests. "truth" while the EKF diverges at touchdown (seen landing
-#: with --estimator ekf: estimate goes below ground, unhealthy, then tens of metres off); the
-#: arming-gate test below always uses the EKF.
-FLIGHT_ESTIMATOR = "truth"
+#: State source of the flight tests: the EKF, as users fly. Set "truth" to separate MAVLink and
+#: commander problems from estimation ones (the EKF currently turns unhealthy at touchdown; the
+#: commander then finishes the landing instead of switching to LAND).
+FLIGHT_ESTIMATOR = "ekf"
 
 
 def _start(processes, *extra: str, scenario: str = "ground-start"):

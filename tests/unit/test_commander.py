@@ -225,3 +225,16 @@ def test_forced_disarm_in_flight() -> None:
     s.c.takeoff(2.0)
     s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10)
     assert s.c.disarm(force=True).ok and not s.c.motors_enabled
+
+
+def test_estimator_unhealthy_during_a_mission_landing_keeps_auto_and_completes() -> None:
+    s = Sim(FailsafeConfig(estimator_timeout_s=0.2)).boot()
+    s.store.replace(_items((0, 0, 2)) + [MissionItem(1, 6, 21)])
+    s.c.set_mode(FlightMode.AUTO)
+    s.c.arm()
+    assert s.run_until(lambda: s.c._reference_z_now() <= 0.0 and s.pos[2] < 0.3, 40)
+    s.healthy = False  # e.g. the EKF upset by the touchdown
+    assert s.run_until(lambda: not s.c.armed, 20)
+    assert s.c.mode == FlightMode.AUTO
+    assert any(e.kind == "mission_complete" for e in s.events)
+    assert "Estimator unhealthy while landing" in s.texts()
