@@ -23,10 +23,17 @@ Behaviour (ArduCopter numbers, see ``autopilot.modes``):
 * Takeoff (NAV_TAKEOFF, or PX4 AUTO/TAKEOFF): armed and on the ground; the vehicle switches to
   GUIDED and climbs to the commanded altitude above home (``takeoff_alt_default_m`` if none),
   then holds there.
-* Landing detection: armed, within ``landed_alt_m`` of the ground, slower than
-  ``landed_speed_m_s``, and not commanded upward (a landing or idle reference). After
-  ``land_disarm_delay_s`` landed in LAND/RTL/mission-land the vehicle disarms; armed on the
-  ground without taking off for ``auto_disarm_idle_s`` also disarms.
+* Landing detection (ArduCopter / PX4 land detector): armed, within ``landed_alt_m`` of the
+  ground, vertical speed below ``landed_speed_m_s`` and horizontal speed below
+  ``land_xy_speed_m_s`` (PX4's LNDMC_Z_VEL_MAX / LNDMC_XY_VEL_MAX), not commanded upward (a
+  landing or idle reference), and the commanded thrust at most ``land_thr_frac`` of the hover
+  thrust learnt in flight (``thrust_ratio`` from the flight core; skipped when not given), all
+  for ``land_detect_s``. While the conditions hold but not yet long enough the flight core
+  levels its attitude references (``land_suspected``). Landed (ON_GROUND): the flight core holds
+  the controllers and stops the rotors (``ground_contact``); after ``land_disarm_delay_s``
+  landed in LAND/RTL/mission-land the vehicle disarms; armed on the ground without taking off
+  for ``auto_disarm_idle_s`` also disarms. Below ``touchdown_alt_m`` in a descent the
+  estimator is told a touchdown is expected (``touchdown_expected``).
 * Disarming in flight needs force (21196): the motors stop at once.
 * Failsafes (``FailsafeConfig``): plant link lost while flying -> motors cut and disarm;
   estimator unhealthy for ``estimator_timeout_s`` -> LAND; fence breach -> RTL; GCS heartbeat
@@ -270,6 +277,7 @@ class Commander:
         self._reached: set[int] = set()
         self._emergency = False
         self._guided_target: tuple[np.ndarray, float | None] | None = None
+        self.thrust_ratio: float | None = None
 
     # ---- small helpers ------------------------------------------------------------------------
     def _emit(self, kind: str, text: str = "", severity: Severity = Severity.INFO, seq: int = -1) -> None:
@@ -286,6 +294,29 @@ class Commander:
     @property
     def flying(self) -> bool:
         return self.armed and self.landed_state in FLYING_STATES
+
+    @property
+    def ground_contact(self) -> bool:
+        """Armed and resting on the ground (before a takeoff, or landed): the flight core holds
+        its controllers with the rotors stopped and the estimator applies its ground model."""
+        return self.armed and self.landed_state == LandedState.ON_GROUND
+
+    @property
+    def touchdown_expected(self) -> bool:
+        """Descending (landing or commanded down) within ``touchdown_alt_m`` of the ground: the
+        estimator allows for a sudden stop of the vertical velocity."""
+        nav = self.nav
+        if not self.armed or nav is None or self.landed_state not in (LandedState.IN_AIR, LandedState.LANDING):
+            return False
+        alt = float(nav.pos_m[2])
+        return alt <= self.fs.touchdown_alt_m and self._reference_z_now() <= alt + 0.05
+
+    @property
+    def land_suspected(self) -> bool:
+        """The land detector's conditions hold but not yet for ``land_detect_s`` (PX4's
+        "ground contact" stage): the flight core levels its attitude references."""
+        return (self.armed and self.landed_state in (LandedState.IN_AIR, LandedState.LANDING)
+                and self._landed_since_s is not None)
 
     @property
     def pos_m(self) -> np.ndarray:
@@ -568,10 +599,13 @@ class Commander:
 
     # ---- the step ---------------------------------------------------------------------------
     def step(self, t_us: int, nav: NavState | None, link: LinkStatus,
-             sensors: SensorHealth | None = None) -> None:
+             sensors: SensorHealth | None = None, thrust_ratio: float | None = None) -> None:
         """Advance the state machine to simulated time ``t_us`` (call every control step, and
-        on a wall-clock tick while the plant is silent)."""
+        on a wall-clock tick while the plant is silent). ``thrust_ratio``: commanded U1 over the
+        learnt hover thrust (flight core), for the land detector."""
         self.t_s = t_us * 1e-6
+        if nav is not None:
+            self.thrust_ratio = None if thrust_ratio is None else float(thrust_ratio)
         self.link = link
         if sensors is not None:
             self.sensors = sensors
@@ -618,19 +652,23 @@ class Commander:
 
     def _landing_detector(self, nav: NavState) -> None:
         alt = float(nav.pos_m[2])
-        speed = float(np.linalg.norm(nav.vel_m_s))
-        low_and_slow = alt <= self.fs.landed_alt_m and speed <= self.fs.landed_speed_m_s
+        v = np.asarray(nav.vel_m_s, float)
+        low_and_slow = (alt <= self.fs.landed_alt_m and abs(float(v[2])) <= self.fs.landed_speed_m_s
+                        and math.hypot(float(v[0]), float(v[1])) <= self.fs.land_xy_speed_m_s)
         descending_intent = self._reference_z_now() <= alt + 0.05
         if self.landed_state == LandedState.TAKEOFF and alt > self.fs.landed_alt_m + 0.3:
             if self.mode != FlightMode.GUIDED:
                 self.landed_state = LandedState.IN_AIR
         if self.landed_state in (LandedState.IN_AIR,) and self.mode in LANDING_MODES:
             self.landed_state = LandedState.LANDING
-        if self.landed_state in (LandedState.IN_AIR, LandedState.LANDING) and low_and_slow and descending_intent:
+        low_thrust = self.thrust_ratio is None or self.thrust_ratio <= self.fs.land_thr_frac
+        if (self.landed_state in (LandedState.IN_AIR, LandedState.LANDING) and low_and_slow and descending_intent
+                and low_thrust):
             if self._landed_since_s is None:
                 self._landed_since_s = self.t_s
-            if self.t_s - self._landed_since_s >= 0.5:
+            if self.t_s - self._landed_since_s >= self.fs.land_detect_s:
                 self.landed_state = LandedState.ON_GROUND
+                self._landed_since_s = self.t_s  # the disarm delay counts from here
                 self.say("Landed")
                 if getattr(self.reference, "kind", "") not in ("mission", "land", "rtl"):
                     self._hold_here(smooth=False)  # landing trajectories must see the touchdown
@@ -646,7 +684,7 @@ class Commander:
                     self.landed_state = LandedState.TAKEOFF
                     self._landed_since_s = None
                 return
-            if self._took_off and landed_for >= self.fs.land_disarm_delay_s + 0.5:
+            if self._took_off and landed_for >= self.fs.land_disarm_delay_s:
                 self._do_disarm("landed")
             elif (not self._took_off and self.fs.auto_disarm_idle_s > 0
                   and self.t_s - self._armed_at_s >= self.fs.auto_disarm_idle_s):

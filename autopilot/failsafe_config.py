@@ -42,12 +42,20 @@ class FailsafeConfig:
     fence_alt_max_m: float = param(100.0, unit="m", lo=1.0, hi=10000.0, doc="maximum altitude above home")
     fence_radius_m: float = param(300.0, unit="m", lo=1.0, hi=100000.0, doc="maximum horizontal distance from home")
     land_disarm_delay_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
-                                       doc="landed this long -> auto-disarm")
+                                       doc="landed (rotors stopped) this long -> auto-disarm")
     auto_disarm_idle_s: float = param(10.0, unit="s", lo=0.0, hi=600.0,
                                       doc="armed on the ground without a takeoff this long -> disarm (0: never)")
     takeoff_alt_default_m: float = param(2.5, unit="m", lo=0.2, hi=1000.0,
                                          doc="takeoff altitude when NAV_TAKEOFF gives none (or a mission climbs)")
     landed_speed_m_s: float = param(0.15, unit="m/s", lo=0.01, hi=2.0,
-                                    doc="landing detector: speed below this near the ground counts as landed")
+                                    doc="landing detector: vertical speed below this near the ground counts as landed")
+    land_xy_speed_m_s: float = param(1.0, unit="m/s", lo=0.01, hi=5.0,
+                                       doc="landing detector: horizontal speed below this counts as landed")
     landed_alt_m: float = param(0.15, unit="m", lo=0.0, hi=5.0,
                                 doc="landing detector: height above home below this counts as on the ground")
+    land_thr_frac: float = param(0.8, lo=0.05, hi=1.0,
+                                     doc="landing detector: commanded thrust at most this fraction of the hover thrust")
+    touchdown_alt_m: float = param(0.5, unit="m", lo=0.0, hi=10.0,
+                                   doc="descending below this height above home: touchdown expected (estimator)")
+    land_detect_s: float = param(0.5, unit="s", lo=0.05, hi=10.0,
+                                      doc="landing detector: all conditions this long -> landed (rotors stop)")

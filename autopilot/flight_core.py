@@ -10,6 +10,16 @@ Scheduling uses the sample timestamps only (``frame.t_us``), never the wall cloc
 runs when at least its period (less half a frame of tolerance) has passed since its last run; the
 first frame runs both. The reference time is the frame time in seconds since the plant started.
 
+Ground contact (``set_vehicle_state``, from the commander every frame): while the vehicle rests
+on the ground (landed) or the motors are disabled, the rotors are commanded to zero and the
+controllers are *held*: the Delta-u memory of both MPCs (previous inputs, attitude references)
+is reset every frame, so nothing integrates against the ground, and the estimator is told
+(``set_ground_contact``: zero-velocity update, no disturbance learning). When a takeoff starts
+the controllers start from hover thrust (spool-up); until lift-off (``LIFTOFF_HEIGHT_M`` above
+the ground or climbing faster than ``LIFTOFF_SPEED_M_S``) the disturbance estimate is neither
+learnt nor compensated (the ground reaction is not a disturbance). ``thrust_ratio`` (the
+commanded U1 over the hover thrust learnt in flight) feeds the commander's land detector.
+
 Optional ``clock`` (a callable returning seconds, e.g. ``time.perf_counter``) only measures the
 per-step cost of each MPC (build plus solve) for the benchmark figures; it never influences a
 command.
@@ -70,6 +80,16 @@ class TimingStats:
         }
 
 
+#: Lift-off detection after a takeoff from the ground (height above the ground, climb speed).
+LIFTOFF_HEIGHT_M = 0.1
+LIFTOFF_SPEED_M_S = 0.3
+#: A spool-up that has not lifted off after this long ends anyway (s).
+SPOOL_MAX_S = 10.0
+#: Hover thrust learning: low-pass time constant (s), learnt above this height over the ground (m).
+HOVER_LEARN_TAU_S = 2.0
+HOVER_LEARN_MIN_HEIGHT_M = 0.3
+
+
 class FlightCore:
     """Cascade MPC flight controller (see module docstring).
 
@@ -94,6 +114,9 @@ class FlightCore:
         self.outer_dt_s = 1.0 / c.outer_rate_hz
         self._angle_limit = c.inner.angle_limit_rad
         self._hover_u1 = v.mass_kg * v.gravity_m_s2
+        self._on_ground = False
+        self._motors_enabled = True
+        self._land_suspected = False
         self.reset()
 
     def reset(self) -> None:
@@ -112,6 +135,56 @@ class FlightCore:
         self._last_outer_us: int | None = None
         self.last_inner_result = None
         self.last_outer_result = None
+        self.hover_thrust_n = self._hover_u1  # learnt in flight (low-pass of U1)
+        self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
+        self.held = False  # controllers held (landed or motors disabled) at the last step
+        self.spooling = False  # takeoff from the ground in progress, not lifted off yet
+        self._spool_start_us = 0
+        self._ground_z = 0.0
+        self._last_t_us: int | None = None
+
+    def set_vehicle_state(self, on_ground: bool, motors_enabled: bool = True, land_suspected: bool = False,
+                          touchdown_expected: bool = False) -> None:
+        """The commander's view for the next step: landed on the ground (armed, ON_GROUND);
+        whether the motors may run; whether the land detector suspects ground contact (the
+        attitude references are then held level, so the inner MPC does not wind up against the
+        ground); whether a touchdown is expected (told to the estimator). Leaving the ground
+        (on_ground -> False while the motors run) starts a spool-up."""
+        self._land_suspected = bool(land_suspected)
+        fn = getattr(self.estimator, "set_touchdown_expected", None)
+        if fn is not None:
+            fn(bool(touchdown_expected) and not self._land_suspected)
+        on_ground, motors_enabled = bool(on_ground), bool(motors_enabled)
+        if self._on_ground and not on_ground and motors_enabled:
+            self.spooling = True
+            self._spool_start_us = self._last_t_us or 0
+        self._on_ground = on_ground
+        self._motors_enabled = motors_enabled
+
+    def _ground_contact(self, resting: bool, touching: bool) -> None:
+        fn = getattr(self.estimator, "set_ground_contact", None)
+        if fn is not None:
+            fn(resting, touching)
+
+    def _hold(self, frame: SensorFrame, truth: TruthState | None) -> RotorCommand:
+        """On the ground / motors off: zero rotors, controllers reset (no Delta-u memory)."""
+        self._ground_contact(self._on_ground, self._on_ground)
+        nav = self.estimator.update(frame, 0.0, truth)
+        self.nav = nav
+        t_s = frame.t_us * 1e-6
+        self.reference_m = self.reference.preview(t_s, 0.0, 1)[0]
+        self.inner.reset()
+        self.outer.reset()
+        self.u = np.zeros(4)
+        self.omega_rad_s = np.zeros(4)
+        self.attitude_ref_rad = np.array([0.0, 0.0, float(nav.euler_rad[2])])
+        self._last_inner_us = self._last_outer_us = None  # both run at the first frame after
+        self.thrust_ratio = 0.0
+        self.held = True
+        self.spooling = False
+        if self._on_ground:
+            self._ground_z = float(nav.pos_m[2])
+        return RotorCommand(frame=frame.frame, t_us=frame.t_us, omega_rad_s=self.omega_rad_s.copy())
 
     # ------------------------------------------------------------------------------------------
     def _due(self, last: int | None, t_us: int, period_us: int) -> bool:
@@ -119,8 +192,21 @@ class FlightCore:
 
     def step(self, frame: SensorFrame, truth: TruthState | None = None) -> RotorCommand:
         t_us = frame.t_us
+        self._last_t_us = t_us
+        if self._on_ground or not self._motors_enabled:
+            return self._hold(frame, truth)
+        if self.held:  # released: spool-up from hover thrust, no Delta-u memory
+            self.held = False
+            self.outer.reset()
+            self.inner.reset()
+            self.u[0] = self._hover_u1
+        self._ground_contact(False, self.spooling)
         nav = self.estimator.update(frame, float(self.u[0]), truth)
         self.nav = nav
+        if self.spooling and (float(nav.pos_m[2]) > self._ground_z + LIFTOFF_HEIGHT_M
+                              or float(nav.vel_m_s[2]) > LIFTOFF_SPEED_M_S
+                              or (t_us - self._spool_start_us) * 1e-6 > SPOOL_MAX_S):
+            self.spooling = False
         t_s = t_us * 1e-6
         self.reference_m = self.reference.preview(t_s, 0.0, 1)[0]
         if self._due(self._last_outer_us, t_us, self.outer_period_us):
@@ -136,7 +222,7 @@ class FlightCore:
         t0 = clock() if clock else 0.0
         o = self.outer
         ref = self.reference.preview(t_s + self.outer_dt_s, self.outer_dt_s, o.hp)
-        d = nav.disturbance_accel_m_s2
+        d = None if self.spooling else nav.disturbance_accel_m_s2  # not compensated on the ground
         res = o.step(nav.pos_m, nav.vel_m_s, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2])
         if clock:
             self.timing.outer_us.append((clock() - t0) * 1e6)
@@ -145,7 +231,17 @@ class FlightCore:
             self.counters.outer_fallbacks += 1
         self.last_outer_result = res
         self.u[0] = res.u[0]
-        self.attitude_ref_rad = np.array([res.u[1], res.u[2], self.reference.yaw_rad(t_s)])
+        if (not self.spooling and float(nav.pos_m[2]) > self._ground_z + HOVER_LEARN_MIN_HEIGHT_M
+                and abs(float(nav.vel_m_s[2])) < 1.0):
+            self.hover_thrust_n += self.outer_dt_s / (HOVER_LEARN_TAU_S + self.outer_dt_s) * (
+                float(res.u[0]) - self.hover_thrust_n)
+        self.thrust_ratio = float(res.u[0]) / max(self.hover_thrust_n, 1e-6)
+        if self._land_suspected or self.spooling:
+            # ground contact suspected / spool-up on the ground: level, nothing to integrate
+            self.attitude_ref_rad = np.array([0.0, 0.0, float(nav.euler_rad[2])])
+            o.u_prev[1:] = 0.0
+        else:
+            self.attitude_ref_rad = np.array([res.u[1], res.u[2], self.reference.yaw_rad(t_s)])
         tol = 1e-6
         if np.any(res.u < o.u_min - tol) or np.any(res.u > o.u_max + tol):
             self.counters.input_violations += 1

@@ -411,6 +411,9 @@ def encode_truth(truth: TruthState, *, frame: int, instance: int, epoch: int) ->
     return _pack_header(MSG_TRUTH, instance, epoch) + TRUTH_BODY.pack(*fields)
 
 
+_TRUTH_FRAME = struct.Struct("<Q")  # the first field of TRUTH_BODY
+
+
 def decode_truth(data, *, instance: int | None = None) -> TruthMessage:
     data = _as_bytes(data)
     h = peek_header(data, MSG_TRUTH, instance)
@@ -542,6 +545,12 @@ class PlantLinkClient:
     (oldest dropped when full). Malformed messages are dropped, logged and counted in
     :attr:`malformed`.
 
+    ``on_truth_raw`` (instead of ``on_truth``): called with ``(frame, payload bytes)`` of each
+    truth message whose header is valid, without decoding the body; the receiver decodes only
+    the samples it uses, with :meth:`decode_truth_payload` (the autopilot needs truth only for
+    SIM_STATE telemetry unless it flies on truth, so this keeps ~30 us per frame of decoding
+    off a thread that competes with the control loop).
+
     Example::
 
         with PlantLinkClient(instance=0, connect=["tcp/127.0.0.1:7447"]) as link:
@@ -560,6 +569,7 @@ class PlantLinkClient:
         on_sensors: Callable[[SensorMessage], None] | None = None,
         subscribe_truth: bool = False,
         on_truth: Callable[[TruthMessage], None] | None = None,
+        on_truth_raw: Callable[[int, bytes], None] | None = None,
         subscribe_clock: bool = False,
         on_clock: Callable[[ClockMessage], None] | None = None,
         queue_size: int = 1024,
@@ -573,8 +583,9 @@ class PlantLinkClient:
         self._connect_timeout_s = connect_timeout_s
         self._on_sensors = on_sensors
         self._on_truth = on_truth
+        self._on_truth_raw = on_truth_raw
         self._on_clock = on_clock
-        self._subscribe_truth = subscribe_truth or on_truth is not None
+        self._subscribe_truth = subscribe_truth or on_truth is not None or on_truth_raw is not None
         self._subscribe_clock = subscribe_clock or on_clock is not None
         self.sensors: queue.Queue[SensorMessage] = queue.Queue(queue_size)
         self.truth: queue.Queue[TruthMessage] = queue.Queue(queue_size)
@@ -654,6 +665,15 @@ class PlantLinkClient:
             self._put(self.sensors, msg)
 
     def _truth_cb(self, sample) -> None:
+        if self._on_truth_raw is not None:
+            data = sample.payload.to_bytes()
+            try:
+                peek_header(data, MSG_TRUTH, self.instance)
+            except MalformedMessage as exc:
+                self._bad("truth", exc)
+                return
+            self._on_truth_raw(_TRUTH_FRAME.unpack_from(data, HEADER.size)[0], data)
+            return
         try:
             msg = decode_truth(sample.payload.to_bytes(), instance=self.instance)
         except MalformedMessage as exc:
@@ -674,6 +694,14 @@ class PlantLinkClient:
             self._on_clock(msg)
         else:
             self._put(self.clock, msg)
+
+    def decode_truth_payload(self, data: bytes) -> TruthMessage | None:
+        """Decode a payload given to ``on_truth_raw``; None (logged, counted) if malformed."""
+        try:
+            return decode_truth(data, instance=self.instance)
+        except MalformedMessage as exc:
+            self._bad("truth", exc)
+            return None
 
     # -- sending --------------------------------------------------------------------------------
     def send_command(self, answering: SensorMessage, omega_rad_s: Sequence[float]) -> None:

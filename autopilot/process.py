@@ -72,13 +72,18 @@ class LoopStats:
     resends: int = 0
     plant_restarts: int = 0
     step_s: list = field(default_factory=list)
+    step_cpu_s: list = field(default_factory=list)  # the same steps in this thread's CPU time
 
     def summary(self) -> str:
         if not self.step_s:
             return "no frames"
         a = np.array(self.step_s[-20000:]) * 1e3
-        return (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
+        text = (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
                 f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
+        if self.step_cpu_s:
+            c = np.array(self.step_cpu_s[-20000:]) * 1e3
+            text += f", cpu ms p50 {np.percentile(c, 50):.3f} p99 {np.percentile(c, 99):.3f}"
+        return text
 
 
 class AutopilotProcess:
@@ -119,8 +124,10 @@ class AutopilotProcess:
         self._last_pos_t_us: int | None = None
         self._last_head_t_us: int | None = None
         self._last_pos_fix: np.ndarray | None = None
-        self._truth: dict[int, Any] = {}
-        self._latest_truth: Any = None
+        self._truth_raw: dict[int, bytes] = {}  # frame -> undecoded truth payload (zenoh thread)
+        self._latest_truth_raw: bytes | None = None
+        self._decoded: tuple[bytes | None, Any] = (None, None)  # (payload, TruthState) last decoded
+        self._link: Any = None
         self._was_armed = False
         self._csv = None
 
@@ -163,17 +170,20 @@ class AutopilotProcess:
     def run(self, duration_s: float | None = None) -> int:
         from autopilot.plant_link import PlantLinkClient
 
-        def on_truth(msg: Any) -> None:
-            self._latest_truth = msg.truth
-            self._truth[msg.frame] = msg.truth
-            if len(self._truth) > 64:
-                for k in sorted(self._truth)[:-32]:
-                    self._truth.pop(k, None)
+        def on_truth_raw(frame: int, data: bytes) -> None:
+            # Truth arrives in a zenoh thread; it is decoded only when used (_decode_truth).
+            self._latest_truth_raw = data
+            raw = self._truth_raw
+            raw[frame] = data
+            if len(raw) > 64:
+                for k in sorted(raw)[:-32]:
+                    raw.pop(k, None)
 
         self.server.start()
         log.info("MAVLink endpoints: %s (system id %d)", ", ".join(self.endpoint.urls), self.endpoint.system_id)
         link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
-                               listen=self.listen, connect_timeout_s=None, on_truth=on_truth)
+                               listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw)
+        self._link = link
         frames = link.sensors
         self._open_log()
         t_start = time.monotonic()
@@ -216,7 +226,8 @@ class AutopilotProcess:
     def _idle_step(self) -> None:
         wall = time.monotonic()
         self.commander.step(self._last_t_us, None, self._link_status(wall))
-        self.server.service(self._snapshot(self._last_t_us), wall_s=wall)
+        t_us = self._last_t_us
+        self.server.service(lambda: self._snapshot(t_us), sim_s=t_us * 1e-6, wall_s=wall)
 
     def _sensor_health(self, t_us: int) -> SensorHealth:
         def fresh(last: int | None) -> bool:
@@ -227,6 +238,7 @@ class AutopilotProcess:
     def _frame_step(self, link: Any, msg: Any) -> None:
         wall = time.monotonic()
         t0 = time.perf_counter()
+        c0 = time.thread_time()
         frame = msg.frame
         if self._plant_epoch is not None and msg.epoch != self._plant_epoch:
             self.stats.plant_restarts += 1
@@ -250,14 +262,17 @@ class AutopilotProcess:
             self._last_pos_fix = np.asarray(frame.position.pos_m, float)
         if frame.heading is not None:
             self._last_head_t_us = frame.t_us
-        truth = self._truth.get(frame.frame, self._latest_truth)
+        truth_raw = self._truth_raw.get(frame.frame, self._latest_truth_raw)
+        truth = self._decode_truth(truth_raw) if self.estimator_kind == "truth" else None
         c = self.commander
         self.core.reference = c.reference
+        self.core.set_vehicle_state(c.ground_contact, c.motors_enabled, c.land_suspected, c.touchdown_expected)
         try:
             self.core.step(frame, truth)
         except ValueError as exc:  # e.g. truth estimator without truth yet
             log.debug("core step skipped: %s", exc)
-        c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us))
+        c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
+               thrust_ratio=self.core.thrust_ratio)
         if c.armed and not self._was_armed:
             self.core.inner.reset()
             self.core.outer.reset()
@@ -273,16 +288,32 @@ class AutopilotProcess:
         link.send_command(msg, omega)
         self._last_answer = (msg.epoch, frame.frame, omega)
         self.stats.frames += 1
-        self.server.service(self._snapshot(frame.t_us, truth), wall_s=wall)
+        # the snapshot is built only if a message arrived or telemetry is due (most frames: not)
+        self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
+                                                   self._decode_truth(truth_raw)),
+                            sim_s=frame.t_us * 1e-6, wall_s=wall)
         self.stats.step_s.append(time.perf_counter() - t0)
+        self.stats.step_cpu_s.append(time.thread_time() - c0)
         if len(self.stats.step_s) > 100000:
             del self.stats.step_s[:50000]
+            del self.stats.step_cpu_s[:50000]
         if self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None:
             n = self.core.nav
             r = self.core.reference_m
             self._csv.write(f"{frame.t_us * 1e-6:.4f},{c.mode.name},{int(c.armed)},{int(c.landed_state)},"
                             f"{n.pos_m[0]:.4f},{n.pos_m[1]:.4f},{n.pos_m[2]:.4f},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},"
                             f"{n.vel_m_s[0]:.4f},{n.vel_m_s[1]:.4f},{n.vel_m_s[2]:.4f},{self.core.u[0]:.4f}\n")
+
+    def _decode_truth(self, data: bytes | None) -> Any:
+        """The TruthState of a raw truth payload (None if absent or malformed); the last one is cached."""
+        if data is None:
+            return None
+        last, truth = self._decoded
+        if data is not last:
+            msg = self._link.decode_truth_payload(data) if self._link is not None else None
+            truth = None if msg is None else msg.truth
+            self._decoded = (data, truth)
+        return truth
 
     def _snapshot(self, t_us: int, truth: Any = None) -> Any:
         c = self.commander
@@ -297,7 +328,9 @@ class AutopilotProcess:
         except Exception:  # a reference without state(): position only
             target = TargetSnapshot(np.asarray(ref.preview(t, 0.0, 1)[0]), yaw_rad=ref.yaw_rad(t))
         v = self.config.vehicle
-        return make_snapshot(c, t_us, truth=truth or self._latest_truth, target=target,
+        if truth is None:
+            truth = self._decode_truth(self._latest_truth_raw)
+        return make_snapshot(c, t_us, truth=truth, target=target,
                              position_fix_m=self._last_pos_fix, max_thrust_n=v.max_total_thrust_n,
                              comm_errors=self.endpoint.stats.bad_frames,
                              baro_present=self.config.sensors.baro.enabled)

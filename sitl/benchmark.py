@@ -13,6 +13,20 @@ Measures, on this machine:
    includes one plant step), median and p99.
 
 Prints a table; ``--json FILE`` (or ``-`` for stdout) also writes the figures as JSON.
+
+``--stack`` instead measures the whole stack as a ground station sees it: a ``sitl --lockstep``
+child and an ``autopilot`` child (free localhost ports, MAVLink on ``tcpin`` only), driven by
+pymavlink (``gcs_tools.api``): wait for the vehicle, arm in GUIDED, take off to ``--alt`` and
+hover ``--hover`` simulated seconds, then report
+
+- the simulated/wall real-time factor while hovering (simulated time from the vehicle's
+  ``time_boot_ms``), and over the whole flight (takeoff included);
+- the autopilot's loop step p50/p99/max (its own ``LoopStats``, logged on SIGTERM);
+- COMMAND_LONG -> COMMAND_ACK round trips (MAV_CMD_GET_MESSAGE_INTERVAL, ``--commands`` of
+  them) while hovering: median and p99;
+- the time to upload a 100-item mission (MISSION_COUNT .. MISSION_ACK) while hovering.
+
+    python -m sitl.benchmark --stack [--hover 40] [--estimator ekf|truth] [--json FILE]
 """
 
 from __future__ import annotations
@@ -265,17 +279,158 @@ def bench_lockstep(seconds: float, publish_truth: bool, scenario: str) -> dict:
 
 # ------------------------------------------------------------------------------------------------
 
+def _loop_stats(text: str) -> dict:
+    import re
+
+    m = re.search(r"frames (\d+), resends (\d+), plant restarts (\d+), loop step ms p50 ([0-9.]+) "
+                  r"p99 ([0-9.]+) max ([0-9.]+)", text)
+    if not m:
+        return {}
+    out = {"frames": int(m.group(1)), "resends": int(m.group(2)), "plant_restarts": int(m.group(3)),
+           "step_ms_p50": float(m.group(4)), "step_ms_p99": float(m.group(5)), "step_ms_max": float(m.group(6))}
+    c = re.search(r"cpu ms p50 ([0-9.]+) p99 ([0-9.]+)", text)
+    if c:
+        out["step_cpu_ms_p50"], out["step_cpu_ms_p99"] = float(c.group(1)), float(c.group(2))
+    return out
+
+
+def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None = None,
+                scenario: str = "ground-start", n_commands: int = 200, mission_items: int = 100,
+                extra_set: list[str] | None = None) -> dict:
+    """The whole stack in lockstep, driven over MAVLink (see the module docstring)."""
+    from gcs_tools import api
+
+    zport, mport = _free_port(), _free_port()
+    ep = f"tcp/127.0.0.1:{zport}"
+    common = ["--scenario", scenario]
+    for item in extra_set or []:
+        common += ["--set", item]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1", PYTHONUNBUFFERED="1")
+    sitl_cmd = [sys.executable, "-m", "sitl", "--lockstep", *common, "--listen", ep, "--log-level", "WARNING"]
+    ap_cmd = [sys.executable, "-m", "autopilot", *common, "--connect", ep, "--mavlink", f"tcpin:127.0.0.1:{mport}",
+              "--log-level", "INFO"]
+    if estimator:
+        ap_cmd += ["--estimator", estimator]
+    logs = [tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")]
+    procs = [subprocess.Popen(sitl_cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL,
+                              stdout=subprocess.DEVNULL, stderr=logs[0], start_new_session=True)]
+    procs.append(subprocess.Popen(ap_cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=logs[1], start_new_session=True))
+    res: dict = {"scenario": scenario, "estimator": estimator or "config default", "hover_s": hover_s,
+                 "alt_m": alt_m}
+    v = None
+    try:
+        v = api.connect(f"tcp:127.0.0.1:{mport}", timeout_s=60.0)
+        mav = api.mavlink
+
+        def sim_s() -> float:
+            m = v.last("ATTITUDE") or v.last("LOCAL_POSITION_NED")
+            return -1.0 if m is None else m.time_boot_ms * 1e-3
+
+        v.wait_for(lambda: sim_s() >= 0.0, 30.0, "state telemetry")
+        deadline = time.monotonic() + 120.0
+        v.set_mode("GUIDED")
+        while True:  # the estimator aligns first: retry arming until the pre-arm checks pass
+            try:
+                v.arm()
+                break
+            except api.ArmingRefused:
+                if time.monotonic() > deadline:
+                    raise
+                v.pump(0.2)
+        w_arm, s_arm = time.perf_counter(), sim_s()
+        v.takeoff(alt_m, wait_s=120.0, tol_m=0.3)
+        w0, s0 = time.perf_counter(), sim_s()
+        # COMMAND_LONG -> COMMAND_ACK round trips while hovering
+        rtt: list[float] = []
+        for _ in range(n_commands):
+            t = time.perf_counter()
+            v.command_long(mav.MAV_CMD_GET_MESSAGE_INTERVAL, [mav.MAVLINK_MSG_ID_HEARTBEAT], timeout_s=2.0)
+            rtt.append(time.perf_counter() - t)
+        # a mission upload of ``mission_items`` waypoints (GLOBAL_RELATIVE_ALT_INT around home)
+        home = v.home()
+        items = [api.MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=home.lat_deg + 1e-5 * (k % 10),
+                                 y=home.lon_deg + 1e-5 * (k // 10), z=alt_m) for k in range(mission_items)]
+        t = time.perf_counter()
+        v.upload_mission(items)
+        res["mission_upload_s"] = time.perf_counter() - t
+        res["mission_items"] = mission_items
+        # hover the rest of the window
+        v.wait_for(lambda: sim_s() - s0 >= hover_s, 600.0, f"{hover_s:g} s of simulated hover", )
+        w1, s1 = time.perf_counter(), sim_s()
+        res["hover_real_time_factor"] = (s1 - s0) / (w1 - w0)
+        res["flight_real_time_factor"] = (s1 - s_arm) / (w1 - w_arm)
+        res["hover_sim_s"] = s1 - s0
+        res["hover_wall_s"] = w1 - w0
+        lp = v.local_position()
+        res["hover_alt_m"] = None if lp is None else lp.enu_m[2]
+        res["command_ack"] = _stats_us(rtt)
+    finally:
+        if v is not None:
+            v.close()
+        for p in reversed(procs):
+            if p.poll() is None:
+                p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, 9)
+                p.wait()
+        logs[1].seek(0)
+        ap_log = logs[1].read()
+        for fh in logs:
+            fh.close()
+    res["autopilot_loop"] = _loop_stats(ap_log)
+    if not res["autopilot_loop"]:
+        res["autopilot_log_tail"] = ap_log[-2000:]
+    return res
+
+
+def print_stack(r: dict) -> None:
+    print(f"stack (sitl --lockstep + autopilot, scenario {r['scenario']}, estimator {r['estimator']}):")
+    print(f"  hover {r['hover_sim_s']:.1f} s simulated in {r['hover_wall_s']:.2f} s wall: "
+          f"x{r['hover_real_time_factor']:.2f} real time (whole flight from arming x{r['flight_real_time_factor']:.2f})")
+    lp = r.get("autopilot_loop") or {}
+    if lp:
+        print(f"  autopilot loop step: p50 {lp['step_ms_p50']:.3f} ms  p99 {lp['step_ms_p99']:.3f} ms  "
+              f"max {lp['step_ms_max']:.3f} ms  ({lp['frames']} frames, {lp['resends']} resends)")
+        if "step_cpu_ms_p50" in lp:
+            print(f"  autopilot loop step, main-thread CPU time: p50 {lp['step_cpu_ms_p50']:.3f} ms  "
+                  f"p99 {lp['step_cpu_ms_p99']:.3f} ms")
+    c = r["command_ack"]
+    print(f"  COMMAND_LONG -> COMMAND_ACK: median {c['median_us'] / 1e3:.2f} ms  p99 {c['p99_us'] / 1e3:.2f} ms  "
+          f"(n {c['n']})")
+    print(f"  mission upload, {r['mission_items']} items: {r['mission_upload_s']:.3f} s")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per figure (default 3 s)")
     p.add_argument("--scenario", default="paper-nominal")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON ('-': stdout)")
     p.add_argument("--skip-transport", action="store_true", help="skip the zenoh-only ping-pong")
+    p.add_argument("--stack", action="store_true",
+                   help="benchmark the whole stack over MAVLink instead (see the module docstring)")
+    p.add_argument("--hover", type=float, default=40.0, metavar="S", help="--stack: simulated hover seconds")
+    p.add_argument("--alt", type=float, default=5.0, metavar="M", help="--stack: takeoff altitude")
+    p.add_argument("--estimator", choices=["ekf", "truth"], default=None, help="--stack: autopilot state source")
+    p.add_argument("--stack-scenario", default="ground-start", help="--stack: scenario (default ground-start)")
     p.add_argument("--role", choices=["bench", "echo"], default="bench", help=argparse.SUPPRESS)
     p.add_argument("--listen", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.role == "echo":
         run_echo(args.listen)
+        return 0
+    if args.stack:
+        r = bench_stack(args.hover, args.alt, args.estimator, args.stack_scenario)
+        print_stack(r)
+        if args.json:
+            text = json.dumps(r, indent=2)
+            if args.json == "-":
+                print(text)
+            else:
+                Path(args.json).write_text(text + "\n")
         return 0
 
     res: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count()}

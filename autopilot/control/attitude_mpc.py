@@ -57,6 +57,16 @@ def _zoh_series(m: np.ndarray, dt: float, order: int = 6) -> np.ndarray:
     return out
 
 
+def _max_abs_diff(a: tuple, b: tuple) -> float:
+    """max |a_i - b_i| (same value as max(abs(x - y) for x, y in zip(a, b)), without a generator)."""
+    m = abs(a[0] - b[0])
+    for i in range(1, len(a)):
+        d = abs(a[i] - b[i])
+        if d > m:
+            m = d
+    return m
+
+
 @dataclass
 class AttitudeCommand:
     torques_nm: np.ndarray  # (U2, U3, U4)
@@ -181,11 +191,11 @@ class AttitudeMpc:
             u1_n: the collective thrust this step will fly with (for the rotor limits).
             omega_rotor_sum: Omega_1 - Omega_2 + Omega_3 - Omega_4 (rad/s) of the last command.
         """
-        phi, theta, psi = (float(a) for a in euler_rad)
+        phi, theta, psi = float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2])
         point = (phi, theta, float(body_rates_rad_s[0]), float(body_rates_rad_s[1]),
                  float(body_rates_rad_s[2]), self.jx * omega_rotor_sum)
         lp = self._lin_point
-        if lp is None or max(abs(a - b) for a, b in zip(point, lp)) > self.relin_tol:
+        if lp is None or _max_abs_diff(point, lp) > self.relin_tol:
             A, B, c = self.discrete_model(euler_rad, body_rates_rad_s, omega_rotor_sum)
             self.mpc.set_model(A, B, self._C)
             self._c = c

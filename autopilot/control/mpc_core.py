@@ -179,6 +179,7 @@ class CondensedMpc:
         self.soft = tuple(soft_outputs)
         self.poly = None if poly_matrix is None else np.asarray(poly_matrix, float).copy()
         self.nf = 0 if self.poly is None else self.poly.shape[0]
+        self._poly_t = None if self.poly is None else self.poly.T
         # Row scaling of the polytope (its rows can be ~1e5 for rotor-speed limits): the QP sees
         # F_k / ||F_k|| with bounds scaled alike.
         self._poly_scale = None if self.poly is None else 1.0 / np.maximum(np.linalg.norm(self.poly, axis=1), 1e-300)
@@ -433,8 +434,9 @@ class CondensedMpc:
             # OSQP meets the constraints to its tolerance: make the rate and input boxes exact
             # (rate box on the increments, then the input box; exact for the applied input).
             d = np.minimum(np.maximum(du.reshape(hu, nu), self.du_min), self.du_max)
-            plan = u_prev + np.cumsum(d, axis=0)
-            np.clip(plan, self.u_min, self.u_max, out=plan)
+            plan = u_prev + d.cumsum(axis=0)
+            np.maximum(plan, self.u_min, out=plan)  # = np.clip (z is finite), without its overhead
+            np.minimum(plan, self.u_max, out=plan)
             if self.nf:
                 ok = self._poly_within_limits(plan, poly_lo, poly_hi)
         if ok:
@@ -449,7 +451,7 @@ class CondensedMpc:
 
     def _poly_within_limits(self, plan, poly_lo, poly_hi, tol: float = 1e-3) -> bool:
         """Reject answers clearly outside the polytope (tolerance: ``tol`` of each range)."""
-        fu = plan @ self.poly.T
+        fu = plan @ self._poly_t
         ft = tol * np.abs(poly_hi - poly_lo) + 1e-9
         return not ((fu < poly_lo - ft).any() or (fu > poly_hi + ft).any())
 

@@ -31,6 +31,17 @@ Design
   ``disturbance_min_thrust_fraction`` of hover thrust (on the ground, motors idle) the
   pseudo-measurement is skipped (ground reaction would be taken for a disturbance); a run of
   gate rejections re-initialises d from the measurement (``disturbance_resets``).
+* Ground contact (``set_ground_contact``, from the land detector via the flight core): while the
+  vehicle rests on the ground a zero-velocity pseudo-measurement (ZUPT, v = 0 with
+  ``ZUPT_SIGMA_M_S``) is fused at every position fix and the specific-force disturbance update is
+  skipped (the ground reaction is not a disturbance; d is held). Nothing is reset on touchdown.
+* Touchdown transient: the simulated touchdown stops the vehicle within one plant step and the
+  accelerometer never sees the impact, so the IMU-driven prediction keeps the descent speed and
+  the position fixes soon fail their gate (the estimate used to sink below the ground, turn
+  unhealthy and reset after ``divergence_reject_time_s``). After ``POSITION_RESET_REJECTIONS``
+  consecutive rejected fixes the filter does what PX4's EKF2 does when its aiding is rejected:
+  position reset to the latest fix, the velocity uncertainty re-opened (so the next fixes pull
+  the velocity in), attitude, biases and d kept; it stays healthy (``position_resets``).
 * Numerical care: P symmetrised after every step, Joseph-form updates, Cholesky check at the
   pseudo-measurement rate, non-finite inputs refused (IMU: the last good sample is held), a reset
   path when the filter diverges (non-finite / non-SPD covariance, or a sensor whose fixes keep
@@ -41,6 +52,7 @@ Design
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
@@ -54,6 +66,24 @@ from autopilot.nav_state import NavState
 from autopilot.samples import SensorFrame, TruthState
 
 _E3 = np.array([0.0, 0.0, 1.0])
+
+#: Touchdown expected (landing, close to the ground): extra vertical-acceleration process noise
+#: (PSD, (m/s^2)^2/Hz), so that the position fixes pull the vertical velocity to zero within
+#: ~0.1 s of a touchdown the accelerometer did not see (ArduPilot's EKF has the same flag).
+TOUCHDOWN_VZ_ACCEL_PSD = 0.15
+#: Zero-velocity update while on the ground: 1-sigma of the "v = 0" pseudo-measurement (m/s).
+ZUPT_SIGMA_M_S = 0.03
+#: ZUPT chi-square gate (3 dof): loose, a landed vehicle does not move; only a gross false
+#: ground-contact flag is refused.
+ZUPT_GATE_CHI2 = 1.0e3
+#: Consecutive rejected position fixes (50 Hz: 40 ms) before the position/velocity reset.
+POSITION_RESET_REJECTIONS = 2
+#: ... only while every rejected innovation of the run is below this (m): the growing error of an
+#: unseen velocity change (touchdown), not a jump of the position source (that one is held off
+#: and, if it persists, ends in the divergence reset after ``divergence_reject_time_s``).
+POSITION_RESET_MAX_INNOVATION_M = 0.5
+#: Velocity 1-sigma (m/s) after a position/velocity reset.
+POSITION_RESET_VEL_STD_M_S = 0.5
 
 
 def _finite_vec(v) -> bool:
@@ -153,13 +183,14 @@ class ErrorStateEkf:
         self.kf.P = np.eye(J.N_ERR)
         self.ever_converged = False
         self.awaiting_reconvergence = False
-        self.stats = {k: SensorStats(k) for k in ("position", "heading", "baro", "specific_force")}
+        self.stats = {k: SensorStats(k) for k in ("position", "heading", "baro", "specific_force", "zero_velocity")}
         self.imu_nonfinite = 0
         self.imu_gaps = 0
         self.imu_out_of_order = 0
         self.last_gyro = np.zeros(3)
         self.last_accel = np.array([0.0, 0.0, self.g])
         self.last_pos_meas: np.ndarray | None = None
+        self._fix_history: deque = deque(maxlen=16)
         self.last_head_meas: float | None = None
         self.u1_filt: float | None = None
         self._sf_sum = np.zeros(3)
@@ -167,6 +198,11 @@ class ErrorStateEkf:
         self._sf_n = 0
         self._sf_reject_run = 0
         self.disturbance_resets = 0
+        self.on_ground = False
+        self.ground_touch = False
+        self.touchdown_expected = False
+        self.position_resets = 0
+        self._pos_reject_run = 0
         self._converged = False
         self._nav: NavState | None = None
 
@@ -197,6 +233,16 @@ class ErrorStateEkf:
         self._check_divergence()
         return self._make_nav(frame)
 
+    def set_touchdown_expected(self, expected: bool) -> None:
+        """Landing close to the ground: the vertical velocity may stop at any moment."""
+        self.touchdown_expected = bool(expected)
+
+    def set_ground_contact(self, resting: bool, touching: bool | None = None) -> None:
+        """Ground contact from the land detector: ``resting`` (landed: ZUPT on, disturbance
+        update off) or only ``touching`` (spool-up before lift-off: disturbance update off)."""
+        self.on_ground = bool(resting)
+        self.ground_touch = bool(resting if touching is None else (touching or resting))
+
     def health(self) -> EkfHealth:
         P = self.kf.P
         t = self.t_us
@@ -219,6 +265,8 @@ class ErrorStateEkf:
             imu_gaps=self.imu_gaps,
             imu_out_of_order=self.imu_out_of_order,
             disturbance_resets=self.disturbance_resets,
+            position_resets=self.position_resets,
+            on_ground=self.on_ground,
         )
 
     @property
@@ -263,6 +311,7 @@ class ErrorStateEkf:
         self._sf_sum[:] = 0.0
         self._u_sum = 0.0
         self._sf_n = 0
+        self._pos_reject_run = 0
 
     def _reset_filter(self, reason: str) -> None:
         """Divergence: restart from the latest fixes, keeping what is still finite."""
@@ -353,6 +402,8 @@ class ErrorStateEkf:
         kf.Q = self._Q(dt)
         kf.predict()
         P = kf.P
+        if self.touchdown_expected and not self.on_ground:
+            P[5, 5] += TOUCHDOWN_VZ_ACCEL_PSD * dt
         P += P.T
         P *= 0.5
 
@@ -415,6 +466,7 @@ class ErrorStateEkf:
             return
         z = np.asarray(z, dtype=float)
         self.last_pos_meas = z.copy()
+        self._fix_history.append((frame.position.t_us, z))
         age = max(0.0, (self.t_us - frame.position.t_us) * 1e-6)
         if age > 0.0:
             H = J.H_position(age)
@@ -422,7 +474,48 @@ class ErrorStateEkf:
         else:
             H = self.H_pos0
             hx = self.p.copy()
-        self._gated_update(st, z, H, hx, self.R_pos, self.cfg.position_gate_chi2)
+        if self.on_ground:
+            self._zero_velocity_update()
+            hx = self.p - age * self.v if age > 0.0 else self.p.copy()
+        if self._gated_update(st, z, H, hx, self.R_pos, self.cfg.position_gate_chi2):
+            self._pos_reject_run = 0
+            return
+        # a run of rejections: small innovations count towards the reset; one large innovation
+        # (a jump of the source) disables it for the rest of the run
+        small = float(np.linalg.norm(z - hx)) <= POSITION_RESET_MAX_INNOVATION_M
+        self._pos_reject_run = self._pos_reject_run + 1 if small else -10**9
+        if self.ever_converged and self._pos_reject_run >= POSITION_RESET_REJECTIONS:
+            self._reset_position_velocity(z + age * self.v, st)
+
+    def _zero_velocity_update(self) -> None:
+        """ZUPT: the vehicle rests on the ground, v = 0 (world)."""
+        H = np.zeros((3, J.N_ERR))
+        H[:, J.IV] = np.eye(3)
+        R = np.eye(3) * ZUPT_SIGMA_M_S**2
+        self._gated_update(self.stats["zero_velocity"], np.zeros(3), H, self.v.copy(), R, ZUPT_GATE_CHI2)
+
+    def _reset_position_velocity(self, pos_m: np.ndarray, st: SensorStats) -> None:
+        """Position fixes keep failing their gate: jump to the latest fix and re-open the velocity
+        uncertainty (cross-covariances of p and v dropped); everything else is kept."""
+        self.position_resets += 1
+        self._pos_reject_run = 0
+        self.p = np.array(pos_m, dtype=float)
+        hist = [h for h in self._fix_history if self.t_us - h[0] <= 0.25e6]
+        if self.on_ground:
+            self.v = np.zeros(3)
+        elif len(hist) >= 5:  # least-squares slope of the recent fixes
+            t = np.array([h[0] for h in hist]) * 1e-6
+            zs = np.array([h[1] for h in hist])
+            t = t - t.mean()
+            self.v = (t @ (zs - zs.mean(axis=0))) / float(t @ t)
+        P = self.kf.P
+        P[0:6, :] = 0.0
+        P[:, 0:6] = 0.0
+        P[0:3, 0:3] = self.R_pos
+        P[3:6, 3:6] = np.eye(3) * POSITION_RESET_VEL_STD_M_S**2
+        self.kf.x = np.zeros(J.N_ERR)
+        st.last_accept_us = self.t_us
+        st.first_reject_us = None
 
     def _update_heading(self, frame: SensorFrame) -> None:
         st = self.stats["heading"]
@@ -472,8 +565,8 @@ class ErrorStateEkf:
         self._u_sum = 0.0
         self._sf_n = 0
         self._check_covariance()
-        if u_mean < self.cfg.disturbance_min_thrust_fraction * self.m_nom * self.g:
-            return
+        if self.ground_touch or u_mean < self.cfg.disturbance_min_thrust_fraction * self.m_nom * self.g:
+            return  # the ground reaction is not a disturbance: d is held
         R = quat_to_rotation(self.q)
         Rt_d = R.T @ self.d
         hx = (u_mean / self.m_nom) * _E3 + Rt_d + self.ba

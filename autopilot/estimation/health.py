@@ -72,3 +72,5 @@ class EkfHealth:
     imu_gaps: int
     imu_out_of_order: int
     disturbance_resets: int      # d re-initialised from the specific force after rejections
+    position_resets: int = 0     # position/velocity reset to the fixes after repeated rejections
+    on_ground: bool = False      # ground-contact flag (ZUPT on, disturbance update off)

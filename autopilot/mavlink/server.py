@@ -150,6 +150,7 @@ class MavlinkServer:
         self.counters = ServerCounters()
         self._text_id = 0
         self._snapshot: VehicleSnapshot | None = None
+        self._snapshot_fn: Callable[[], VehicleSnapshot] | None = None
         self._after_ack: list[tuple[Any, int | None]] = []
         self._known_links: set[int] = set()
         self._last_refusal_wall = -math.inf
@@ -174,13 +175,27 @@ class MavlinkServer:
             self.endpoint.send(m, None)
 
     # ---- the service call -----------------------------------------------------------------
-    def service(self, snapshot: VehicleSnapshot, sim_s: float | None = None, wall_s: float | None = None,
-                max_messages: int = 200) -> None:
-        """Handle received messages, timers, commander events and due telemetry."""
+    def service(self, snapshot: VehicleSnapshot | Callable[[], VehicleSnapshot], sim_s: float | None = None,
+                wall_s: float | None = None, max_messages: int = 200) -> None:
+        """Handle received messages, timers, commander events and due telemetry.
+
+        ``snapshot`` may be a zero-argument callable returning the snapshot: it is then built
+        only when something needs it (a message arrived or telemetry is due), at most once per
+        call and before any received message is handled (the same state an eagerly built
+        snapshot would carry). Most control-loop frames need none.
+        """
         wall = self.wall_clock() if wall_s is None else wall_s
-        sim = snapshot.t_us * 1e-6 if sim_s is None else sim_s
-        self._snapshot = snapshot
-        for rx in self.endpoint.poll(max_messages):
+        if callable(snapshot):
+            self._snapshot = None
+            self._snapshot_fn = snapshot
+        else:
+            self._snapshot = snapshot
+            self._snapshot_fn = None
+        sim = self.current_snapshot().t_us * 1e-6 if sim_s is None else sim_s
+        received = self.endpoint.poll(max_messages)
+        if received:
+            self.current_snapshot()
+        for rx in received:
             try:
                 self._handle(rx.msg, rx.link_id, wall)
             except Exception as exc:  # nothing a client sends may break the loop
@@ -194,7 +209,14 @@ class MavlinkServer:
         self.commands.tick(wall)
         self.params.service()
         self.forward_events()
-        self._send_telemetry(snapshot, sim, wall)
+        self._send_telemetry(sim, wall)
+
+    def current_snapshot(self) -> VehicleSnapshot | None:
+        """The snapshot of the current (or last) service call, built on first use."""
+        if self._snapshot is None and self._snapshot_fn is not None:
+            self._snapshot = self._snapshot_fn()
+            self._snapshot_fn = None
+        return self._snapshot
 
     def forward_events(self) -> None:
         for ev in self.commander.drain_events():
@@ -210,20 +232,26 @@ class MavlinkServer:
         in_auto = 1 if self.commander.mode == FlightMode.AUTO else 0
         self.endpoint.send(self.mav.mission_current_encode(seq, total, int(state), in_auto), link_id)
 
-    def _send_telemetry(self, s: VehicleSnapshot, sim: float, wall: float) -> None:
+    def _send_telemetry(self, sim: float, wall: float) -> None:
         links = [c.link_id for c in self.endpoint.channels()]
-        gone = self._known_links - set(links)
-        for link in gone:
-            self.scheduler.forget(link)
-            self.params.forget(link)
-        self._known_links = set(links)
+        if len(links) != len(self._known_links) or not self._known_links.issuperset(links):
+            gone = self._known_links - set(links)
+            for link in gone:
+                self.scheduler.forget(link)
+                self.params.forget(link)
+            self._known_links = set(links)
         due = self.scheduler.due(links, sim, wall)
+        if not due:
+            return
         unix = self.unix_clock()
+        s = None
         for name, targets in due.items():
             if name == "MISSION_CURRENT":
                 for link in targets:
                     self._send_mission_current(link)
                 continue
+            if s is None:
+                s = self.current_snapshot()
             msg = self.builder.build(name, s, unix)
             if msg is None:
                 continue
@@ -338,9 +366,10 @@ class MavlinkServer:
         from autopilot.mavlink.telemetry import STREAMABLE
 
         name = STREAMABLE.get(msg_id)
-        if name is None or self._snapshot is None:
+        snapshot = self.current_snapshot()
+        if name is None or snapshot is None:
             return None
-        return self.builder.build(name, self._snapshot, self.unix_clock())
+        return self.builder.build(name, snapshot, self.unix_clock())
 
     def execute(self, cmd: Command, now_s: float) -> Outcome:
         c = self.commander

@@ -158,17 +158,32 @@ class StreamScheduler:
         self.defaults = dict(DEFAULT_RATES_HZ if defaults is None else defaults)
         self._rates: dict[int, dict[str, float]] = {}
         self._next: dict[tuple[int, str], float] = {}
+        # Fast path of due(): after a full scan at (sim, wall), nothing can be due before the
+        # earliest next due time of each clock, as long as the clocks did not go backwards (the
+        # re-sync rule) and neither the links nor any rate changed (each change invalidates).
+        self._scan_links: tuple[int, ...] | None = None
+        self._scan_sim = self._scan_wall = math.inf
+        self._min_sim = self._min_wall = -math.inf
+
+    def _invalidate(self) -> None:
+        self._scan_links = None
 
     def rates(self, link_id: int) -> dict[str, float]:
-        if link_id not in self._rates:
-            self._rates[link_id] = dict(self.defaults)
-        return self._rates[link_id]
+        """The rates of ``link_id`` (a mutable view: after changing it directly, the next
+        :meth:`due` may miss the change until :meth:`set_rate` or :meth:`forget` is called;
+        change rates with :meth:`set_rate`)."""
+        r = self._rates.get(link_id)
+        if r is None:
+            r = self._rates[link_id] = dict(self.defaults)
+            self._invalidate()
+        return r
 
     def set_rate(self, link_id: int, name: str, rate_hz: float) -> None:
         """0 turns the stream off; rates are clamped to MAX_RATE_HZ."""
         rate = max(0.0, min(float(rate_hz), MAX_RATE_HZ))
         self.rates(link_id)[name] = rate
         self._next.pop((link_id, name), None)
+        self._invalidate()
 
     def reset_rate(self, link_id: int, name: str) -> None:
         self.set_rate(link_id, name, self.defaults.get(name, 0.0))
@@ -209,25 +224,39 @@ class StreamScheduler:
 
     def due(self, link_ids: Iterable[int], sim_s: float, wall_s: float) -> dict[str, list[int]]:
         """Message name -> links on which it is due now (and advance their due times)."""
+        links = tuple(link_ids)
+        if (links == self._scan_links and self._scan_sim <= sim_s < self._min_sim
+                and self._scan_wall <= wall_s < self._min_wall):
+            return {}
         out: dict[str, list[int]] = {}
-        for link in link_ids:
+        min_sim = min_wall = math.inf
+        for link in links:
             for name, rate in self.rates(link).items():
                 if rate <= 0:
                     continue
-                now = wall_s if name in WALL_CLOCK_MESSAGES else sim_s
+                wall_msg = name in WALL_CLOCK_MESSAGES
+                now = wall_s if wall_msg else sim_s
                 key = (link, name)
                 nxt = self._next.get(key)
                 period = 1.0 / rate
                 if nxt is None or now >= nxt or nxt - now > 2 * period:  # (also re-sync after a clock reset)
                     out.setdefault(name, []).append(link)
                     on_time = nxt is not None and 0.0 <= now - nxt < period
-                    self._next[key] = (nxt + period) if on_time else (now + period)
+                    nxt = self._next[key] = (nxt + period) if on_time else (now + period)
+                if wall_msg:
+                    min_wall = min(min_wall, nxt)
+                else:
+                    min_sim = min(min_sim, nxt)
+        self._scan_links = links
+        self._scan_sim, self._scan_wall = sim_s, wall_s
+        self._min_sim, self._min_wall = min_sim, min_wall
         return out
 
     def forget(self, link_id: int) -> None:
         self._rates.pop(link_id, None)
         for key in [k for k in self._next if k[0] == link_id]:
             del self._next[key]
+        self._invalidate()
 
 
 # ------------------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ class NavigationConfig:
     takeoff_min_alt_m: float = param(1.0, unit="m", lo=0.1, hi=1000.0, doc="lowest altitude (above home) of a takeoff, implicit or commanded")
     rtl_alt_m: float = param(5.0, unit="m", lo=0.5, hi=1000.0, doc="RTL climbs to this altitude above home first if lower")
     land_floor_m: float = param(-1.0, unit="m", lo=-10.0, hi=0.0, doc="landing reference descends to this z (below the home ground plane) and waits for touchdown")
+    land_lead_m: float = param(0.3, unit="m", lo=0.05, hi=10.0, doc="the landing descent waits for the vehicle: its reference stays at most this far below the vehicle")
     # Mission store
     mission_capacity: int = param(1000, lo=1, hi=65535, doc="largest number of mission items (MAV_MISSION_NO_SPACE above)")
     max_distance_m: float = param(10000.0, unit="m", lo=1.0, hi=1.0e6, doc="largest horizontal distance of a mission item from home")

@@ -35,7 +35,10 @@ Mission semantics
 - LOITER_TIME: stop at the position (or where the vehicle is) and hold ``hold_s``.
 - LAND: fly to the position at the current altitude (if given and farther than the acceptance
   radius), then descend at ``land_speed_m_s`` to ``land_floor_m`` and wait there until the
-  caller reports touchdown (``update(..., landed=True)``).
+  caller reports touchdown (``update(..., landed=True)``). The descent never leads the vehicle
+  (the position given to ``update``) by more than ``land_lead_m``: it waits for the vehicle,
+  so on the ground the reference stops that far below it and the controllers' integral action
+  is not driven towards the floor while the land detector decides.
 - RTL: climb to ``rtl_alt_m`` if lower, fly home at the current altitude, land as above.
 - DO_CHANGE_SPEED: applies from the waypoint it follows (cruise, climb or descent speed).
 - Yaw: held at the mission's start yaw; an item's explicit yaw (param4) is reached with a
@@ -551,6 +554,13 @@ def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
     """Report markers and activate following legs; appends reached seqs to ``reached``."""
     p = None if pos is None else np.asarray(pos, float).reshape(3)
     last_t = getattr(tl, "last_update_s", -math.inf)
+    lead = getattr(tl, "land_lead_m", math.inf)
+    leg = tl.legs[tl.active]
+    if (p is not None and leg.gate == GATE_TOUCHDOWN and leg.path is not None and math.isfinite(last_t)
+            and t > last_t and math.isfinite(lead)):
+        z_ref = float(leg.evaluate(np.array([t - tl.active_start_s]))[0][0][2])
+        if z_ref < float(p[2]) - lead:
+            tl.active_start_s += t - last_t  # the descent waits for the vehicle
     while True:
         leg = tl.legs[tl.active]
         tau = t - tl.active_start_s
@@ -635,6 +645,7 @@ class MissionTrajectory(_SourceBase):
         self._last_seq: int | None = self.steps[-1].seq if self.steps else None
         legs = self._compile(np.asarray(start_pos_enu_m, float).reshape(3), float(start_yaw_rad), on_ground)
         self._tl = _Timeline(legs, start_time_s)
+        self._tl.land_lead_m = float(getattr(cfg, "land_lead_m", math.inf))
 
     # -- progress --
     @property

@@ -24,8 +24,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 FLIGHT_ESTIMATOR = "ekf"
 
 
-def _start(processes, *extra: str, scenario: str = "ground-start"):
-    sitl, zenoh_ep = processes.start_sitl("--lockstep", "--scenario", scenario)
+def _start(processes, *extra: str, scenario: str = "ground-start", sitl_mode: tuple[str, ...] = ("--lockstep",)):
+    sitl, zenoh_ep = processes.start_sitl(*sitl_mode, "--scenario", scenario)
     port = free_tcp_port()
     ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", scenario, "--connect", zenoh_ep,
                                        "--mavlink", f"tcpin:127.0.0.1:{port}", *extra])
@@ -79,7 +79,10 @@ def _alt(msg) -> float:
 
 
 def test_arming_refused_until_the_ekf_converges(processes) -> None:
-    sitl, ap, m, _, _ = _start(processes, "--estimator", "ekf", "--set", "estimator.align_duration_s=4.0")
+    # Paced at real time: the alignment (4 s of simulated time) must outlast a few 1 Hz (wall-clock)
+    # heartbeats however fast a disarmed lockstep loop runs.
+    sitl, ap, m, _, _ = _start(processes, "--estimator", "ekf", "--set", "estimator.align_duration_s=4.0",
+                               sitl_mode=("--speedup", "1"))
     texts: list[str] = []
     _wait_msg(m, "HEARTBEAT", lambda hb: hb.system_status == mavlink.MAV_STATE_CALIBRATING, 20, texts)
     ack = _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)

@@ -33,6 +33,8 @@ class Sim:
         self.gcs_silence_s: float | None = None
         self.events: list = []
         self.offset = np.zeros(3)  # added to the position the vehicle flies (drift)
+        self.thrust_ratio: float | None = None  # flight core's U1 / hover thrust (None: not given)
+        self.refs: list[float] = []  # reference z at each step
 
     def nav(self) -> NavState:
         return NavState(self.t_us, self.pos.copy(), self.vel.copy(), np.zeros(3), np.array([1.0, 0, 0, 0]),
@@ -41,14 +43,16 @@ class Sim:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             self.t_us += DT_US
-            if self.c.motors_enabled:
+            if self.c.motors_enabled and not self.c.ground_contact:  # the flight core holds on the ground
                 ref = self.c.reference.preview(self.t_us * 1e-6, 0.0, 1)[0] + self.offset
                 new = np.array([ref[0], ref[1], max(ref[2], 0.0)])
             else:
                 new = np.array([self.pos[0], self.pos[1], max(self.pos[2] - 0.2, 0.0)])  # falls
             self.vel = (new - self.pos) / (DT_US * 1e-6)
             self.pos = new
-            self.c.step(self.t_us, self.nav(), LinkStatus(self.plant_silence_s, self.gcs_silence_s), SensorHealth())
+            self.c.step(self.t_us, self.nav(), LinkStatus(self.plant_silence_s, self.gcs_silence_s), SensorHealth(),
+                        thrust_ratio=self.thrust_ratio)
+            self.refs.append(float(self.c.reference.preview(self.t_us * 1e-6, 0.0, 1)[0][2]))
             self.events += self.c.drain_events()
 
     def run_until(self, cond, timeout_s: float) -> bool:
@@ -238,3 +242,84 @@ def test_estimator_unhealthy_during_a_mission_landing_keeps_auto_and_completes()
     assert s.c.mode == FlightMode.AUTO
     assert any(e.kind == "mission_complete" for e in s.events)
     assert "Estimator unhealthy while landing" in s.texts()
+
+
+# ---- land detector, touchdown, ground contact ------------------------------------------------------
+
+
+def _land_from(s: Sim, alt: float = 1.0) -> None:
+    assert s.c.arm().ok and s.c.takeoff(alt).ok
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    assert s.c.land().ok
+
+
+def test_land_detector_waits_for_low_thrust_then_stops_and_disarms() -> None:
+    """On the ground with the thrust still near hover (the controller has not let go): not
+    landed. Thrust well below hover for land_detect_s: landed, ground contact (the flight core
+    stops the rotors), disarm land_disarm_delay_s later."""
+    fs = FailsafeConfig(land_detect_s=0.4, land_disarm_delay_s=1.0)
+    s = Sim(fs).boot()
+    _land_from(s)
+    s.thrust_ratio = 1.0
+    assert s.run_until(lambda: s.pos[2] == 0.0, 10.0)
+    seen_expected = s.c.touchdown_expected
+    s.step(int(3.0 / 0.02))
+    assert s.c.landed_state == LandedState.LANDING and s.c.armed and "Landed" not in s.texts()
+    assert not s.c.ground_contact and not s.c.land_suspected
+    assert seen_expected  # descending below touchdown_alt_m
+    s.thrust_ratio = 0.3
+    s.step()
+    assert s.c.land_suspected
+    t0 = s.t_us
+    assert s.run_until(lambda: s.c.landed_state == LandedState.ON_GROUND, 2.0)
+    assert (s.t_us - t0) * 1e-6 == pytest.approx(0.4, abs=0.03)
+    assert s.c.ground_contact and s.c.armed and not s.c.land_suspected and not s.c.touchdown_expected
+    t1 = s.t_us
+    assert s.run_until(lambda: not s.c.armed, 3.0)
+    assert (s.t_us - t1) * 1e-6 == pytest.approx(1.0, abs=0.03)
+    assert any("Disarmed (landed)" in t for t in s.texts())
+    assert not s.c.ground_contact  # disarmed: the motors are off anyway
+
+
+def test_hover_near_the_ground_is_not_a_landing() -> None:
+    """Low and slow at hover thrust (GUIDED hold 0.1 m up) never counts as landed."""
+    s = Sim().boot()
+    assert s.c.arm().ok and s.c.takeoff(1.0).ok
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    s.c.guided_target([0.0, 0.0, 0.1])
+    s.thrust_ratio = 0.95
+    s.step(int(8.0 / 0.02))
+    assert s.c.landed_state == LandedState.IN_AIR and s.c.armed
+    assert not s.c.ground_contact and not s.c.land_suspected
+
+
+def test_landing_reference_waits_for_the_vehicle_on_the_ground() -> None:
+    """The land reference never leads the (stopped) vehicle downwards by more than land_lead_m,
+    however long the land detector takes (it used to run on to land_floor_m = -1 m)."""
+    nav_cfg = NavigationConfig(climb_speed_m_s=1.0, land_speed_m_s=1.0, cruise_speed_m_s=2.0, accel_m_s2=2.0,
+                               land_lead_m=0.3)
+    s = Sim(nav_cfg=nav_cfg).boot()
+    _land_from(s)
+    s.thrust_ratio = 1.0  # no landing detected
+    s.step(int(6.0 / 0.02))
+    assert s.c.landed_state == LandedState.LANDING and s.pos[2] == 0.0
+    assert min(s.refs) >= -0.3 - 1.0 * 0.02 - 1e-9  # one step of descent at most beyond the lead
+    assert min(s.refs) < -0.25
+    s.thrust_ratio = 0.2
+    assert s.run_until(lambda: not s.c.armed, 5.0)
+
+
+def test_mission_land_then_takeoff_leaves_ground_contact() -> None:
+    """A mission continuing after a land item: landed (ground contact, rotors held), then the
+    continuation climbs: TAKEOFF, ground contact released (the flight core spools up)."""
+    s = Sim().boot()
+    items = _items((0, 0, 1.0), (0, 0, 0.0), (0, 0, 1.0))
+    items[1] = MissionItem(1, 6, 21, x=items[1].x, y=items[1].y, z=0.0)  # NAV_LAND
+    s.store.replace(items)
+    s.c.mission_changed()
+    s.thrust_ratio = 0.2
+    assert s.c.set_mode(FlightMode.AUTO).ok and s.c.arm().ok
+    assert s.run_until(lambda: s.c.ground_contact and s.c._took_off and s.c.landed_state == LandedState.ON_GROUND
+                       and s.t_us > 3e6, 20.0)
+    assert s.run_until(lambda: s.c.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR), 10.0)
+    assert not s.c.ground_contact and s.c.armed

@@ -523,3 +523,105 @@ def test_garbage_input_keeps_state_finite_and_covariance_spd(seed, events) -> No
     assert np.all(np.isfinite(P)) and np.linalg.eigvalsh(P)[0] > 0.0
     np.testing.assert_array_equal(P, P.T)
     assert np.linalg.norm(nav.pos_m) < 0.1  # still hovering at the origin
+
+
+# ---- ground contact: touchdown, landed, spool-up ---------------------------------------------------
+
+
+class _DescentPilot(PdPilot):
+    """Descends at 0.3 m/s from the start through the ground plane (reference down to -0.3 m)."""
+
+    def reference(self, t: float):
+        z = max(self.p0[2] - 0.3 * t, -0.3)
+        vz = -0.3 if z > -0.3 else 0.0
+        return np.array([self.p0[0], self.p0[1], z]), np.array([0.0, 0.0, vz]), np.zeros(3), 0.0
+
+
+def _touchdown(duration=4.0, touchdown_expected=True, ground_contact_after_s=None):
+    """Air start 0.6 m above the ground, truth-PD descent onto it (the plant's touchdown stops the
+    vehicle within one step; the accelerometer never sees an impact)."""
+    cfg = load_config("ground-start", overrides=["scenario.initial.position_m=[0.0,0.0,0.6]",
+                                                 "scenario.initial.rotors_spinning=true"])
+    plant = Plant(cfg, 0)
+    ekf = ErrorStateEkf(cfg, start="air")
+    pilot = _DescentPilot(cfg)
+    frame = plant.initial_frame()
+    u1 = cfg.vehicle.mass_kg * cfg.vehicle.gravity_m_s2
+    rows, t_td = [], None
+    for _ in range(int(round(duration * 1e6 / plant.frame_period_us))):
+        tr = plant.truth()
+        t = tr.t_us * 1e-6
+        if t_td is None and tr.pos_m[2] <= 0.0 and t > 0.1:
+            t_td = t
+        ekf.set_touchdown_expected(touchdown_expected and ekf.p[2] < 0.5)
+        if ground_contact_after_s is not None and t_td is not None and t - t_td >= ground_contact_after_s:
+            ekf.set_ground_contact(True)
+        nav = ekf.update(frame, u1)
+        rows.append((t, nav, tr, ekf.d.copy()))
+        Rt = quat_to_rotation(tr.quat_wxyz)
+        omega, u1 = pilot.command(t, tr.pos_m, tr.vel_m_s, Rt, tr.body_rates_rad_s)
+        u1 = max(u1, 0.0)
+        frame = plant.advance(omega)
+    return ekf, rows, t_td
+
+
+def test_touchdown_expected_estimate_stops_with_the_vehicle() -> None:
+    """With the touchdown flag (set by the commander when landing below touchdown_alt_m), the
+    position fixes pull the vertical velocity to ~zero within 0.3 s of the touchdown; the estimate
+    stays on the ground plane, the filter healthy, no reset of any kind."""
+    ekf, rows, t_td = _touchdown()
+    assert t_td is not None and 1.5 < t_td < 2.5
+    after = [(t, n) for t, n, _, _ in rows if t >= t_td]
+    assert all(n.healthy for _, n in after)
+    assert max(abs(float(n.pos_m[2])) for _, n in after) < 0.04
+    vz = np.array([float(n.vel_m_s[2]) for t, n in after if t >= t_td + 0.3])
+    # (measured: RMS 0.07, max 0.20 m/s with the flag left on; the flight core clears it once
+    # the land detector suspects ground contact)
+    assert rms(vz) < 0.1 and np.max(np.abs(vz)) < 0.3
+    h = ekf.health()
+    assert h.reset_count == 0 and h.position_resets == 0 and h.healthy
+
+
+def test_touchdown_unexpected_recovers_by_position_reset_not_filter_reset() -> None:
+    """Without the flag the IMU-driven prediction keeps descending until the fixes fail their
+    gate; after two rejected fixes with small innovations the position/velocity reset puts the
+    estimate back on the fixes: healthy throughout, no filter reset (it used to drift below the
+    ground, turn unhealthy and reset after divergence_reject_time_s)."""
+    ekf, rows, t_td = _touchdown(touchdown_expected=False)
+    after = [(t, n) for t, n, _, _ in rows if t >= t_td]
+    h = ekf.health()
+    assert h.position_resets >= 1 and h.reset_count == 0
+    assert all(n.healthy for _, n in after)
+    assert min(float(n.pos_m[2]) for _, n in after) > -0.2
+    assert max(abs(float(n.pos_m[2])) for t, n in after if t >= t_td + 1.0) < 0.04
+
+
+def test_ground_contact_zero_velocity_update_and_disturbance_held() -> None:
+    """Landed (set_ground_contact): the zero-velocity update holds v at ~0 and the specific-force
+    disturbance update is skipped, so d does not learn the ground reaction (the pilot pushes
+    the thrust well below hover on the ground)."""
+    ekf, rows, t_td = _touchdown(duration=5.0, ground_contact_after_s=0.5)
+    t_gc = t_td + 0.5
+    on = [(t, n, d) for t, n, _, d in rows if t >= t_gc + 0.1]
+    assert ekf.stats["zero_velocity"].accepted > 100
+    assert max(float(np.linalg.norm(n.vel_m_s)) for _, n, _ in on) < 0.05
+    d0 = on[0][2]
+    assert max(float(np.linalg.norm(d - d0)) for _, _, d in on) < 1e-9
+    assert all(n.healthy for _, n, _ in on) and ekf.health().on_ground
+    assert ekf.health().reset_count == 0
+
+
+def test_position_jump_still_ends_in_divergence_reset_not_position_reset() -> None:
+    """The position/velocity reset only takes small innovations: a 5 m jump of the source is
+    not followed (covered in detail by test_divergence_resets_and_reports_unhealthy)."""
+    shift = np.array([0.0, 5.0, 0.0])
+
+    def tamper(k, frame):
+        if k >= 1000 and frame.position is not None:
+            p = frame.position
+            return dataclasses.replace(frame, position=PositionSample(p.t_us, p.pos_m + shift))
+        return frame
+
+    fl = fly("paper-nominal", 0, 6.5, tamper=tamper)
+    h = fl.ekf.health()
+    assert h.position_resets == 0 and h.reset_count == 1
