@@ -26,15 +26,9 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from sitl.sim_vehicle import child_env
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.setdefault("OPENBLAS_NUM_THREADS", "1")
-    env.setdefault("MAVLINK20", "1")
-    env.setdefault("PYTHONUNBUFFERED", "1")
-    return env
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
@@ -84,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     out = (args.out or REPO_ROOT / "output" / f"helix-{scenario}-{stamp}").resolve()
     stack_dir = out / "stack"
     stack_dir.mkdir(parents=True, exist_ok=True)
-    env = _env()
+    env = child_env()
     sim_cmd = [sys.executable, "-m", "sitl.sim_vehicle", "--scenario", scenario, "--speedup", args.speedup,
                "--seed", str(args.seed), "--instance", str(args.instance), "--log", str(stack_dir)]
     for item in args.overrides:

@@ -102,9 +102,33 @@ def bench_plant(scenario: str, seconds: float) -> dict:
         pl.encode_truth(plant.truth(), frame=f.frame, instance=0, epoch=1)
     work_us = (time.perf_counter() - w0) / m * 1e6
     return {"scenario": scenario, "model": cfg.scenario.plant.model, "frames_per_s": frames_s,
+            "rk4_only_steps_per_s": bench_rk4(plant, seconds),
             "rk4_steps_per_s": frames_s * plant.steps_per_frame, "steps_per_frame": plant.steps_per_frame,
             "frame_us": 1e6 / frames_s, "truth_us": truth_us, "sitl_frame_work_us": work_us,
             "real_time_factor": frames_s * plant.frame_period_us / 1e6}
+
+
+def bench_rk4(plant, seconds: float) -> float:
+    """RK4 steps per second of the rigid-body/paper dynamics alone (no wind, sensors, framing).
+
+    The command alternates every frame (as from a controller), so the rotor lag is always active.
+    """
+    dyn = plant.dynamics
+    dyn.ground_enabled = False
+    dyn.on_ground = False
+    hover = plant.vehicle.omega_hover_rad_s
+    cmds = [plant.model.clip_command([hover * 1.0001] * 4), plant.model.clip_command([hover * 0.9999] * 4)]
+    spf = plant.steps_per_frame
+    f_ext = (0.1, 0.0, -0.05)
+    n = 0
+    t0 = time.perf_counter()
+    while True:
+        for k in range(1000):
+            dyn.step(cmds[(k // spf) & 1], f_ext)
+        n += 1000
+        el = time.perf_counter() - t0
+        if el >= seconds:
+            return n / el
 
 
 def bench_codec(n: int = 20000) -> dict:
@@ -443,7 +467,8 @@ def main(argv: list[str] | None = None) -> int:
 
     pt = res["plant"]
     print(f"plant physics ({pt['scenario']}, {pt['model']}, RK4 x{pt['steps_per_frame']} per frame):")
-    print(f"  {pt['frames_per_s']:10.0f} frames/s   {pt['rk4_steps_per_s']:10.0f} RK4 steps/s   "
+    print(f"  {pt['frames_per_s']:10.0f} frames/s   {pt['rk4_steps_per_s']:10.0f} plant steps/s   "
+          f"{pt['rk4_only_steps_per_s']:10.0f} RK4-only steps/s   "
           f"{pt['frame_us']:6.1f} us/frame   x{pt['real_time_factor']:.0f} real time   truth() {pt['truth_us']:.1f} us")
     print(f"  sitl work per lockstep frame without zenoh (decode, step, encode frame + truth): "
           f"{pt['sitl_frame_work_us']:.0f} us")

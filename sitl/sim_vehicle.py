@@ -62,7 +62,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _child_env() -> dict[str, str]:
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM if sim-vehicle dies (Linux prctl PR_SET_PDEATHSIG).
+
+    The children run in their own sessions (so a terminal's Ctrl-C reaches them once, through
+    sim-vehicle), which also means a SIGKILLed sim-vehicle would otherwise leave them running.
+    """
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def child_env() -> dict[str, str]:
+    """The environment for stack processes: single-threaded BLAS, MAVLink 2, unbuffered output."""
     env = dict(os.environ)
     env.setdefault("OPENBLAS_NUM_THREADS", "1")
     env.setdefault("MAVLINK20", "1")
@@ -100,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.log is not None:
         args.log.mkdir(parents=True, exist_ok=True)
     sitl_cmd, autopilot_cmd = build_commands(args)
-    env = _child_env()
+    env = child_env()
     stopping = False
 
     def _forward(signum: int, _frame: object) -> None:
@@ -115,9 +130,10 @@ def main(argv: list[str] | None = None) -> int:
 
     logs = [_open_log("sitl.log"), _open_log("autopilot.log")]
     children: dict[str, subprocess.Popen] = {}
-    children["sitl"] = subprocess.Popen(sitl_cmd, env=env, stderr=logs[0], stdout=logs[0], start_new_session=True)
+    children["sitl"] = subprocess.Popen(sitl_cmd, env=env, stderr=logs[0], stdout=logs[0], start_new_session=True,
+                                        preexec_fn=_die_with_parent)
     children["autopilot"] = subprocess.Popen(autopilot_cmd, env=env, stderr=logs[1], stdout=logs[1],
-                                             start_new_session=True)
+                                             start_new_session=True, preexec_fn=_die_with_parent)
     mode = "lockstep (as fast as possible)" if args.speedup is None else f"paced x{args.speedup:g}"
     print(f"sim-vehicle: scenario {args.scenario}, seed {args.seed}, instance {args.instance}, {mode}", flush=True)
     print(f"sim-vehicle: sitl pid {children['sitl'].pid}, autopilot pid {children['autopilot'].pid}", flush=True)
