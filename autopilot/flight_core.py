@@ -37,7 +37,7 @@ from autopilot.control.attitude_mpc import AttitudeMpc
 from autopilot.control.mixer import Mixer
 from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
-from autopilot.navigation.reference import ReferenceSource
+from autopilot.navigation.reference import HelixReference, HoverReference, ReferenceSource
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 
@@ -80,6 +80,10 @@ class TimingStats:
         }
 
 
+#: Reference sources whose preview is a pure function of the time (no state changes between the
+#: step and a later read of ``reference_m``): for these ``reference_m`` is evaluated on read.
+_PURE_REFERENCES = frozenset({HelixReference, HoverReference})
+
 #: Lift-off detection after a takeoff from the ground (height above the ground, climb speed).
 LIFTOFF_HEIGHT_M = 0.1
 LIFTOFF_SPEED_M_S = 0.3
@@ -118,6 +122,29 @@ class FlightCore:
         self._motors_enabled = True
         self._land_suspected = False
         self.reset()
+
+    @property
+    def reference_m(self) -> np.ndarray:
+        """The reference position at the time of the last step (evaluated on first read)."""
+        r = self._reference_m
+        if r is None:
+            ref, t_s = self._reference_at
+            r = self._reference_m = ref.preview(t_s, 0.0, 1)[0]
+        return r
+
+    @reference_m.setter
+    def reference_m(self, value: np.ndarray) -> None:
+        self._reference_m = value
+
+    def _set_reference_time(self, t_s: float) -> None:
+        """``reference_m`` at ``t_s``: deferred to the first read for a pure reference source,
+        evaluated now for any other (a trajectory may change before it is read)."""
+        ref = self.reference
+        if type(ref) in _PURE_REFERENCES:  # exact types: a subclass may keep state
+            self._reference_at = (ref, t_s)
+            self._reference_m = None
+        else:
+            self._reference_m = ref.preview(t_s, 0.0, 1)[0]
 
     def reset(self) -> None:
         self.estimator.reset()
@@ -172,7 +199,7 @@ class FlightCore:
         nav = self.estimator.update(frame, 0.0, truth)
         self.nav = nav
         t_s = frame.t_us * 1e-6
-        self.reference_m = self.reference.preview(t_s, 0.0, 1)[0]
+        self._set_reference_time(t_s)
         self.inner.reset()
         self.outer.reset()
         self.u = np.zeros(4)
@@ -208,7 +235,7 @@ class FlightCore:
                               or (t_us - self._spool_start_us) * 1e-6 > SPOOL_MAX_S):
             self.spooling = False
         t_s = t_us * 1e-6
-        self.reference_m = self.reference.preview(t_s, 0.0, 1)[0]
+        self._set_reference_time(t_s)
         if self._due(self._last_outer_us, t_us, self.outer_period_us):
             self._run_outer(nav, t_s)
             self._last_outer_us = t_us

@@ -7,9 +7,11 @@ Design
   error local to the body (see :mod:`autopilot.estimation.jacobians`). filterpy's
   ``ExtendedKalmanFilter`` holds the error state ``x`` (zero between updates) and the covariance
   ``P``: the prediction sets ``kf.F`` (analytic, :func:`transition_matrix`) and a constant
-  ``kf.Q`` and calls ``kf.predict()``; each measurement goes through ``kf.update(z, HJacobian, Hx,
-  R, residual=...)`` (Joseph form inside filterpy), after which the error is injected into the
-  nominal state and reset to zero (with the attitude reset Jacobian applied to P).
+  ``kf.Q`` and applies filterpy's ``predict()`` equations in place on ``kf.x`` / ``kf.P`` (same
+  products, same order; ``x_prior`` / ``P_prior`` are not refreshed); each measurement goes
+  through ``kf.update(z, HJacobian, Hx, R, residual=...)`` (Joseph form inside filterpy), after
+  which the error is injected into the nominal state and reset to zero (with the attitude reset
+  Jacobian applied to P).
 * Prediction on every IMU sample (strapdown mechanization). Process noise from the per-sample
   gyro/accel sigmas (integrated over one IMU period) and the bias / disturbance random walks.
 * Updates at each sensor's own rate, each behind a chi-square gate (NIS > gate -> rejected and
@@ -157,6 +159,7 @@ class ErrorStateEkf:
         self.kf.x = np.zeros(J.N_ERR)  # 1-D error state: avoids (19,1)+(19,) broadcasting
         self.kf.B = 0.0
         self._F = np.eye(J.N_ERR)
+        self._FP = np.empty((J.N_ERR, J.N_ERR))  # F P scratch of the in-place prediction
         self.reset_count = 0
         self.last_reset_reason = ""
         #: when a list, every gated measurement appends (sensor, t_us, nis, dof, accepted)
@@ -398,10 +401,22 @@ class ErrorStateEkf:
         q = J.quat_multiply_fast(self.q, J.quat_exp(w * dt))
         self.q = q / math.sqrt(float(q @ q))
         kf = self.kf
-        kf.F = J.transition_matrix(R, f, w, dt, out=self._F)
-        kf.Q = self._Q(dt)
-        kf.predict()
+        F = kf.F = J.transition_matrix(R, f, w, dt, out=self._F)
+        Q = kf.Q = self._Q(dt)
         P = kf.P
+        if type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 and P.flags.c_contiguous:
+            # filterpy's ExtendedKalmanFilter.predict() (x = F x + B u with B = 0, u = 0;
+            # P = F P F^T + Q), the same products in the same order, in place on preallocated
+            # buffers and without the x_prior / P_prior copies (nothing reads them).
+            x = np.dot(F, kf.x)
+            x += 0.0
+            kf.x = x
+            FP = np.dot(F, P, out=self._FP)
+            np.dot(FP, F.T, out=P)
+            P += Q
+        else:
+            kf.predict()
+            P = kf.P
         if self.touchdown_expected and not self.on_ground:
             P[5, 5] += TOUCHDOWN_VZ_ACCEL_PSD * dt
         P += P.T

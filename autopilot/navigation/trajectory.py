@@ -389,6 +389,9 @@ class _Timeline:
         self.legs = legs
         self.active = 0
         self.active_start_s = float(start_time_s)
+        #: changes whenever the progress state may change (every :func:`_advance`): the key of
+        #: the sources' evaluation caches
+        self.version = 0
 
     def starts(self, t_end: float) -> list[tuple[int, float]]:
         """(leg index, start time) of the active and tentative legs up to ``t_end``."""
@@ -432,31 +435,61 @@ class _Timeline:
 
 
 class _SourceBase:
-    """preview / yaw_rad / state over a :class:`_Timeline` (the ReferenceSource protocol)."""
+    """preview / yaw_rad / state over a :class:`_Timeline` (the ReferenceSource protocol).
+
+    The last evaluation (its times, bit for bit) and the last yaw are cached until the timeline's
+    progress state changes (``_Timeline.version``) or the timeline is replaced: the flight core,
+    the commander and the telemetry evaluate the same time several times per frame. Callers get
+    copies of the cached arrays (no aliasing).
+    """
 
     _tl: _Timeline
+    _eval_cache: tuple | None = None  # (timeline, version, times bytes, (pos, vel, acc))
+    _yaw_cache: tuple | None = None  # (timeline, version, t_s.hex(), yaw)
+
+    def _evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``self._tl.evaluate(times)`` through the one-entry cache; the caller must copy."""
+        tl = self._tl
+        times = np.asarray(times, float)  # what _Timeline.evaluate does first
+        key = times.tobytes()
+        c = self._eval_cache
+        if c is not None and c[0] is tl and c[1] == tl.version and c[2] == key:
+            return c[3]
+        out = tl.evaluate(times)
+        self._eval_cache = (tl, tl.version, key, out)
+        return out
 
     def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
         """Positions at t_s + i dt_s, i = 0..n-1, shape (n, 3), ENU (m)."""
-        return self._tl.evaluate(t_s + dt_s * np.arange(n))[0]
+        return self._evaluate(t_s + dt_s * np.arange(n))[0].copy()
 
     def preview_states(self, t_s: float, dt_s: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(positions, velocities, accelerations), each (n, 3), at t_s + i dt_s."""
-        return self._tl.evaluate(t_s + dt_s * np.arange(n))
+        p, v, a = self._evaluate(t_s + dt_s * np.arange(n))
+        return p.copy(), v.copy(), a.copy()
 
     def yaw_rad(self, t_s: float) -> float:
         """Yaw reference psi (rad, ENU, wrapped to (-pi, pi])."""
-        return self._tl.yaw(t_s)
+        tl = self._tl
+        if type(t_s) is not float:
+            return tl.yaw(t_s)
+        key = t_s.hex()  # bit for bit (0.0 and -0.0 differ)
+        c = self._yaw_cache
+        if c is not None and c[0] is tl and c[1] == tl.version and c[2] == key:
+            return c[3]
+        y = tl.yaw(t_s)
+        self._yaw_cache = (tl, tl.version, key, y)
+        return y
 
     def state(self, t_s: float) -> RefState:
-        p, v, a = self._tl.evaluate(np.array([t_s]))
-        return RefState(p[0], v[0], a[0], self.yaw_rad(t_s))
+        p, v, a = self._evaluate(np.array([t_s]))
+        return RefState(p[0].copy(), v[0].copy(), a[0].copy(), self.yaw_rad(t_s))
 
     def position(self, t_s: float) -> np.ndarray:
         return self.preview(t_s, 0.0, 1)[0]
 
     def velocity(self, t_s: float) -> np.ndarray:
-        return self._tl.evaluate(np.array([t_s]))[1][0]
+        return self._evaluate(np.array([t_s]))[1][0].copy()
 
 
 # ---- simple sources ----------------------------------------------------------------------------
@@ -552,6 +585,7 @@ def _vehicle_at(pos: np.ndarray | None, point: np.ndarray, radius: float) -> boo
 def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
              reached: list[int], on_touchdown=None) -> None:
     """Report markers and activate following legs; appends reached seqs to ``reached``."""
+    tl.version += 1  # the progress state may change (cached evaluations are stale)
     p = None if pos is None else np.asarray(pos, float).reshape(3)
     last_t = getattr(tl, "last_update_s", -math.inf)
     lead = getattr(tl, "land_lead_m", math.inf)
@@ -595,6 +629,7 @@ def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
         tl.active += 1
         tl.active_start_s = min(new_start, t)
     tl.last_update_s = t
+    tl.version += 1
 
 
 def _gate_open(leg: _Leg, tau: float, p: np.ndarray | None, landed: bool) -> bool:
