@@ -121,6 +121,7 @@ class FlightCore:
         self._on_ground = False
         self._motors_enabled = True
         self._land_suspected = False
+        self._land_u1_cap_n = 0.0
         self.reset()
 
     @property
@@ -177,6 +178,8 @@ class FlightCore:
         attitude references are then held level, so the inner MPC does not wind up against the
         ground); whether a touchdown is expected (told to the estimator). Leaving the ground
         (on_ground -> False while the motors run) starts a spool-up."""
+        if land_suspected and not self._land_suspected:
+            self._land_u1_cap_n = float(self.u[0])  # from now on thrust may only go down
         self._land_suspected = bool(land_suspected)
         fn = getattr(self.estimator, "set_touchdown_expected", None)
         if fn is not None:
@@ -258,11 +261,18 @@ class FlightCore:
             self.counters.outer_fallbacks += 1
         self.last_outer_result = res
         self.u[0] = res.u[0]
+        if self._land_suspected:
+            # Ground contact suspected: hold the collective thrust non-increasing (as ArduPilot and
+            # PX4 keep the throttle low while the land detector decides), so a late estimate of
+            # the stop cannot spin the rotors up again on the ground.
+            self._land_u1_cap_n = min(self._land_u1_cap_n, float(res.u[0]))
+            self.u[0] = self._land_u1_cap_n
+            o.u_prev[0] = self._land_u1_cap_n
         if (not self.spooling and float(nav.pos_m[2]) > self._ground_z + HOVER_LEARN_MIN_HEIGHT_M
                 and abs(float(nav.vel_m_s[2])) < 1.0):
             self.hover_thrust_n += self.outer_dt_s / (HOVER_LEARN_TAU_S + self.outer_dt_s) * (
                 float(res.u[0]) - self.hover_thrust_n)
-        self.thrust_ratio = float(res.u[0]) / max(self.hover_thrust_n, 1e-6)
+        self.thrust_ratio = float(self.u[0]) / max(self.hover_thrust_n, 1e-6)  # as applied
         if self._land_suspected or self.spooling:
             # ground contact suspected / spool-up on the ground: level, nothing to integrate
             self.attitude_ref_rad = np.array([0.0, 0.0, float(nav.euler_rad[2])])
