@@ -428,6 +428,15 @@ def print_stack(r: dict) -> None:
     print(f"  mission upload, {r['mission_items']} items: {r['mission_upload_s']:.3f} s")
 
 
+def _write_json(result: dict, dest: str) -> None:
+    """Write ``result`` as JSON to the file ``dest``, or to stdout for ``-``."""
+    text = json.dumps(result, indent=2)
+    if dest == "-":
+        print(text)
+    else:
+        Path(dest).write_text(text + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per figure (default 3 s)")
@@ -450,11 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         r = bench_stack(args.hover, args.alt, args.estimator, args.stack_scenario)
         print_stack(r)
         if args.json:
-            text = json.dumps(r, indent=2)
-            if args.json == "-":
-                print(text)
-            else:
-                Path(args.json).write_text(text + "\n")
+            _write_json(r, args.json)
         return 0
 
     res: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count()}
@@ -487,11 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("lockstep", "lockstep_no_truth"):
         print(f"  {key}: simulated x{res[key]['sim_real_time_factor']:.2f} real time")
     if args.json:
-        text = json.dumps(res, indent=2)
-        if args.json == "-":
-            print(text)
-        else:
-            Path(args.json).write_text(text + "\n")
+        _write_json(res, args.json)
     return 0
 
 

@@ -372,18 +372,29 @@ class PlantServer:
                 self._direct = False
                 self._closing = True
 
-    def _lockstep_command(self, payload: bytes) -> None:
+    def _accept_command(self, payload: bytes, last_applied: int):
+        """Decode, handle control flags and classify one command against the current frame.
+
+        Returns the accepted message (counted, peer noted, plant RUNNING), or None when it was
+        malformed, a control-only message, or ignored (duplicate, stale, future, wrong epoch).
+        """
         msg = self._decode(payload)
         if msg is None or self._handle_control_flags(msg):
-            return
+            return None
         k = self._frame.frame
-        reason = self._classify(msg, k, k - 1)
+        reason = self._classify(msg, k, last_applied)
         if reason != "ok":
             self._ignore(reason, msg, k)
-            return
+            return None
         self._note_peer(msg)
         self.counters.commands_accepted += 1
         self.state = pl.PlantState.RUNNING
+        return msg
+
+    def _lockstep_command(self, payload: bytes) -> None:
+        msg = self._accept_command(payload, self._frame.frame - 1)
+        if msg is None:
+            return
         frame = self.plant.advance(msg.command.omega_rad_s)
         self._last_pub = time.monotonic()
         self._publish_frame(frame)
@@ -428,17 +439,10 @@ class PlantServer:
             self._housekeeping(now)
 
     def _paced_command(self, payload: bytes) -> None:
-        msg = self._decode(payload)
-        if msg is None or self._handle_control_flags(msg):
+        msg = self._accept_command(payload, self._last_applied)
+        if msg is None:
             return
         k = self._frame.frame
-        reason = self._classify(msg, k, self._last_applied)
-        if reason != "ok":
-            self._ignore(reason, msg, k)
-            return
-        self._note_peer(msg)
-        self.counters.commands_accepted += 1
-        self.state = pl.PlantState.RUNNING
         self._held = np.array(msg.command.omega_rad_s, dtype=float)
         self._last_applied = msg.command.frame
         self._last_cmd_t_us = self.plant.t_us

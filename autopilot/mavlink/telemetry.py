@@ -35,6 +35,11 @@ from autopilot.nav_state import NavState  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.samples import TruthState  # noqa: E402
 
+def _boot_ms(s: "VehicleSnapshot") -> int:
+    """``time_boot_ms``: simulated milliseconds since the plant started, wrapped to uint32."""
+    return (s.t_us // 1000) & 0xFFFFFFFF
+
+
 # ------------------------------------------------------------------------------------------
 # Snapshot
 # ------------------------------------------------------------------------------------------
@@ -372,7 +377,7 @@ class TelemetryBuilder:
         return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED, int(s.landed_state))
 
     def _system_time(self, s: VehicleSnapshot, wall_unix_s: float) -> Any:
-        return self.mav.system_time_encode(int(wall_unix_s * 1e6), (s.t_us // 1000) & 0xFFFFFFFF)
+        return self.mav.system_time_encode(int(wall_unix_s * 1e6), _boot_ms(s))
 
     def _mission_current(self, s: VehicleSnapshot, _w: float) -> Any:
         m = s.mission
@@ -393,21 +398,21 @@ class TelemetryBuilder:
             return None
         roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(s.nav.euler_rad)
         p, q, r = frames.flu_to_frd(s.nav.body_rates_rad_s)
-        return self.mav.attitude_encode((s.t_us // 1000) & 0xFFFFFFFF, roll, pitch, yaw, p, q, r)
+        return self.mav.attitude_encode(_boot_ms(s), roll, pitch, yaw, p, q, r)
 
     def _attitude_quaternion(self, s: VehicleSnapshot, _w: float) -> Any | None:
         if s.nav is None:
             return None
         q = _ned_quat(s.nav.euler_rad)
         p, qq, r = frames.flu_to_frd(s.nav.body_rates_rad_s)
-        return self.mav.attitude_quaternion_encode((s.t_us // 1000) & 0xFFFFFFFF, *q, p, qq, r, [0.0, 0.0, 0.0, 0.0])
+        return self.mav.attitude_quaternion_encode(_boot_ms(s), *q, p, qq, r, [0.0, 0.0, 0.0, 0.0])
 
     def _local_position_ned(self, s: VehicleSnapshot, _w: float) -> Any | None:
         if s.nav is None:
             return None
         x, y, z = frames.enu_to_ned(s.nav.pos_m)
         vx, vy, vz = frames.enu_to_ned(s.nav.vel_m_s)
-        return self.mav.local_position_ned_encode((s.t_us // 1000) & 0xFFFFFFFF, x, y, z, vx, vy, vz)
+        return self.mav.local_position_ned_encode(_boot_ms(s), x, y, z, vx, vy, vz)
 
     def _global_position_int(self, s: VehicleSnapshot, _w: float) -> Any | None:
         if s.nav is None:
@@ -417,7 +422,7 @@ class TelemetryBuilder:
         yaw = frames.euler_enu_flu_to_ned_frd(s.nav.euler_rad)[2]
         hdg = _clamp_int(math.degrees(yaw) % 360.0 * 100, 0, 35999)
         return self.mav.global_position_int_encode(
-            (s.t_us // 1000) & 0xFFFFFFFF, lat, lon, _clamp_int(alt_amsl * 1000, -2**31, 2**31 - 1),
+            _boot_ms(s), lat, lon, _clamp_int(alt_amsl * 1000, -2**31, 2**31 - 1),
             _clamp_int(float(s.nav.pos_m[2]) * 1000, -2**31, 2**31 - 1),
             _clamp_int(v[0] * 100, -32768, 32767), _clamp_int(v[1] * 100, -32768, 32767),
             _clamp_int(v[2] * 100, -32768, 32767), hdg,
@@ -475,7 +480,7 @@ class TelemetryBuilder:
                      | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
         yaw = frames.wrap_pi(math.pi / 2 - float(t.yaw_rad))
         return self.mav.position_target_local_ned_encode(
-            (s.t_us // 1000) & 0xFFFFFFFF, mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, ax, ay, az, yaw, 0.0
+            _boot_ms(s), mavlink.MAV_FRAME_LOCAL_NED, mask, x, y, z, vx, vy, vz, ax, ay, az, yaw, 0.0
         )
 
     def _attitude_target(self, s: VehicleSnapshot, _w: float) -> Any | None:
@@ -490,7 +495,7 @@ class TelemetryBuilder:
             mask |= mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
         else:
             thrust = max(0.0, min(1.0, float(t.thrust_n) / max(s.max_thrust_n, 1e-9)))
-        return self.mav.attitude_target_encode((s.t_us // 1000) & 0xFFFFFFFF, mask, _ned_quat(t.euler_rad),
+        return self.mav.attitude_target_encode(_boot_ms(s), mask, _ned_quat(t.euler_rad),
                                                0.0, 0.0, 0.0, thrust)
 
     def _sim_state(self, s: VehicleSnapshot, _w: float) -> Any | None:

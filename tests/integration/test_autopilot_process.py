@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from helpers.processes import free_tcp_port, wait_until
+from helpers.processes import free_tcp_port, port_open, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -29,19 +29,11 @@ def _start(processes, *extra: str, scenario: str = "ground-start", sitl_mode: tu
     port = free_tcp_port()
     ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", scenario, "--connect", zenoh_ep,
                                        "--mavlink", f"tcpin:127.0.0.1:{port}", *extra])
-    wait_until(lambda: _port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
+    wait_until(lambda: port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
     assert ap.poll() is None, ap.output()
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
     assert m.wait_heartbeat(timeout=10) is not None
     return sitl, ap, m, port, zenoh_ep
-
-
-def _port_open(port: int) -> bool:
-    try:
-        socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-        return True
-    except OSError:
-        return False
 
 
 def _gcs_heartbeat(m) -> None:

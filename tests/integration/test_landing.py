@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import csv
 import os
-import socket
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -24,7 +23,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from helpers.processes import free_tcp_port, wait_until
+from helpers.processes import free_tcp_port, port_open, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -32,14 +31,6 @@ MOTORS_STOP_S = 1.5  # rotors at zero at most this long after the touchdown (sim
 DISARM_S = 3.0  # disarmed at most this long after the touchdown (sim time)
 BOUNCE_M = 0.05
 DRIFT_M = 0.05
-
-
-def _port_open(port: int) -> bool:
-    try:
-        socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-        return True
-    except OSError:
-        return False
 
 
 def _command(m, cmd, *params, timeout=5.0):
@@ -101,7 +92,7 @@ def test_takeoff_hover_land_clean_touchdown(processes, tmp_path, scenario) -> No
     ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", scenario, "--connect", zenoh_ep,
                                        "--estimator", "ekf", "--log", str(log_dir),
                                        "--mavlink", f"tcpin:127.0.0.1:{port}"])
-    wait_until(lambda: _port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
+    wait_until(lambda: port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
     assert ap.poll() is None, ap.output()
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
     assert m.wait_heartbeat(timeout=10) is not None
