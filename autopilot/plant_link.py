@@ -64,8 +64,12 @@ log = logging.getLogger(__name__)
 MAGIC = b"QPLK"
 """First four bytes of every message (ASCII "QPLK": quadrotor plant link)."""
 
-VERSION = 1
-"""Protocol version. Any change to a layout or to the meaning of a field increments it."""
+VERSION = 2
+"""Protocol version. Any change to a layout or to the meaning of a field increments it.
+
+2: CLOCK ``speedup`` is the requested speed-up in both modes (0 = unpaced lockstep; lockstep can
+be paced), the former reserved u32 at offset 52 carries ``achieved_speedup`` (f32), mode 1 is
+called free-running."""
 
 MSG_SENSORS = 1
 MSG_COMMAND = 2
@@ -99,11 +103,13 @@ COMMAND_BODY = struct.Struct("<IIQq4d")
 TRUTH_BODY = struct.Struct("<QqII" "3d3d4d3d3d3d4d3d3d")
 
 # Clock / status body.
-#   frame u64, t_us i64, frame_period_us u32, mode u8, state u8, reserved u16,
-#   speedup f64 (paced; 0 in lockstep), peer_epoch u32 (autopilot epoch last accepted, 0 none),
-#   reserved u32, then u64 counters: commands_accepted, commands_ignored (duplicate/stale/future/
-#   wrong epoch), malformed, resends, motor_cuts, restarts, plant_rejected_commands
-CLOCK_BODY = struct.Struct("<QqIBBHdII7Q")
+#   frame u64, t_us i64, frame_period_us u32, mode u8 (Mode), state u8, reserved u16,
+#   speedup f64 (requested speed-up, simulated / wall time; 0 = unpaced lockstep),
+#   peer_epoch u32 (autopilot epoch last accepted, 0 none),
+#   achieved_speedup f32 (simulated / wall time over the last 1 s clock interval, 0 before the first),
+#   then u64 counters: commands_accepted, commands_ignored (duplicate/stale/future/wrong epoch),
+#   malformed, resends, motor_cuts, restarts, plant_rejected_commands
+CLOCK_BODY = struct.Struct("<QqIBBHdIf7Q")
 
 # Command flags.
 FLAG_HELLO = 0x1
@@ -123,8 +129,19 @@ TRUTH_ON_GROUND = 0x1
 
 
 class Mode(enum.IntEnum):
+    """How the plant advances simulated time (CLOCK ``mode``).
+
+    - ``LOCKSTEP`` (0): one frame per accepted answer, never a frame skipped; optionally paced so
+      simulated time runs at most ``speedup`` x wall clock (``speedup`` 0: as fast as answered).
+      The default of ``sitl`` and ``sim-vehicle`` (at 1x).
+    - ``FREE_RUNNING`` (1, alias ``PACED``, its name in protocol version 1): the plant advances at
+      ``speedup`` x wall clock without waiting, holds the last command and cuts the motors after
+      ``link.command_timeout_s`` without one (``sitl --free-running``).
+    """
+
     LOCKSTEP = 0
-    PACED = 1
+    FREE_RUNNING = 1
+    PACED = 1  # alias of FREE_RUNNING (protocol version 1 name)
 
 
 class PlantState(enum.IntEnum):
@@ -219,7 +236,13 @@ class TruthMessage:
 
 @dataclass(frozen=True, slots=True)
 class ClockStatus:
-    """Plant clock and link counters (published at start, at 1 Hz and on state changes)."""
+    """Plant clock and link counters (published at start, at 1 Hz and on state changes).
+
+    ``speedup`` is the requested speed-up (also readable as :attr:`requested_speedup`): the
+    factor simulated time may run faster than wall clock, 0 for unpaced lockstep.
+    ``achieved_speedup`` is simulated time / wall time over the last clock interval (about 1 s;
+    0 before the first interval completed); sent as f32, so it reads back to ~7 digits.
+    """
 
     frame: int
     t_us: int
@@ -235,6 +258,12 @@ class ClockStatus:
     motor_cuts: int = 0
     restarts: int = 0
     plant_rejected_commands: int = 0
+    achieved_speedup: float = 0.0
+
+    @property
+    def requested_speedup(self) -> float:
+        """The requested speed-up (simulated / wall time); 0 means unpaced (lockstep at max)."""
+        return self.speedup
 
 
 @dataclass(frozen=True, slots=True)
@@ -436,7 +465,8 @@ def decode_truth(data, *, instance: int | None = None) -> TruthMessage:
 def encode_clock(status: ClockStatus, *, instance: int, epoch: int) -> bytes:
     s = status
     fields = [int(s.frame), int(s.t_us), int(s.frame_period_us), int(s.mode), int(s.state), 0,
-              float(s.speedup), int(s.peer_epoch), 0, int(s.commands_accepted), int(s.commands_ignored),
+              float(s.speedup), int(s.peer_epoch), float(s.achieved_speedup), int(s.commands_accepted),
+              int(s.commands_ignored),
               int(s.malformed), int(s.resends), int(s.motor_cuts), int(s.restarts),
               int(s.plant_rejected_commands)]
     _check_finite(fields, "clock")
@@ -452,7 +482,7 @@ def decode_clock(data, *, instance: int | None = None) -> ClockMessage:
         mode, state = Mode(v[3]), PlantState(v[4])
     except ValueError as exc:
         raise MalformedMessage(f"clock message: {exc}") from None
-    status = ClockStatus(v[0], v[1], v[2], mode, state, v[6], v[7], *v[9:16])
+    status = ClockStatus(v[0], v[1], v[2], mode, state, v[6], v[7], *v[9:16], achieved_speedup=v[8])
     return ClockMessage(h.epoch, h.instance, status)
 
 

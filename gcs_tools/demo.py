@@ -4,7 +4,7 @@
 
     python -m gcs_tools.demo                      # ground-start, lockstep as fast as possible
     python -m gcs_tools.demo --disturbed          # ground-disturbed: gusts, drag, +-40 % parameters
-    python -m gcs_tools.demo --speedup 1          # real time, to watch with another ground station
+    python -m gcs_tools.demo --speedup 1          # lockstep at real time, to watch with another ground station
 
 Steps: ``sim-vehicle`` (plant + autopilot processes) -> ``gcs-helix`` (upload, verify, arm, take
 off, fly, land; records a tlog and CSV, plots Fig. 3/4-style PNGs) -> stop the stack -> print where
@@ -61,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run-demo", description="Fly the paper's helix through the full SITL stack.")
     p.add_argument("--scenario", default=None, help="scenario (default ground-start; --disturbed: ground-disturbed)")
     p.add_argument("--disturbed", action="store_true", help="fly ground-disturbed: wind, gust, drag, parameter error")
-    p.add_argument("--speedup", default="max", help="'max' (lockstep, default) or a real-time multiple, e.g. 1")
+    p.add_argument("--speedup", default="max",
+                   help="'max' (lockstep as fast as possible, default) or N: lockstep with simulated time at "
+                        "most N times real time, e.g. 1 (passed to sim-vehicle --speedup)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--instance", type=int, default=0)
     p.add_argument("--out", type=Path, default=None, help="output directory (default output/helix-<scenario>-<time>)")

@@ -1,10 +1,21 @@
 """``sitl`` / ``python -m sitl``: the simulated quadrotor plant process.
 
+Time modes (as PX4 and ArduPilot SITL; ``docs/plant-link.md`` "Time and modes"):
+
+- default: lockstep paced at 1x: one frame per answer, never a frame skipped, simulated time at
+  most wall-clock speed;
+- ``--speedup N``: lockstep paced at N x wall clock (at most; slower when the peer or the CPU
+  cannot keep up); ``--speedup max``: lockstep unpaced, as fast as the answers come;
+- ``--lockstep``: alias kept for existing scripts: lockstep, unpaced unless ``--speedup N``;
+- ``--free-running [--speedup N]``: the plant advances at N x wall clock (default 1) without
+  waiting, holds the last command and cuts the motors after ``link.command_timeout_s``.
+
 Examples::
 
-    sitl                                   # ground-start scenario, paced at real time, tcp/127.0.0.1:7447
-    sitl --lockstep --scenario paper-nominal --truth-log out/truth.csv
-    sitl --instance 1 --speedup 4          # second vehicle: port 7448, keys quad/1/...
+    sitl                                   # ground-start scenario, lockstep at real time, tcp/127.0.0.1:7447
+    sitl --speedup max --scenario paper-nominal --truth-log out/truth.csv
+    sitl --instance 1 --speedup 4          # second vehicle: port 7448, keys quad/1/..., lockstep <= 4x
+    sitl --free-running                    # free-running at real time (ESC-style command timeout)
     sitl --connect tcp/10.0.0.2:7447       # also reach a zenoh router
 
 Exit codes: 0 clean stop (signal or --duration), 1 runtime/link error, 2 bad arguments or
@@ -27,6 +38,28 @@ DEFAULT_SCENARIO = "ground-start"
 log = logging.getLogger("sitl")
 
 
+def parse_speedup(text: str) -> float:
+    """``max`` -> 0.0 (unpaced lockstep); a positive finite number -> that speed-up."""
+    if text.strip().lower() == "max":
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speedup must be a positive number or 'max', got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"--speedup must be a positive number or 'max', got {text!r}")
+    return value
+
+
+def resolve_mode(args: argparse.Namespace) -> tuple[bool, float]:
+    """(lockstep, speedup) of the parsed options; speedup 0 = unpaced lockstep."""
+    if args.free_running:
+        return False, 1.0 if args.speedup is None else args.speedup
+    if args.speedup is None:
+        return True, 0.0 if args.lockstep else 1.0
+    return True, args.speedup
+
+
 def build_parser() -> argparse.ArgumentParser:
     from autopilot.configuration import add_config_arguments
 
@@ -38,9 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of every random source of the plant (default 0)")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", action="store_true",
-                      help="advance one frame only when a command answering the current frame arrives")
-    mode.add_argument("--speedup", type=float, default=None, metavar="X",
-                      help="paced mode: run at X times wall-clock speed (default 1)")
+                      help="lockstep (the default mode), unpaced unless --speedup N is given: kept so existing "
+                           "scripts keep their meaning (same as --speedup max)")
+    mode.add_argument("--free-running", action="store_true",
+                      help="free-running plant: advance at --speedup x wall clock (default 1) without waiting "
+                           "for answers, hold the last command, cut the motors after link.command_timeout_s")
+    p.add_argument("--speedup", type=parse_speedup, default=None, metavar="N|max",
+                   help="lockstep: simulated time runs at most N times wall clock (default 1; 'max': unpaced, "
+                        "as fast as answered); --free-running: runs at N times wall clock")
     p.add_argument("--instance", type=int, default=0, metavar="I",
                    help="vehicle instance: keys <prefix>/I/..., default port base_port + I")
     p.add_argument("--truth-log", type=str, default=None, metavar="FILE.csv", help="write the ground-truth CSV log")
@@ -58,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s: %(message)s")
-    if args.speedup is not None and not args.speedup > 0:
-        parser.error(f"--speedup must be > 0, got {args.speedup}")
+    if args.free_running and args.speedup == 0.0:
+        parser.error("--free-running needs a numeric --speedup (max is lockstep only)")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration must be > 0, got {args.duration}")
     if not 0 <= args.instance <= 1000:
@@ -98,8 +136,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         log.info("truth log: %s", args.truth_log)
 
-    server = PlantServer(config, plant, instance=args.instance, lockstep=args.lockstep,
-                         speedup=args.speedup if args.speedup is not None else 1.0,
+    lockstep, speedup = resolve_mode(args)
+    server = PlantServer(config, plant, instance=args.instance, lockstep=lockstep, speedup=speedup,
                          listen=args.listen, connect=args.connect, truth_log=truth_log,
                          duration_s=args.duration)
 

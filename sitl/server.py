@@ -2,20 +2,33 @@
 
 Implements the plant side of ``docs/plant-link.md``: publishes one sensor frame (and truth) per
 frame on ``<prefix>/<I>/sensors`` (``/truth``), takes rotor commands from ``<prefix>/<I>/command``,
-publishes the clock/status on ``<prefix>/<I>/clock``, and owns simulated time in one of two modes:
+publishes the clock/status on ``<prefix>/<I>/clock``, and owns simulated time in one of two modes
+(as PX4 and ArduPilot SITL):
 
-- lockstep: frame k is published and the plant advances only when a command answering frame k
-  of the current plant epoch arrives; frame k is re-published every ``link.lockstep_resend_s``
-  (wall clock) while unanswered; commands for any other frame or epoch are ignored and counted.
-- paced: the plant advances at ``speedup`` x wall clock, holding the last accepted command; when
-  no command has been accepted for ``link.command_timeout_s`` of simulated time the motors are cut
-  (commanded to 0 rad/s), as an ESC would.
+- lockstep (the default): frame k is published and the plant advances only when a command
+  answering frame k of the current plant epoch arrives; frame k is re-published every
+  ``link.lockstep_resend_s`` (wall clock) while unanswered; commands for any other frame or epoch
+  are ignored and counted. No frame is ever skipped. With ``speedup`` N > 0 it is paced: frame
+  k+1 is published no earlier than ``t0 + t_sim(k+1) / N`` of wall clock (so simulated time runs
+  at most N x wall clock; when the peer or the CPU is slower the run is just slower, and a lag
+  of more than ``PACED_MAX_LAG_S`` re-anchors ``t0`` instead of catching up in a burst).
+  ``speedup`` None (or 0): unpaced, as fast as the answers come.
+- free-running (``lockstep=False``): the plant advances at ``speedup`` x wall clock, holding the
+  last accepted command; when no command has been accepted for ``link.command_timeout_s`` of
+  simulated time the motors are cut (commanded to 0 rad/s), as an ESC would.
 
-Threads: in paced mode commands are received in a zenoh thread, queued as raw bytes, and
+Threads: in free-running mode commands are received in a zenoh thread, queued as raw bytes, and
 decoded and applied in the main loop. In lockstep mode (latency bound) the zenoh callback thread
-decodes the command, steps the plant and publishes the next frame itself, under ``_lock``; the
-main thread only re-sends unanswered frames, publishes the clock and watches for the stop
-request. Either way plant and counter state is touched by one thread at a time.
+decodes the command, steps the plant and, when the next frame is due already (always when
+unpaced), publishes it itself, under ``_lock``; a frame that is not due yet is handed to the
+main thread, which sleeps until its due time and publishes it (so pacing adds no latency when
+the plant is behind, and never blocks zenoh's callback thread). The main thread also re-sends
+unanswered frames, publishes the clock and watches for the stop request. Either way plant and
+counter state is touched by one thread at a time.
+
+The achieved speed-up (simulated / wall time) is measured over each 1 s clock interval and
+published in CLOCK (``achieved_speedup``, with the requested one in ``speedup``); the status
+log line every 5 s prints both.
 """
 
 from __future__ import annotations
@@ -70,7 +83,9 @@ class PlantServer:
         config: the run's configuration (``link`` section used here).
         plant: a :class:`sitl.plant.Plant` (or anything with its API).
         instance: vehicle instance number (key prefix ``<prefix>/<instance>``).
-        lockstep: lockstep mode if true, else paced at ``speedup``.
+        lockstep: lockstep mode if true (the default), else free-running at ``speedup``.
+        speedup: lockstep: pace simulated time to at most this multiple of wall clock (None or
+            0: unpaced); free-running: the multiple of wall clock it runs at (> 0).
         listen / connect: zenoh endpoints of the plant's peer session.
         truth_log: optional :class:`sitl.truth_log.TruthLogWriter` (one row per frame).
         duration_s: stop after this much simulated time (None: run until signalled).
@@ -80,15 +95,30 @@ class PlantServer:
     CLOCK_INTERVAL_S = 1.0
     PACED_MAX_LAG_S = 0.2
 
-    def __init__(self, config: Config, plant, *, instance: int = 0, lockstep: bool = False,
-                 speedup: float = 1.0, listen: list[str] | None = None, connect: list[str] | None = None,
+    def __init__(self, config: Config, plant, *, instance: int = 0, lockstep: bool = True,
+                 speedup: float | None = 1.0, listen: list[str] | None = None, connect: list[str] | None = None,
                  truth_log=None, duration_s: float | None = None) -> None:
         self.config = config
         self.link = config.link
         self.plant = plant
         self.instance = int(instance)
         self.lockstep = bool(lockstep)
-        self.speedup = float(speedup)
+        self.speedup = float(speedup or 0.0)  # requested; 0 = unpaced (lockstep only)
+        if not self.lockstep and not self.speedup > 0:
+            raise ValueError(f"free-running needs a speed-up > 0, got {speedup!r}")
+        if not self.speedup >= 0:
+            raise ValueError(f"speed-up must be >= 0 (0: unpaced), got {speedup!r}")
+        # Lockstep pacing: wall seconds per simulated microsecond (0 = unpaced) and the anchor.
+        self._wall_per_sim_us = 1e-6 / self.speedup if (self.lockstep and self.speedup > 0) else 0.0
+        self._anchor_wall = 0.0       # wall time at which simulated time 0 (of the anchor) was due
+        self._pending = None          # paced lockstep: (frame, due wall time) waiting for the main thread
+        self._wake = threading.Event()
+        # Achieved speed-up, measured over each clock interval.
+        self.achieved_speedup = 0.0
+        self._rate_wall0 = 0.0
+        self._rate_sim0 = 0
+        self._status_wall0 = 0.0
+        self._status_sim0 = 0
         self.listen = list(listen) if listen is not None else [
             pl.plant_endpoint(self.link.listen_host, self.link.base_port, self.instance)]
         self.connect = list(connect or [])
@@ -117,11 +147,17 @@ class PlantServer:
             if reason:
                 log.info("stop requested (%s)", reason)
             self._stop.set()
+            self._wake.set()
             self._commands.put(_STOP)
 
     @property
     def mode(self) -> pl.Mode:
-        return pl.Mode.LOCKSTEP if self.lockstep else pl.Mode.PACED
+        return pl.Mode.LOCKSTEP if self.lockstep else pl.Mode.FREE_RUNNING
+
+    def mode_text(self) -> str:
+        if not self.lockstep:
+            return f"free-running x{self.speedup:g}"
+        return f"lockstep paced x{self.speedup:g}" if self.speedup > 0 else "lockstep unpaced (max)"
 
     # -- zenoh ----------------------------------------------------------------------------------
     def _open(self) -> None:
@@ -129,7 +165,7 @@ class PlantServer:
 
         log.info("zenoh peer: listen %s, connect %s, multicast scouting off", self.listen, self.connect or "[]")
         self._session = zenoh.open(pl.plant_zenoh_config(self.listen, self.connect))
-        # Lockstep waits for answers anyway, so never drop; paced must not stall on a slow peer.
+        # Lockstep waits for answers anyway, so never drop; free-running must not stall on a slow peer.
         cc = zenoh.CongestionControl.BLOCK if self.lockstep else zenoh.CongestionControl.DROP
         for name in ("sensors", "truth", "clock"):
             self._pubs[name] = self._session.declare_publisher(getattr(self.keys, name), congestion_control=cc,
@@ -189,27 +225,41 @@ class PlantServer:
         c = self.counters
         return pl.ClockStatus(
             frame=self.plant.frame, t_us=self.plant.t_us, frame_period_us=self.plant.frame_period_us,
-            mode=self.mode, state=self.state, speedup=0.0 if self.lockstep else self.speedup,
+            mode=self.mode, state=self.state, speedup=self.speedup,
             peer_epoch=self.peer_epoch, commands_accepted=c.commands_accepted, commands_ignored=c.ignored,
             malformed=c.malformed, resends=c.resends, motor_cuts=c.motor_cuts, restarts=c.restarts,
             plant_rejected_commands=int(getattr(self.plant, "rejected_commands", 0)),
+            achieved_speedup=min(self.achieved_speedup, 1e30),
         )
 
     def _publish_clock(self) -> None:
         self._pubs["clock"].put(pl.encode_clock(self.clock_status(), instance=self.instance, epoch=self.epoch))
         self._last_clock = time.monotonic()
 
+    def _restart_rate(self, now: float) -> None:
+        """Start the achieved-speed-up measurement intervals afresh (start, reset)."""
+        self._rate_wall0 = self._status_wall0 = now
+        self._rate_sim0 = self._status_sim0 = self.plant.t_us
+
     def _housekeeping(self, now: float) -> None:
         if now - self._last_clock >= self.CLOCK_INTERVAL_S:
+            t_us = self.plant.t_us
+            dt = now - self._rate_wall0
+            if dt > 0:
+                self.achieved_speedup = max(0.0, (t_us - self._rate_sim0) * 1e-6 / dt)
+            self._rate_wall0, self._rate_sim0 = now, t_us
             self._publish_clock()
             if self.truth_log is not None:
                 self.truth_log.flush()
         if now - self._last_status >= self.STATUS_LOG_INTERVAL_S:
             self._last_status = now
-            elapsed = now - self._t_start_wall
-            rtf = (self.plant.t_us / 1e6) / elapsed if elapsed > 0 else 0.0
-            log.info("frame %d t=%.3f s (x%.2f real time) %s", self.plant.frame, self.plant.t_us / 1e6, rtf,
-                     self.counters.summary())
+            t_us = self.plant.t_us
+            dt = now - self._status_wall0
+            achieved = max(0.0, (t_us - self._status_sim0) * 1e-6 / dt) if dt > 0 else 0.0
+            self._status_wall0, self._status_sim0 = now, t_us
+            requested = f"x{self.speedup:g}" if self.speedup > 0 else "unpaced"
+            log.info("frame %d t=%.3f s speed-up requested %s achieved x%.2f (last %.0f s) %s", self.plant.frame,
+                     t_us / 1e6, requested, achieved, dt, self.counters.summary())
 
     # -- commands -------------------------------------------------------------------------------
     def _decode(self, payload: bytes) -> pl.CommandMessage | None:
@@ -246,8 +296,12 @@ class PlantServer:
         if msg.flags & pl.FLAG_HELLO:
             self.counters.hellos += 1
             self._note_peer(msg)
-            log.info("hello from autopilot epoch %08x: re-publishing frame %d", msg.epoch, self._frame.frame)
-            self._republish()
+            if self._pending is None:
+                log.info("hello from autopilot epoch %08x: re-publishing frame %d", msg.epoch, self._frame.frame)
+                self._republish()
+            else:  # paced lockstep: the next frame goes out at its due time anyway
+                log.info("hello from autopilot epoch %08x: frame %d goes out when due", msg.epoch,
+                         self._frame.frame)
             self._publish_clock()
             return True
         return False
@@ -274,6 +328,7 @@ class PlantServer:
 
     def _reset(self) -> None:
         old = self.epoch
+        self._pending = None
         self.plant.reset()
         self.epoch = pl.new_epoch()
         self.counters.restarts += 1
@@ -284,7 +339,9 @@ class PlantServer:
         self._publish_clock()
 
     def _on_reset(self) -> None:
-        self._last_pub = time.monotonic()
+        self._last_pub = now = time.monotonic()
+        self._anchor_wall = now  # frame 0 (t = 0) goes out now
+        self._restart_rate(now)
         self._held = self._initial_command()
         self._last_cmd_t_us = 0
         self._last_applied = -1
@@ -302,17 +359,16 @@ class PlantServer:
         try:
             self._t_start_wall = time.monotonic()
             self._last_status = self._t_start_wall
-            mode = "lockstep" if self.lockstep else f"paced x{self.speedup:g}"
-            log.info("plant epoch %08x, mode %s, frame period %d us, resend %.3f s, command timeout %.3f s (sim)",
-                     self.epoch, mode, self.plant.frame_period_us, self.link.lockstep_resend_s,
-                     self.link.command_timeout_s)
+            log.info("plant epoch %08x, mode %s, frame period %d us, resend %.3f s, command timeout %.3f s (sim%s)",
+                     self.epoch, self.mode_text(), self.plant.frame_period_us, self.link.lockstep_resend_s,
+                     self.link.command_timeout_s, "" if not self.lockstep else ", free-running only")
             self._on_reset()
             self._publish_frame(self.plant.initial_frame())
             self._publish_clock()
             if self.lockstep:
                 self._run_lockstep()
             else:
-                self._run_paced()
+                self._run_free()
             return 0
         finally:
             self.state = pl.PlantState.STOPPING
@@ -338,8 +394,9 @@ class PlantServer:
 
     def _run_lockstep(self) -> None:
         """Lockstep: commands are handled directly in the zenoh callback thread (under
-        ``self._lock``; one thread hop less per round trip); this thread re-sends unanswered
-        frames, does housekeeping and watches for the stop request."""
+        ``self._lock``; one thread hop less per round trip); this thread publishes paced frames
+        that were not due yet when computed, re-sends unanswered frames, does housekeeping and
+        watches for the stop request."""
         resend_s = self.link.lockstep_resend_s
         with self._lock:
             self._direct = True
@@ -353,20 +410,29 @@ class PlantServer:
                     self._lockstep_command(item)
         try:
             while not self._done():
+                self._wake.clear()
                 with self._lock:
                     now = time.monotonic()
-                    wait = self._last_pub + resend_s - now
-                    if wait <= 0:
-                        self.counters.resends += 1
-                        n = self.counters.resends
-                        if n <= 3 or n % 50 == 0:
-                            log.info("frame %d unanswered for %.3f s: re-publishing (%d resends)",
-                                     self._frame.frame, resend_s, n)
-                        self._republish()
-                        self._last_pub = now
-                        wait = resend_s
+                    pending = self._pending
+                    if pending is not None and now >= pending[1]:
+                        self._pending = None
+                        self._publish_due(pending[0], now, pending[1])
+                        pending = None
+                    if pending is not None:
+                        wait = pending[1] - now     # paced: sleep until the next frame is due
+                    else:
+                        wait = self._last_pub + resend_s - now
+                        if wait <= 0:
+                            self.counters.resends += 1
+                            n = self.counters.resends
+                            if n <= 3 or n % 50 == 0:
+                                log.info("frame %d unanswered for %.3f s: re-publishing (%d resends)",
+                                         self._frame.frame, resend_s, n)
+                            self._republish()
+                            self._last_pub = now
+                            wait = resend_s
                     self._housekeeping(now)
-                self._stop.wait(min(wait, 0.25))
+                self._wake.wait(min(wait, 0.25))
         finally:
             with self._lock:
                 self._direct = False
@@ -392,16 +458,52 @@ class PlantServer:
         return msg
 
     def _lockstep_command(self, payload: bytes) -> None:
+        if self._pending is not None:
+            # Frame k+1 is computed but not due yet: anything now answers frame k (or is bogus).
+            msg = self._decode(payload)
+            if msg is not None and not self._handle_control_flags(msg):
+                k = self._frame.frame - 1          # the frame the peer has seen
+                self._ignore(self._classify(msg, k, k), msg, k)  # future, duplicate or stale
+            return
         msg = self._accept_command(payload, self._frame.frame - 1)
         if msg is None:
             return
         frame = self.plant.advance(msg.command.omega_rad_s)
-        self._last_pub = time.monotonic()
+        if self._wall_per_sim_us:
+            now = time.monotonic()
+            due = self._anchor_wall + frame.t_us * self._wall_per_sim_us
+            if now < due:
+                self._frame = frame       # the current frame for command classification
+                self._pending = (frame, due)
+                self._wake.set()          # the main thread publishes it when due
+                return
+            self._publish_due(frame, now, due)
+        else:
+            self._last_pub = time.monotonic()
+            self._publish_frame(frame)
+        if self.duration_us is not None and self.plant.t_us >= self.duration_us:
+            self.request_stop(f"duration reached, t={self.plant.t_us / 1e6:.3f} s")
+
+    def _publish_due(self, frame, now: float, due: float | None = None) -> None:
+        """Paced lockstep: publish ``frame`` (due at ``due`` <= now); re-anchor on a large lag."""
+        if due is None:
+            due = self._anchor_wall + frame.t_us * self._wall_per_sim_us
+        lag = now - due
+        if lag > self.PACED_MAX_LAG_S:
+            # Behind by more than the bound (slow peer or CPU, or the peer was away): no burst to
+            # catch up, frame t_us is due now.
+            self._anchor_wall = now - frame.t_us * self._wall_per_sim_us
+            if self.state == pl.PlantState.RUNNING and self.plant.frame > 1:
+                self.counters.overruns += 1
+                n = self.counters.overruns
+                if n <= 3 or n % 100 == 0:
+                    log.info("lockstep %.3f s behind x%g pacing: re-anchoring (%d overruns)", lag, self.speedup, n)
+        self._last_pub = now
         self._publish_frame(frame)
         if self.duration_us is not None and self.plant.t_us >= self.duration_us:
             self.request_stop(f"duration reached, t={self.plant.t_us / 1e6:.3f} s")
 
-    def _run_paced(self) -> None:
+    def _run_free(self) -> None:
         period_s = self.plant.frame_period_us / 1e6 / self.speedup
         timeout_us = int(round(self.link.command_timeout_s * 1e6))
         next_wall = time.monotonic() + period_s
@@ -415,7 +517,7 @@ class PlantServer:
                 if item is _STOP:
                     break
                 if item is not None:
-                    self._paced_command(item)
+                    self._free_command(item)
                     continue
             # Step one frame with the held command.
             if not self._cut and self.plant.t_us - self._last_cmd_t_us >= timeout_us:
@@ -438,7 +540,7 @@ class PlantServer:
                 next_wall = now
             self._housekeeping(now)
 
-    def _paced_command(self, payload: bytes) -> None:
+    def _free_command(self, payload: bytes) -> None:
         msg = self._accept_command(payload, self._last_applied)
         if msg is None:
             return

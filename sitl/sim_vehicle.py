@@ -3,12 +3,18 @@
 This is what a user starts before any ground-station script, like ArduPilot's ``sim_vehicle.py``
 or PX4's ``make px4_sitl``::
 
-    sim-vehicle --scenario ground-start               # paced, real time
+    sim-vehicle --scenario ground-start               # lockstep at (at most) real time
     sim-vehicle --scenario ground-disturbed --speedup max --seed 3   # lockstep, as fast as possible
+    sim-vehicle --speedup 5                           # lockstep, simulated time <= 5x wall clock
+    sim-vehicle --free-running                        # free-running plant at real time
 
 Both children get the same ``--scenario``, ``--config``, ``--set``, ``--seed`` and
-``--instance``; ``--speedup max`` runs the plant in lockstep, a number runs it paced at that
-multiple of wall-clock time. SIGINT/SIGTERM are forwarded so both stop cleanly; if either child
+``--instance``. As in PX4 and ArduPilot SITL the plant always runs in lockstep (never a frame
+skipped): ``--speedup N`` (default 1) paces simulated time to at most N x wall clock (slower when
+the CPU cannot keep up; the achieved factor is in sitl's status line and CLOCK message),
+``--speedup max`` runs unpaced. ``--free-running`` (with ``--speedup N``) instead runs the plant
+free at N x wall clock, holding the last command and cutting the motors after
+``link.command_timeout_s`` without one. SIGINT/SIGTERM are forwarded so both stop cleanly; if either child
 dies the other is stopped and ``sim-vehicle`` exits non-zero.
 """
 
@@ -35,11 +41,14 @@ def default_mavlink_endpoints(instance: int) -> list[str]:
 
 
 def parse_speedup(text: str) -> float | None:
-    """``max`` -> None (lockstep); a positive number -> paced speedup."""
+    """``max`` -> None (unpaced lockstep); a positive number -> that speed-up."""
     if text.strip().lower() == "max":
         return None
-    value = float(text)
-    if not value > 0:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speedup must be a positive number or 'max', got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
         raise argparse.ArgumentTypeError("--speedup must be a positive number or 'max'")
     return value
 
@@ -48,8 +57,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_config_arguments(p, scenario_default="ground-start")
-    p.add_argument("--speedup", type=parse_speedup, default=1.0, metavar="X|max",
-                   help="paced at X times real time (default 1), or 'max': lockstep as fast as possible")
+    p.add_argument("--speedup", type=parse_speedup, default=1.0, metavar="N|max",
+                   help="lockstep with simulated time at most N times real time (default 1), or 'max': "
+                        "lockstep as fast as possible; with --free-running: the free-running plant's speed")
+    p.add_argument("--free-running", action="store_true",
+                   help="run the plant free (not lockstep) at --speedup x real time, ESC-style motor cut "
+                        "after link.command_timeout_s without a command")
     p.add_argument("--seed", type=int, default=0, help="seed of every random source of the plant")
     p.add_argument("--instance", type=int, default=0, help="vehicle instance (system id 1+I, ports shifted)")
     p.add_argument("--estimator", choices=["ekf", "truth"], default=None, help="autopilot state source")
@@ -91,7 +104,9 @@ def build_commands(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     for item in args.overrides:
         common += ["--set", item]
     sitl = [sys.executable, "-m", "sitl", *common, "--seed", str(args.seed)]
-    sitl += ["--lockstep"] if args.speedup is None else ["--speedup", repr(args.speedup)]
+    if args.free_running:
+        sitl += ["--free-running"]
+    sitl += ["--speedup", "max" if args.speedup is None else repr(args.speedup)]
     if args.duration is not None:
         sitl += ["--duration", repr(args.duration)]
     autopilot = [sys.executable, "-m", "autopilot", *common]
@@ -105,8 +120,17 @@ def build_commands(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     return sitl, autopilot
 
 
+def mode_text(args: argparse.Namespace) -> str:
+    if args.free_running:
+        return f"free-running x{args.speedup:g}"
+    return "lockstep (as fast as possible)" if args.speedup is None else f"lockstep paced x{args.speedup:g}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.free_running and args.speedup is None:
+        parser.error("--free-running needs a numeric --speedup (max is lockstep only)")
     try:
         config_from_args(args)  # validate once here so a bad value is reported before anything starts
     except ConfigError as exc:
@@ -134,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                                         preexec_fn=_die_with_parent)
     children["autopilot"] = subprocess.Popen(autopilot_cmd, env=env, stderr=logs[1], stdout=logs[1],
                                              start_new_session=True, preexec_fn=_die_with_parent)
-    mode = "lockstep (as fast as possible)" if args.speedup is None else f"paced x{args.speedup:g}"
+    mode = mode_text(args)
     print(f"sim-vehicle: scenario {args.scenario}, seed {args.seed}, instance {args.instance}, {mode}", flush=True)
     print(f"sim-vehicle: sitl pid {children['sitl'].pid}, autopilot pid {children['autopilot'].pid}", flush=True)
     for endpoint in args.mavlink or default_mavlink_endpoints(args.instance):

@@ -71,8 +71,9 @@ def _alt(msg) -> float:
 
 
 def test_arming_refused_until_the_ekf_converges(processes) -> None:
-    # Paced at real time: the alignment (4 s of simulated time) must outlast a few 1 Hz (wall-clock)
-    # heartbeats however fast a disarmed lockstep loop runs.
+    # Paced at real time (--speedup 1: lockstep, simulated time at most wall-clock speed): the
+    # alignment (4 s of simulated time) must outlast a few 1 Hz (wall-clock) heartbeats however
+    # fast a disarmed unpaced lockstep loop would run.
     sitl, ap, m, _, _ = _start(processes, "--estimator", "ekf", "--set", "estimator.align_duration_s=4.0",
                                sitl_mode=("--speedup", "1"))
     texts: list[str] = []

@@ -1,7 +1,8 @@
 """End-to-end telemetry rates (issue 6): every DESIGN.md telemetry message at its configured rate.
 
-A real ``sim-vehicle`` (``ground-start``, on the ground, disarmed) paced at ``--speedup 1`` so
-simulated and wall-clock time agree, on free ports; a raw pymavlink client on its TCP endpoint.
+A real ``sim-vehicle`` (``ground-start``, on the ground, disarmed) paced at ``--speedup 1``
+(lockstep at real time: the stack runs faster than that, so simulated and wall-clock time agree),
+on free ports; a raw pymavlink client on its TCP endpoint.
 
 Clocks (``autopilot/mavlink/telemetry.py`` docstring): HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
 SYSTEM_TIME and MISSION_CURRENT are scheduled on the wall clock and are measured on the wall clock

@@ -1,4 +1,5 @@
-"""The ``sitl`` process over real zenoh: lockstep, robustness to bad commands, SIGTERM, paced cut-off.
+"""The ``sitl`` process over real zenoh: lockstep (unpaced and paced), robustness to bad commands,
+SIGTERM, free-running cut-off.
 
 Each test starts a real ``python -m sitl`` on a free localhost port and talks to it with
 :class:`autopilot.plant_link.PlantLinkClient` (a real zenoh peer). Everything is time-bounded and
@@ -176,7 +177,7 @@ def test_lockstep_ignores_duplicate_stale_future_wrong_epoch_and_malformed(proce
     assert sitl.running()
     err = sitl.stderr()
     assert err.count("dropped malformed command") == 4
-    assert "protocol version 2" in err and "ignored duplicate command" in err and "ignored stale command" in err
+    assert f"protocol version {pl.VERSION + 1}" in err and "ignored duplicate command" in err and "ignored stale command" in err
     assert sitl.stop(timeout=3.0) == 0
 
 
@@ -212,9 +213,9 @@ def test_lockstep_autopilot_restart_and_reset(processes):
     assert sitl.stop(timeout=3.0) == 0
 
 
-def test_paced_motors_cut_after_command_timeout(processes):
+def test_free_running_motors_cut_after_command_timeout(processes):
     timeout_s = 0.25
-    sitl, ep = processes.start_sitl("--speedup", "1", "--scenario", "paper-nominal",
+    sitl, ep = processes.start_sitl("--free-running", "--speedup", "1", "--scenario", "paper-nominal",
                                     "--set", f"link.command_timeout_s={timeout_s}")
     client = _client(ep)
     try:
@@ -253,7 +254,115 @@ def test_paced_motors_cut_after_command_timeout(processes):
         f"motors dropped {cut} us after the last answer\n{sitl.stderr()[-2000:]}")
     assert after[-1][2] < 1.0, "rotors stopped"
     assert "motors cut" in sitl.stderr()
+    assert "mode free-running x1" in sitl.stderr()
     assert sitl.stop(timeout=3.0) == 0
+
+
+def _answer_for(client, first: pl.SensorMessage, wall_s: float, omega, delay_s: float = 0.0):
+    """Answer every new frame (after ``delay_s``) for ``wall_s`` of wall clock, lockstep.
+
+    Returns [(frame, t_us, monotonic receive time)] of every new frame seen, ``first`` included.
+    """
+    seen = [(first.frame.frame, first.frame.t_us, time.monotonic())]
+    msg = first
+    end = time.monotonic() + wall_s
+    while time.monotonic() < end:
+        if delay_s:
+            time.sleep(delay_s)
+        client.send_command(msg, omega)
+        while True:
+            nxt = client.sensors.get(timeout=2.0)
+            if nxt.frame.frame > msg.frame.frame:
+                break
+            if nxt.frame.frame == msg.frame.frame:   # a re-send: our answer was lost, answer again
+                client.send_command(msg, omega)
+        msg = nxt
+        seen.append((msg.frame.frame, msg.frame.t_us, time.monotonic()))
+    return seen
+
+
+def test_lockstep_speedup_5_paced_no_frame_skipped(processes):
+    """``--speedup 5`` is lockstep paced: simulated time advances at most 5x wall clock (a
+    semantic upper bound, checked with 10 % slack), one frame per answer, none skipped."""
+    sitl, ep = processes.start_sitl("--speedup", "5", "--scenario", "paper-nominal",
+                                    "--set", "link.publish_truth=false")
+    client = _client(ep)
+    try:
+        first = client.sensors.get(timeout=15)
+        assert (first.frame.frame, first.frame.t_us) == (0, 0)
+        seen = _answer_for(client, first, 3.0, [OMEGA_HOVER] * 4)
+        frames = [f for f, _, _ in seen]
+        assert frames == list(range(len(seen))), "one new frame per answer, none skipped"
+        assert all(t == f * PERIOD_US for f, t, _ in seen)
+        # After a 0.5 s warm-up (the start may catch up by at most the bounded lag):
+        t_start = seen[0][2] + 0.5
+        window = [s for s in seen if s[2] >= t_start]
+        assert len(window) > 10
+        sim_s = (window[-1][1] - window[0][1]) / 1e6
+        wall_s = window[-1][2] - window[0][2]
+        assert sim_s / wall_s <= 5 * 1.1, f"simulated x{sim_s / wall_s:.2f} wall clock at --speedup 5"
+        st = _clock_where(client, lambda s: s.achieved_speedup > 0 and s.state == pl.PlantState.RUNNING)
+        assert st.mode == pl.Mode.LOCKSTEP and st.requested_speedup == 5.0 and st.speedup == 5.0
+        assert 0 < st.achieved_speedup <= 5 * 1.1
+    finally:
+        client.close()
+    assert "mode lockstep paced x5" in sitl.stderr()
+    assert sitl.stop(timeout=3.0) == 0
+
+
+def test_lockstep_slow_peer_at_speedup_10_no_skip_no_cut_achieved_below_requested(processes):
+    """A peer that needs 20 ms per answer at ``--speedup 10``: the run is just slower (no frame
+    skipped, no motor cut), and CLOCK reports the achieved factor below the requested one."""
+    sitl, ep = processes.start_sitl("--speedup", "10", "--scenario", "paper-nominal")
+    client = _client(ep)
+    try:
+        first = client.sensors.get(timeout=15)
+        seen = _answer_for(client, first, 2.5, [OMEGA_HOVER] * 4, delay_s=0.020)
+        frames = [f for f, _, _ in seen]
+        assert frames == list(range(len(seen))), "one new frame per answer, none skipped"
+        assert len(seen) > 20
+        st = _clock_where(client, lambda s: s.achieved_speedup > 0 and s.state == pl.PlantState.RUNNING)
+        assert st.mode == pl.Mode.LOCKSTEP and st.requested_speedup == 10.0
+        assert st.achieved_speedup < st.requested_speedup, st
+        assert st.achieved_speedup < 0.5  # 4 ms of simulated time per >= 20 ms of wall clock
+        assert st.motor_cuts == 0
+        truths = [t for t in _drain(client.truth) if t.frame > 0]
+        assert truths and min(min(t.truth.omega_rad_s) for t in truths) > 0.99 * OMEGA_HOVER, "no motor cut"
+    finally:
+        client.close()
+    err = sitl.stderr()
+    assert "motors cut" not in err
+    assert sitl.stop(timeout=3.0) == 0
+
+
+def test_cli_speedup_semantics():
+    """sitl and sim-vehicle map --speedup/--lockstep/--free-running as docs/plant-link.md says."""
+    from sitl.__main__ import build_parser, resolve_mode
+    from sitl.sim_vehicle import build_commands
+    from sitl.sim_vehicle import build_parser as sv_parser
+
+    def mode(*argv):
+        return resolve_mode(build_parser().parse_args(list(argv)))
+
+    assert mode() == (True, 1.0)                       # default: lockstep at 1x
+    assert mode("--speedup", "5") == (True, 5.0)       # lockstep paced
+    assert mode("--speedup", "max") == (True, 0.0)     # lockstep unpaced
+    assert mode("--lockstep") == (True, 0.0)           # alias: unpaced, as before
+    assert mode("--lockstep", "--speedup", "3") == (True, 3.0)
+    assert mode("--free-running") == (False, 1.0)
+    assert mode("--free-running", "--speedup", "2") == (False, 2.0)
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--lockstep", "--free-running"])
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--speedup", "0"])
+
+    def sitl_argv(*argv):
+        return build_commands(sv_parser().parse_args(list(argv)))[0]
+
+    assert sitl_argv()[-2:] == ["--speedup", "1.0"] and "--free-running" not in sitl_argv()
+    assert sitl_argv("--speedup", "max")[-2:] == ["--speedup", "max"]
+    a = sitl_argv("--free-running", "--speedup", "4")
+    assert "--free-running" in a and a[-2:] == ["--speedup", "4.0"]
 
 
 def test_bad_configuration_exits_2_naming_the_key(processes):
