@@ -44,6 +44,8 @@ from autopilot.control.mpc_core import CondensedMpc, MpcResult, SoftOutputLimit
 from autopilot.frames import wrap_pi
 
 NU, NY = 3, 6
+_ZERO3 = np.zeros(NU)
+_ZERO3.flags.writeable = False
 
 
 def _zoh_series(m: np.ndarray, dt: float, order: int = 6) -> np.ndarray:
@@ -118,7 +120,11 @@ class AttitudeMpc:
             soft_steps=list(range(self.hp - 1, -1, -cfg.soft_limit_stride)),
             osqp_settings=dict(eps_abs=controller.solver.eps_abs, eps_rel=controller.solver.eps_rel,
                                max_iter=controller.solver.max_iter),
+            reference_map=np.kron(np.ones((self.hp, 1)), np.eye(NY, 3)),  # (phi, theta, psi)_r held
         )
+        # Plain-float copies for the per-step code (tiny vectors: numpy's per-call cost dominates).
+        self._m_thrust = self.mixer.M_inv[:, 0].tolist()        # Omega_i^2 per N of U1
+        self._m_torque = self.mixer.M_inv[:, 1:].tolist()       # Omega_i^2 per (U2, U3, U4)
         self._aug = np.zeros((nx + NU + 1, nx + NU + 1))
         tcol = 6 if nx == 9 else nx  # columns the rate rows take the torques from
         self._aug[3, tcol + 0] = 1.0 / self.ixx
@@ -192,38 +198,61 @@ class AttitudeMpc:
             omega_rotor_sum: Omega_1 - Omega_2 + Omega_3 - Omega_4 (rad/s) of the last command.
         """
         phi, theta, psi = float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2])
-        point = (phi, theta, float(body_rates_rad_s[0]), float(body_rates_rad_s[1]),
-                 float(body_rates_rad_s[2]), self.jx * omega_rotor_sum)
+        p, q, r = float(body_rates_rad_s[0]), float(body_rates_rad_s[1]), float(body_rates_rad_s[2])
+        point = (phi, theta, p, q, r, self.jx * omega_rotor_sum)
         lp = self._lin_point
+        mpc = self.mpc
         if lp is None or _max_abs_diff(point, lp) > self.relin_tol:
             A, B, c = self.discrete_model(euler_rad, body_rates_rad_s, omega_rotor_sum)
-            self.mpc.set_model(A, B, self._C)
+            mpc.set_model(A, B, self._C)
             self._c = c
             self._lin_point = point
             self.relinearizations += 1
-        c = self._c
-        x = np.empty(self.nx)
-        x[0], x[1], x[2] = phi, theta, psi
-        x[3:6] = body_rates_rad_s
+        wx = mpc.w_x
+        wx[0] = phi
+        wx[1] = theta
+        wx[2] = psi
+        wx[3] = p
+        wx[4] = q
+        wx[5] = r
         if self.nx == 9:
-            x[6:9] = self.torque_est
-        psi_r = psi + wrap_pi(float(ref_euler_rad[2]) - psi)
-        ref = np.zeros((self.hp, NY))
-        ref[:, 0] = ref_euler_rad[0]
-        ref[:, 1] = ref_euler_rad[1]
-        ref[:, 2] = psi_r
+            wx[6:9] = self.torque_est
+        mpc.w_c[:] = self._c
+        wr = mpc.w_r
+        wr[0] = float(ref_euler_rad[0])
+        wr[1] = float(ref_euler_rad[1])
+        wr[2] = psi + wrap_pi(float(ref_euler_rad[2]) - psi)
+        # per-rotor bounds on M_inv[:, 1:] (U2, U3, U4) at this thrust (rotor_bounds, in floats)
         u1 = min(max(float(u1_n), 0.0), self.mixer.u1_max)
-        lo, hi = self.rotor_bounds(u1)
-        if lo.max() > 0.0 or hi.min() < 0.0:
+        w_min, w_max = self.w_min, self.w_max
+        lo = [w_min - m * u1 for m in self._m_thrust]
+        hi = [w_max - m * u1 for m in self._m_thrust]
+        if max(lo) > 0.0 or min(hi) < 0.0:
             # the thrust itself is outside the rotor box (w_min too high): zero torques only
-            lo = np.minimum(lo, 0.0)
-            hi = np.maximum(hi, 0.0)
-        u_prev = self.mpc.clamp(self.u_prev, self.u_prev, lo, hi, safe_u=np.zeros(NU)) \
-            if self._poly_violated(self.u_prev, lo, hi) else self.u_prev
-        res = self.mpc.solve(x, u_prev, ref, c, lo, hi, safe_u=np.zeros(NU))
+            lo = [min(v, 0.0) for v in lo]
+            hi = [max(v, 0.0) for v in hi]
+        mpc.w_lo[:] = lo
+        mpc.w_hi[:] = hi
+        up = self.u_prev.tolist()
+        violated = False
+        for k, row in enumerate(self._m_torque):
+            f = row[0] * up[0] + row[1] * up[1] + row[2] * up[2]
+            if f < lo[k] or f > hi[k]:
+                violated = True
+                break
+        if violated:
+            u_prev = mpc.clamp(self.u_prev, self.u_prev, np.array(lo), np.array(hi), safe_u=np.zeros(NU))
+            mpc.w_u[:] = u_prev
+        else:
+            mpc.w_u[:] = up
+        res = mpc.solve_prepared(safe_u=_ZERO3)
         self.u_prev = res.u.copy()
         # open-loop actuator state: the torque reached at the end of this period
-        self.torque_est = self._lag_decay * self.torque_est + (1.0 - self._lag_decay) * res.u
+        g = self._lag_decay
+        te = self.torque_est.tolist()
+        ul = res.u.tolist()
+        self.torque_est = np.array([g * te[0] + (1.0 - g) * ul[0], g * te[1] + (1.0 - g) * ul[1],
+                                    g * te[2] + (1.0 - g) * ul[2]])
         return AttitudeCommand(torques_nm=res.u.copy(), result=res)
 
     def _poly_violated(self, u: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:

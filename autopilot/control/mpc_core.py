@@ -33,6 +33,16 @@ given relative to that scaling, and polytope rows are normalised to unit length.
 The OSQP problem is set up once with a fixed sparsity pattern (the dense upper triangle of H
 and the block-lower-triangular pattern of the constrained rows of Theta); every step updates
 q, l, u and, when the model changed (:meth:`CondensedMpc.set_model`), the values of P and A.
+
+Per-step data path (what keeps a step at a few tens of microseconds of Python): everything a
+step changes, (q, l, u), is affine in the stacked step data
+w = (x, u(k-1), c, r, poly_lo, poly_hi), so the model update precomputes one dense matrix K and
+offset k0 and a step is one matrix-vector product (q, l, u) = k0 + K w into a preallocated buffer
+whose slices go to OSQP without copies. The controllers write their data straight into the views
+``w_x, w_u, w_c, w_r, w_lo, w_hi`` and call :meth:`CondensedMpc.solve_prepared`;
+:meth:`CondensedMpc.solve` is the same with arguments. An optional ``reference_map`` S gives the
+reference as Y_ref = S r for a short r (e.g. a reference held over the horizon), folded into K.
+Non-finite step data never reaches OSQP (it selects the fallback).
 Warm start is on. Anything but ``OSQP_SOLVED`` (or a non-finite or out-of-limit answer) selects
 the fallback: the previous plan shifted by one step, else hold u(k-1), made to satisfy the input
 and rate limits (and the polytope, moving towards a known safe input). A solved answer is
@@ -53,6 +63,8 @@ import scipy.sparse as sp
 
 _INF = 1e30
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+#: Status reported when the step data is not finite (OSQP is not called).
+_NONFINITE = int(osqp.SolverStatus.OSQP_UNSOLVED)
 
 
 def _theta_gather(hp: int, hu: int) -> np.ndarray:
@@ -138,6 +150,8 @@ class CondensedMpc:
         osqp_settings: extra OSQP settings (eps_abs, eps_rel, max_iter, ...).
         soft_steps: prediction steps (0-based) at which the soft output limits apply
             (default: all; fewer rows make the QP cheaper).
+        reference_map: optional S (hp*ny, nr): the reference passed per step is r (nr,) and
+            r(k+1..k+hp) = S r (default: the full (hp, ny) reference, S = I).
     """
 
     def __init__(
@@ -159,6 +173,7 @@ class CondensedMpc:
         poly_matrix: np.ndarray | None = None,
         osqp_settings: dict | None = None,
         soft_steps: Sequence[int] | None = None,
+        reference_map: np.ndarray | None = None,
     ) -> None:
         if not (1 <= hu <= hp):
             raise ValueError(f"need 1 <= hu <= hp, got hu={hu}, hp={hp}")
@@ -172,10 +187,12 @@ class CondensedMpc:
         if np.any(self.u_min > self.u_max):
             raise ValueError("u_min > u_max")
         self._u_span = np.maximum(self.u_max - self.u_min, 1e-9)
+        self._u_min_l, self._u_max_l = self.u_min.tolist(), self.u_max.tolist()
         self.du_min = np.full(nu, -np.inf) if du_min is None else np.asarray(du_min, float).copy()
         self.du_max = np.full(nu, np.inf) if du_max is None else np.asarray(du_max, float).copy()
         if np.any(self.du_min > 0) or np.any(self.du_max < 0):
             raise ValueError("the Delta-u box must contain 0")
+        self._du_min_l, self._du_max_l = self.du_min.tolist(), self.du_max.tolist()
         self.soft = tuple(soft_outputs)
         self.poly = None if poly_matrix is None else np.asarray(poly_matrix, float).copy()
         self.nf = 0 if self.poly is None else self.poly.shape[0]
@@ -304,20 +321,80 @@ class CondensedMpc:
         self._solver.setup(p0, np.zeros(nz), a_pattern, lo0, hi0, **settings)
         self._raw = getattr(self._solver, "_solver", None)
 
-        self._l = np.full(self.m, -_INF)
-        self._u = np.full(self.m, _INF)
+        # ---- per-step data w = (x, u(k-1), c, r, poly_lo, poly_hi) and (q, l, u) = k0 + K w ----
+        if reference_map is None:
+            self._ref_map = None
+            nr = hp * ny
+        else:
+            self._ref_map = np.asarray(reference_map, float).copy()
+            if self._ref_map.shape[0] != hp * ny:
+                raise ValueError(f"reference_map needs {hp * ny} rows, got {self._ref_map.shape[0]}")
+            nr = self._ref_map.shape[1]
+        self.nr = nr
+        nf = self.nf
+        ox, ou, oc = 0, nx, nx + nu
+        orr = oc + nx
+        olo = orr + nr
+        ohi = olo + nf
+        nw = ohi + nf
+        self._w = np.zeros(nw)
+        self.w_x = self._w[ox:ou]
+        self.w_u = self._w[ou:oc]
+        self.w_c = self._w[oc:orr]
+        self.w_r = self._w[orr:olo]
+        self.w_lo = self._w[olo:ohi]
+        self.w_hi = self._w[ohi:nw]
+        self._w_model = slice(ox, orr)  # (x, u(k-1), c): the columns of [Psi Upsilon Xi]
+        self._w_ref = slice(orr, olo)
+        self.nz = nz
+        n_out = nz + 2 * self.m
+        self._out = np.empty(n_out)
+        self._q_view = self._out[:nz]
+        self._l_view = self._out[nz:nz + self.m]
+        self._u_view = self._out[nz + self.m:]
+        k0 = np.zeros(n_out)
+        K = np.zeros((n_out, nw))
+        lo_off, hi_off = nz, nz + self.m
         if ns:
-            self._u[self._row_slack] = _INF
-            self._l[self._row_slack] = 0.0
-        self._tile_u = np.tile(np.arange(nu), hu)
-        self._tile_f = np.tile(np.arange(self.nf), hu) if self.nf else None
+            k0[ndu:nz] = slack_weight_linear
+        k0[lo_off:hi_off] = -_INF
+        k0[hi_off:] = _INF
+        tile_u = np.tile(np.arange(nu), hu)
         if self._has_du_rows:
-            self._l[self._row_du] = np.maximum(self.du_min[self._tile_u], -_INF)
-            self._u[self._row_du] = np.minimum(self.du_max[self._tile_u], _INF)
-        self._soft_rows_flat = self._soft_rows.ravel()
-        self._q_buf = np.zeros(nz)
+            rd = np.arange(self._row_du.start, self._row_du.stop)
+            k0[lo_off + rd] = np.maximum(self.du_min[tile_u], -_INF)
+            k0[hi_off + rd] = np.minimum(self.du_max[tile_u], _INF)
+        # input box: u_min - u(k-1) <= u(k-1 -> k+j) - u(k-1) <= u_max - u(k-1)
+        ru = np.arange(self._row_u.start, self._row_u.stop)
+        k0[lo_off + ru] = self.u_min[tile_u]
+        k0[hi_off + ru] = self.u_max[tile_u]
+        K[lo_off + ru, ou + tile_u] = -1.0
+        K[hi_off + ru, ou + tile_u] = -1.0
+        if nf:
+            # polytope rows: s_k (F u(k+j))_k in s_k ([lo, hi]_k - (F u(k-1))_k)
+            tile_f = np.tile(np.arange(nf), hu)
+            rp = np.arange(self._row_poly.start, self._row_poly.stop)
+            fs = (self.poly * self._poly_scale[:, None])[tile_f]  # (hu*nf, nu)
+            k0[lo_off + rp] = 0.0
+            k0[hi_off + rp] = 0.0
+            K[lo_off + rp, ou:oc] = -fs
+            K[hi_off + rp, ou:oc] = -fs
+            K[lo_off + rp, olo + tile_f] = self._poly_scale[tile_f]
+            K[hi_off + rp, ohi + tile_f] = self._poly_scale[tile_f]
         if ns:
-            self._q_buf[ndu:] = self._q_slack
+            rs = np.arange(self._row_slack.start, self._row_slack.stop)
+            k0[lo_off + rs] = 0.0
+            self._rows_soft_hi = hi_off + np.arange(self._row_soft_hi.start, self._row_soft_hi.stop)
+            self._rows_soft_lo = lo_off + np.arange(self._row_soft_lo.start, self._row_soft_lo.stop)
+            k0[self._rows_soft_hi] = self._soft_ymax
+            k0[self._rows_soft_lo] = self._soft_ymin
+        self._soft_rows_flat = self._soft_rows.ravel()
+        self._k0 = k0
+        self._K = K
+        self._p_flat = self._p_rows * ndu + self._p_cols  # P data = (2 sigma H).flat[_p_flat]
+        self._px = np.empty(self._p_rows.size + ns)
+        self._px[self._p_rows.size:] = self._p_slack
+        self._ax = self._a_const.copy()
         self._sigma = 1.0
         self._last_plan: np.ndarray | None = None
         self._have_model = False
@@ -336,18 +413,39 @@ class CondensedMpc:
         """Use precomputed prediction matrices (fast paths of the specific controllers)."""
         self._psi, self._ups, self._theta, self._xi = psi, ups, theta, xi
         qt = theta * self.q_diag[:, None]
-        H = theta.T @ qt
+        H = qt.T @ theta
         H.flat[:: self.ndu + 1] += self.r_diag
         self._H = H
         self._qt = qt
         # Scale the whole objective so that the largest diagonal entry of 2 sigma H is 1: the
         # minimiser is unchanged, OSQP's absolute tolerances become meaningful.
-        sigma = 1.0 / max(2.0 * float(np.max(np.diag(H))), 1e-300)
+        sigma = 1.0 / max(2.0 * float(H.diagonal().max()), 1e-300)
         self._sigma = sigma
-        px = np.concatenate([(2.0 * sigma) * H[self._p_rows, self._p_cols], self._p_slack])
+        px = self._px
+        np.multiply(H.ravel().take(self._p_flat), 2.0 * sigma, out=px[: self._p_flat.size])
+        # Step map: q = 2 sigma Qt' (Psi x + Upsilon u(k-1) + Xi c - S r); soft rows of (l, u):
+        # y_lim - (Psi x + Upsilon u(k-1) + Xi c) at the constrained rows.
+        ndu, nx, nu = self.ndu, self.nx, self.nu
+        phi = np.empty((psi.shape[0], 2 * nx + nu))
+        phi[:, :nx] = psi
+        phi[:, nx:nx + nu] = ups
+        phi[:, nx + nu:] = xi
+        K = self._K
+        ks = 2.0 * sigma
+        K[:ndu, self._w_model] = qt.T @ phi
+        K[:ndu, self._w_model] *= ks
+        if self._ref_map is None:
+            K[:ndu, self._w_ref] = qt.T
+            K[:ndu, self._w_ref] *= -ks
+        else:
+            K[:ndu, self._w_ref] = qt.T @ self._ref_map
+            K[:ndu, self._w_ref] *= -ks
         ax = None
         if self.ns:
-            ax = self._a_const.copy()
+            phi_s = phi[self._soft_rows_flat]
+            K[self._rows_soft_hi, self._w_model] = -phi_s
+            K[self._rows_soft_lo, self._w_model] = -phi_s
+            ax = self._ax
             ax[self._a_theta_pos] = theta[self._soft_rows_flat].ravel()[self._a_theta_src]
         if self._raw is not None:
             self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
@@ -384,65 +482,89 @@ class CondensedMpc:
         Args:
             x: current state (nx,).
             u_prev: u(k-1) (nu,), assumed within the input box.
-            reference: r(k+1..k+hp), shape (hp, ny).
+            reference: r(k+1..k+hp), shape (hp, ny) (or r (nr,) with a ``reference_map``).
             c: affine term of the model (nx,), or None.
             poly_lo, poly_hi: bounds of F u (nf,) for this step (required when F was given).
             safe_u: an input known to satisfy every hard limit, used by the fallback when the
                 shifted plan violates the polytope (default: u_prev clipped to the box).
         """
+        self.w_x[:] = x
+        self.w_u[:] = u_prev
+        if c is None:
+            self.w_c.fill(0.0)
+        else:
+            self.w_c[:] = c
+        self.w_r[:] = np.asarray(reference, float).reshape(-1)
+        if self.nf:
+            self.w_lo[:] = poly_lo
+            self.w_hi[:] = poly_hi
+        return self.solve_prepared(safe_u)
+
+    def solve_prepared(self, safe_u: np.ndarray | None = None) -> MpcResult:
+        """:meth:`solve` on the step data already written into ``w_x, w_u, w_c, w_r, w_lo, w_hi``."""
         if not self._have_model:
             raise RuntimeError("set_model() must be called before solve()")
-        u_prev = np.asarray(u_prev, float)
-        free = self.free_response(x, u_prev, c)
-        e = np.asarray(reference, float).reshape(-1) - free
-        g = 2.0 * (self._qt.T @ e)
-        nu, hu = self.nu, self.hu
-        l, u = self._l, self._u
-        tu = self._tile_u
-        l[self._row_u] = (self.u_min - u_prev)[tu]
-        u[self._row_u] = (self.u_max - u_prev)[tu]
-        if self.nf:
-            fu = self.poly @ u_prev
-            tf = self._tile_f
-            l[self._row_poly] = ((poly_lo - fu) * self._poly_scale)[tf]
-            u[self._row_poly] = ((poly_hi - fu) * self._poly_scale)[tf]
-        if self.ns:
-            fc = free[self._soft_rows_flat]
-            u[self._row_soft_hi] = self._soft_ymax - fc
-            l[self._row_soft_lo] = self._soft_ymin - fc
-        sigma = self._sigma
-        q = self._q_buf
-        q[: self.ndu] = g
-        q[: self.ndu] *= -sigma
-        if self._raw is not None:
-            self._raw.update_data_vec(q=q, l=l, u=u)
-            self._raw.solve()
-            status = int(self._raw.info.status_val)
-            iters = int(self._raw.info.iter)
-            z = np.array(self._raw.solution.x)
-        else:  # pragma: no cover - public API path
-            self._solver.update(q=q, l=l, u=u)
-            res = self._solver.solve(raise_error=False)
-            status = int(res.info.status_val)
-            iters = int(res.info.iter)
-            z = np.array(res.x)
-        if self.inject_failure:
-            status = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
-        du = z[: self.ndu]
-        ok = status == _SOLVED and math.isfinite(float(z.sum()))
+        w = self._w
+        nu, hu, ndu = self.nu, self.hu, self.ndu
+        u_prev_l = self.w_u.tolist()
+        ok = False
+        if not math.isfinite(float(np.dot(w, w))):
+            # non-finite data never reaches OSQP (it would poison the warm start)
+            status, iters = _NONFINITE, 0
+        else:
+            out = self._out
+            np.dot(self._K, w, out=out)
+            out += self._k0
+            raw = self._raw
+            if raw is not None:
+                raw.update_data_vec(q=self._q_view, l=self._l_view, u=self._u_view)
+                raw.solve()
+                info = raw.info
+                status = info.status_val
+                iters = info.iter
+                z = raw.solution.x  # a fresh array on every access
+            else:  # pragma: no cover - public API path
+                self._solver.update(q=self._q_view, l=self._l_view, u=self._u_view)
+                res = self._solver.solve(raise_error=False)
+                status = int(res.info.status_val)
+                iters = int(res.info.iter)
+                z = np.array(res.x)
+            if self.inject_failure:
+                status = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
+            if status == _SOLVED:
+                zl = z.tolist()
+                ok = math.isfinite(sum(zl))
         if ok:
             # OSQP meets the constraints to its tolerance: make the rate and input boxes exact
             # (rate box on the increments, then the input box; exact for the applied input).
-            d = np.minimum(np.maximum(du.reshape(hu, nu), self.du_min), self.du_max)
-            plan = u_prev + d.cumsum(axis=0)
-            np.maximum(plan, self.u_min, out=plan)  # = np.clip (z is finite), without its overhead
-            np.minimum(plan, self.u_max, out=plan)
+            # Plain float math: the arrays are a few elements, numpy's per-call cost dominates.
+            dmin, dmax, umin, umax = self._du_min_l, self._du_max_l, self._u_min_l, self._u_max_l
+            acc = u_prev_l[:]
+            plan_l = []
+            k = 0
+            for _ in range(hu):
+                row = []
+                for i in range(nu):
+                    d = zl[k]
+                    k += 1
+                    if d < dmin[i]:
+                        d = dmin[i]
+                    elif d > dmax[i]:
+                        d = dmax[i]
+                    a = acc[i] + d
+                    acc[i] = a
+                    row.append(umin[i] if a < umin[i] else (umax[i] if a > umax[i] else a))
+                plan_l.append(row)
+            plan = np.array(plan_l)
             if self.nf:
-                ok = self._poly_within_limits(plan, poly_lo, poly_hi)
+                ok = self._poly_within_limits(plan, self.w_lo, self.w_hi)
         if ok:
             self._last_plan = plan
-            return MpcResult(u=plan[0].copy(), du=du.reshape(hu, nu), plan=plan, status=status,
-                             fallback=False, slack=z[self.ndu:].copy(), iterations=iters)
+            return MpcResult(u=np.array(plan_l[0]), du=z[:ndu].reshape(hu, nu), plan=plan,
+                             status=status, fallback=False, slack=z[ndu:], iterations=iters)
+        u_prev = np.array(u_prev_l)
+        poly_lo = self.w_lo.copy() if self.nf else None
+        poly_hi = self.w_hi.copy() if self.nf else None
         uf = self.fallback(u_prev, poly_lo, poly_hi, safe_u)
         plan = np.tile(uf, (hu, 1))
         self._last_plan = plan
@@ -451,9 +573,21 @@ class CondensedMpc:
 
     def _poly_within_limits(self, plan, poly_lo, poly_hi, tol: float = 1e-3) -> bool:
         """Reject answers clearly outside the polytope (tolerance: ``tol`` of each range)."""
-        fu = plan @ self._poly_t
-        ft = tol * np.abs(poly_hi - poly_lo) + 1e-9
-        return not ((fu < poly_lo - ft).any() or (fu > poly_hi + ft).any())
+        lo = poly_lo.tolist()
+        hi = poly_hi.tolist()
+        nf = self.nf
+        lim_lo = [0.0] * nf
+        lim_hi = [0.0] * nf
+        for k in range(nf):
+            ft = tol * abs(hi[k] - lo[k]) + 1e-9
+            lim_lo[k] = lo[k] - ft
+            lim_hi[k] = hi[k] + ft
+        for row in (plan @ self._poly_t).tolist():
+            for k in range(nf):
+                f = row[k]
+                if f < lim_lo[k] or f > lim_hi[k]:
+                    return False
+        return True
 
     def clamp(self, u: np.ndarray, u_prev: np.ndarray, poly_lo=None, poly_hi=None,
               safe_u: np.ndarray | None = None) -> np.ndarray:

@@ -49,6 +49,16 @@ _C = np.zeros((NY, NX))
 _C[0, 0] = _C[1, 2] = _C[2, 4] = 1.0
 
 
+def _max_abs_diff(a: tuple, b: tuple) -> float:
+    """max |a_i - b_i| over two equally long tuples of floats."""
+    m = abs(a[0] - b[0])
+    for i in range(1, len(a)):
+        e = abs(a[i] - b[i])
+        if e > m:
+            m = e
+    return m
+
+
 def accel_and_jacobian(u: np.ndarray, psi: float, mass_kg: float, g: float) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 2 accelerations a(U1, phi, theta; psi) (3,) and their Jacobian (3, 3) w.r.t. u."""
     u1, phi, theta = float(u[0]), float(u[1]), float(u[2])
@@ -127,6 +137,20 @@ class PositionMpc:
         self._lin = None
         self.relinearizations = 0
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0])
+        # Lag model: the velocity references are np.gradient(r, dt, axis=0) of the position preview,
+        # a constant linear map; with the positions it maps r (hp*3,) to the (hp*6,) output
+        # reference in one matrix-vector product.
+        if hp > 1:
+            dmat = np.gradient(np.eye(hp), self.dt, axis=0)
+        else:
+            dmat = np.zeros((1, 1))
+        ref_map = np.zeros((hp, 6, hp, 3))
+        for i in range(hp):
+            ref_map[i, :3, i, :] = np.eye(3)
+            for j in range(hp):
+                if dmat[i, j] != 0.0:
+                    ref_map[i, 3:, j, :] = dmat[i, j] * np.eye(3)
+        self._ref_map = ref_map.reshape(hp * 6, hp * 3)
 
     def reset(self, u_prev: np.ndarray | None = None) -> None:
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
@@ -192,26 +216,35 @@ class PositionMpc:
 
     def _step_lag(self, pos_m, vel_m_s, psi_rad, ref_pos_m, d, attitude_rad) -> MpcResult:
         u0 = self.u_prev
+        u0l = u0.tolist()
         if attitude_rad is None:
-            phi, theta = float(u0[1]), float(u0[2])
+            phi, theta = u0l[1], u0l[2]
         else:
             phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
-        point = (float(u0[0]) / self._u1_scale, phi, theta, float(psi_rad))
+        psi = float(psi_rad)
+        point = (u0l[0] / self._u1_scale, phi, theta, psi)
         lp = self._lin_point
-        if lp is None or max(abs(a - b) for a, b in zip(point, lp)) > self.relin_tol:
-            A, B, c, gd = self.discrete_lag_model(float(u0[0]), phi, theta, psi_rad)
-            self.mpc.set_model(A, B, self._C8)
+        mpc = self.mpc
+        if lp is None or _max_abs_diff(point, lp) > self.relin_tol:
+            A, B, c, gd = self.discrete_lag_model(u0l[0], phi, theta, psi)
+            mpc.set_model(A, B, self._C8)
             self._lin = (c, gd)
             self._lin_point = point
             self.relinearizations += 1
         c, gd = self._lin
+        wc = mpc.w_c
         if d is not None:
-            c = c + gd @ d
-        x = np.array([pos_m[0], vel_m_s[0], pos_m[1], vel_m_s[1], pos_m[2], vel_m_s[2], phi, theta])
-        ref_pos_m = np.asarray(ref_pos_m, float)
-        ref = np.empty((self.hp, 6))
-        ref[:, :3] = ref_pos_m
-        ref[:, 3:] = np.gradient(ref_pos_m, self.dt, axis=0) if self.hp > 1 else 0.0
-        res = self.mpc.solve(x, u0, ref, c)
+            np.dot(gd, d, out=wc)
+            wc += c
+        else:
+            wc[:] = c
+        wx = mpc.w_x
+        wx[0:6:2] = pos_m
+        wx[1:6:2] = vel_m_s
+        wx[6] = phi
+        wx[7] = theta
+        mpc.w_u[:] = u0l
+        np.dot(self._ref_map, np.asarray(ref_pos_m, float).reshape(-1), out=mpc.w_r)
+        res = mpc.solve_prepared()
         self.u_prev = res.u.copy()
         return res
