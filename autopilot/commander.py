@@ -37,7 +37,10 @@ Behaviour (ArduCopter numbers, see ``autopilot.modes``):
 * Disarming in flight needs force (21196): the motors stop at once.
 * Failsafes (``FailsafeConfig``): plant link lost while flying -> motors cut and disarm;
   estimator unhealthy for ``estimator_timeout_s`` -> LAND; fence breach -> RTL; GCS heartbeat
-  lost (after one was seen, ``gcs_action`` != 0) -> RTL / LAND / LOITER.
+  lost (after one was seen, ``gcs_action`` != 0) -> RTL / LAND / LOITER; control loop
+  overrunning (frames skipped, ``autopilot.loop_timing``) -> reported at once (STATUSTEXT,
+  ``loop_ok`` for SYS_STATUS), and sustained while flying -> BRAKE (hold here), then LAND if it
+  has not recovered after ``overrun_hold_s`` (``overrun_action``).
 * Upload while flying a mission: the flown trajectory continues; the new mission is used on the
   next AUTO entry (``mission_changed``).
 """
@@ -57,8 +60,12 @@ from autopilot.failsafe_config import (
     GCS_ACTION_LOITER,
     GCS_ACTION_NONE,
     GCS_ACTION_RTL,
+    OVERRUN_ACTION_HOLD_LAND,
+    OVERRUN_ACTION_LAND,
+    OVERRUN_ACTION_REPORT,
     FailsafeConfig,
 )
+from autopilot.loop_timing import OverrunLevel, OverrunStatus
 from autopilot.modes import BOOT_MODE, REFUSAL_REASON, SUPPORTED_MODES, FlightMode, ModeRequest, mode_name
 from autopilot.nav_state import NavState
 
@@ -226,6 +233,8 @@ class MissionSource(Protocol):
 
 FLYING_STATES = frozenset({LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING})
 LANDING_MODES = frozenset({FlightMode.LAND, FlightMode.RTL})
+#: An ongoing control-loop overrun is re-reported this often (simulated seconds).
+OVERRUN_REPORT_INTERVAL_S = 5.0
 
 
 @dataclass
@@ -235,6 +244,9 @@ class _FailsafeLatch:
     fence_triggered: bool = False
     gcs_triggered: bool = False
     plant_triggered: bool = False
+    overrun_reported_s: float | None = None   # last overrun STATUSTEXT (simulated s)
+    overrun_triggered: bool = False
+    overrun_hold_since_s: float | None = None  # the failsafe's BRAKE hold started
 
 
 class Commander:
@@ -278,6 +290,8 @@ class Commander:
         self._emergency = False
         self._guided_target: tuple[np.ndarray, float | None] | None = None
         self.thrust_ratio: float | None = None
+        self.loop_ok = True  # the control loop serves every frame (SYS_STATUS control health)
+        self.loop_status: OverrunStatus | None = None
 
     # ---- small helpers ------------------------------------------------------------------------
     def _emit(self, kind: str, text: str = "", severity: Severity = Severity.INFO, seq: int = -1) -> None:
@@ -599,10 +613,12 @@ class Commander:
 
     # ---- the step ---------------------------------------------------------------------------
     def step(self, t_us: int, nav: NavState | None, link: LinkStatus,
-             sensors: SensorHealth | None = None, thrust_ratio: float | None = None) -> None:
+             sensors: SensorHealth | None = None, thrust_ratio: float | None = None,
+             loop: OverrunStatus | None = None) -> None:
         """Advance the state machine to simulated time ``t_us`` (call every control step, and
         on a wall-clock tick while the plant is silent). ``thrust_ratio``: commanded U1 over the
-        learnt hover thrust (flight core), for the land detector."""
+        learnt hover thrust (flight core), for the land detector; ``loop``: the control loop's
+        overrun status (``autopilot.loop_timing.OverrunMonitor``)."""
         self.t_s = t_us * 1e-6
         if nav is not None:
             self.thrust_ratio = None if thrust_ratio is None else float(thrust_ratio)
@@ -615,6 +631,8 @@ class Commander:
             self._pos = np.asarray(nav.pos_m, float).copy()
             self._yaw = float(nav.euler_rad[2])
         self._failsafe_plant()
+        if loop is not None:
+            self._failsafe_overrun(loop)
         if self.armed and nav is not None:
             self._progress(nav)
             self._landing_detector(nav)
@@ -773,11 +791,56 @@ class Commander:
         if self.mode != target and not (target == FlightMode.RTL and self.mode == FlightMode.LAND):
             self._enter(target, "GCS failsafe")
 
+    def _failsafe_overrun(self, loop: OverrunStatus) -> None:
+        """Report frames the loop could not control in time; act when it is sustained."""
+        self.loop_status = loop
+        latch = self._latch
+        if loop.level == OverrunLevel.OK:
+            if not self.loop_ok:
+                self.loop_ok = True
+                latch.overrun_reported_s = None
+                self.say("Control loop keeps up again", Severity.NOTICE)
+            if latch.overrun_triggered:
+                latch.overrun_triggered = False
+                if latch.overrun_hold_since_s is not None:
+                    latch.overrun_hold_since_s = None
+                    self.say("Overrun failsafe: loop recovered, holding position", Severity.NOTICE)
+            return
+        self.loop_ok = False
+        if latch.overrun_reported_s is None or self.t_s - latch.overrun_reported_s >= OVERRUN_REPORT_INTERVAL_S:
+            latch.overrun_reported_s = self.t_s
+            self.say(f"Control loop overrun: {loop.skipped_window} frames skipped in 1 s "
+                     f"({100.0 * loop.window_fraction:.0f} %, worst pass {loop.worst_step_s * 1e3:.0f} ms)",
+                     Severity.WARNING)
+        action = int(getattr(self.fs, "overrun_action", OVERRUN_ACTION_HOLD_LAND))
+        if loop.level != OverrunLevel.SUSTAINED or action == OVERRUN_ACTION_REPORT or not self.flying:
+            return
+        if not latch.overrun_triggered:
+            latch.overrun_triggered = True
+            if self.mode in LANDING_MODES:
+                self.say("Failsafe: control loop overrun while landing", Severity.CRITICAL)
+            elif action == OVERRUN_ACTION_LAND:
+                self.say("Failsafe: control loop overrun -> LAND", Severity.CRITICAL)
+                self._enter(FlightMode.LAND, "overrun failsafe")
+            else:
+                hold_s = float(self.fs.overrun_hold_s)
+                self.say(f"Failsafe: control loop overrun -> BRAKE, LAND in {hold_s:.0f} s", Severity.CRITICAL)
+                latch.overrun_hold_since_s = self.t_s
+                self._enter(FlightMode.BRAKE, "overrun failsafe")
+            return
+        since = latch.overrun_hold_since_s
+        if since is not None and self.t_s - since >= float(self.fs.overrun_hold_s):
+            latch.overrun_hold_since_s = None
+            if self.mode == FlightMode.BRAKE:
+                self.say("Failsafe: control loop still overrunning -> LAND", Severity.CRITICAL)
+                self._enter(FlightMode.LAND, "overrun failsafe")
+
     def _update_system_state(self) -> None:
         nav = self.nav
         if self._emergency:
             self.system_state = SystemState.EMERGENCY
-        elif self.armed and (self._latch.estimator_triggered or self._latch.fence_triggered or self._latch.gcs_triggered):
+        elif self.armed and (self._latch.estimator_triggered or self._latch.fence_triggered or self._latch.gcs_triggered
+                             or self._latch.overrun_triggered):
             self.system_state = SystemState.CRITICAL
         elif self.armed:
             self.system_state = SystemState.ACTIVE

@@ -11,6 +11,11 @@ Actions, in the order the commander checks them each step:
 * GCS heartbeat loss (``gcs_action`` != 0): once a GCS heartbeat has been seen, none for
   ``gcs_timeout_s`` while flying -> action. Off by default, as in ArduPilot (FS_GCS_ENABLE=0)
   and PX4 (NAV_DLL_ACT=0).
+* control-loop overrun (``autopilot.loop_timing``): any frame the loop could not control in
+  time is reported (STATUSTEXT, SYS_STATUS control health); more than ``overrun_max_frac`` of
+  the frames of a 1 s window skipped for ``overrun_timeout_s`` while flying -> ``overrun_action``
+  (default: hold position in BRAKE, then LAND if the loop has not recovered after
+  ``overrun_hold_s``). It only ever makes the vehicle stop and come down, never climb or fly on.
 
 Speeds and the RTL altitude are navigation settings (``[navigation]``, ``NAV_*``).
 """
@@ -26,6 +31,11 @@ GCS_ACTION_NONE = 0
 GCS_ACTION_RTL = 1
 GCS_ACTION_LAND = 2
 GCS_ACTION_LOITER = 3
+
+#: Values of ``overrun_action`` (FS_OVR_ACT).
+OVERRUN_ACTION_REPORT = 0
+OVERRUN_ACTION_HOLD_LAND = 1
+OVERRUN_ACTION_LAND = 2
 
 
 @dataclass(frozen=True)
@@ -59,3 +69,11 @@ class FailsafeConfig:
                                    doc="descending below this height above home: touchdown expected (estimator)")
     land_detect_s: float = param(0.5, unit="s", lo=0.05, hi=10.0,
                                       doc="landing detector: all conditions this long -> landed (rotors stop)")
+    overrun_action: int = param(OVERRUN_ACTION_HOLD_LAND, lo=0, hi=2,
+                                doc="sustained control-loop overrun: 0 report only, 1 hold (BRAKE) then LAND, 2 LAND")
+    overrun_max_frac: float = param(0.2, lo=0.01, hi=1.0,
+                                    doc="control-loop overrun: fraction of the frames of a 1 s window skipped above which the loop is failing")
+    overrun_timeout_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
+                                     doc="control loop failing this long (simulated time) while flying -> overrun_action")
+    overrun_hold_s: float = param(3.0, unit="s", lo=0.0, hi=600.0,
+                                  doc="overrun failsafe hold: still failing after this long -> LAND")

@@ -191,6 +191,14 @@ class FlightCore:
         self._on_ground = on_ground
         self._motors_enabled = motors_enabled
 
+    def note_skipped_frames(self, skipped: int) -> None:
+        """The loop skipped ``skipped`` frames before this one (``autopilot.loop_timing``): the
+        rotors ran late or held commands meanwhile, so the estimator must not learn a
+        disturbance from the mismatch for a while."""
+        fn = getattr(self.estimator, "note_late_commands", None)
+        if skipped > 0 and fn is not None:
+            fn()
+
     def _ground_contact(self, resting: bool, touching: bool) -> None:
         fn = getattr(self.estimator, "set_ground_contact", None)
         if fn is not None:
@@ -219,6 +227,20 @@ class FlightCore:
     # ------------------------------------------------------------------------------------------
     def _due(self, last: int | None, t_us: int, period_us: int) -> bool:
         return last is None or t_us - last >= period_us - self.inner_period_us // 2
+
+    def observe(self, frame: SensorFrame, truth: TruthState | None = None) -> NavState:
+        """Estimator only, for a frame the loop could not control in time (a newer one is
+        already waiting, see ``autopilot.loop_timing``): the estimator integrates its IMU sample
+        over the sample's true interval and applies its fixes with the thrust that was actually
+        commanded meanwhile; controllers, command and scheduling are untouched."""
+        if self._on_ground or not self._motors_enabled:
+            self._ground_contact(self._on_ground, self._on_ground)
+            u1 = 0.0
+        else:
+            self._ground_contact(False, self.spooling)
+            u1 = float(self.u[0])
+        self.nav = self.estimator.update(frame, u1, truth)
+        return self.nav
 
     def step(self, frame: SensorFrame, truth: TruthState | None = None) -> RotorCommand:
         t_us = frame.t_us

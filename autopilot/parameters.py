@@ -96,6 +96,10 @@ PARAM_ID_OVERRIDES: dict[str, str] = {
     "failsafe.land_disarm_delay_s": "FS_LAND_DISARM",
     "failsafe.auto_disarm_idle_s": "FS_IDLE_DISARM",
     "failsafe.takeoff_alt_default_m": "FS_TKOFF_ALT",
+    "failsafe.overrun_action": "FS_OVR_ACT",
+    "failsafe.overrun_max_frac": "FS_OVR_FRAC",
+    "failsafe.overrun_timeout_s": "FS_OVR_TIMEOUT",
+    "failsafe.overrun_hold_s": "FS_OVR_HOLD",
 }
 
 #: Keys (fnmatch patterns on the dotted key) refused while flying.

@@ -2,9 +2,13 @@
 
 One loop, driven by the plant's sensor frames (``autopilot.plant_link``):
 
-1. take the next sensor frame (wait at most ``LOOP_IDLE_S`` of wall time);
+1. take the next sensor frame (wait at most ``LOOP_IDLE_S`` of wall time) and every frame that
+   is already waiting behind it;
 2. plant restarted (new epoch) -> re-initialise estimator and controllers, commander resets;
    a frame already answered (lockstep re-send) -> re-send the same answer;
+   a backlog (a free-running plant while this loop was late): the older frames go to the
+   estimator only, the newest is controlled (``autopilot.loop_timing``); the skipped frames are
+   overruns, reported and, when sustained, a failsafe (``Commander``);
 3. flight core step (EKF update, outer/inner MPC, mixer) on the commander's reference;
 4. commander step (modes, landing detection, failsafes) on the frame time;
 5. rotor command out (zeros while the motors are disabled);
@@ -43,6 +47,7 @@ import numpy as np  # noqa: E402
 from autopilot.commander import Commander, LinkStatus, NavigationPlanner, SensorHealth, Severity  # noqa: E402
 from autopilot.configuration import add_config_arguments, config_from_args  # noqa: E402
 from autopilot.configuration.schema import Config  # noqa: E402
+from autopilot.loop_timing import OverrunMonitor, plan_backlog  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
@@ -71,6 +76,8 @@ class LoopStats:
     frames: int = 0
     resends: int = 0
     plant_restarts: int = 0
+    skipped: int = 0        # frames not controlled (a newer one was already waiting): overruns
+    estimate_only: int = 0  # ... of which the estimator still saw
     step_s: list = field(default_factory=list)
     step_cpu_s: list = field(default_factory=list)  # the same steps in this thread's CPU time
 
@@ -79,6 +86,7 @@ class LoopStats:
             return "no frames"
         a = np.array(self.step_s[-20000:]) * 1e3
         text = (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
+                f"skipped {self.skipped} (estimated {self.estimate_only}), "
                 f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
         if self.step_cpu_s:
             c = np.array(self.step_cpu_s[-20000:]) * 1e3
@@ -115,6 +123,9 @@ class AutopilotProcess:
         self.listen = listen or []
         self.log_dir = Path(log_dir) if log_dir else None
         self.stats = LoopStats()
+        self.overruns = self._new_overrun_monitor()
+        self._last_pass_s = 0.0
+        self._last_gap_text_s = -math.inf
         self._stop = threading.Event()
         self._rebuild_pending = False
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
@@ -136,14 +147,22 @@ class AutopilotProcess:
         from autopilot.flight_core import FlightCore
 
         self.estimator = build_estimator(self.config, self.estimator_kind)
+        self._ekf_gaps_reported = self._ekf_gap_resets_reported = 0
         self.core = FlightCore(self.config, self.estimator, self.commander.reference)
         self.core.u[0] = 0.0  # motors off until armed (the estimator sees the real thrust)
+
+    def _new_overrun_monitor(self) -> OverrunMonitor:
+        fs = self.registry.section("failsafe")
+        return OverrunMonitor(window_s=1.0, max_fraction=fs.overrun_max_frac, sustain_s=fs.overrun_timeout_s)
 
     def _param_changed(self, spec: Any) -> None:
         section = spec.path[0]
         self.config = self.registry.config
         if section == "failsafe":
             self.commander.fs = self.registry.section("failsafe")
+            fs = self.commander.fs
+            self.overruns.max_fraction = float(fs.overrun_max_frac)
+            self.overruns.sustain_us = int(round(fs.overrun_timeout_s * 1e6))
         elif section == "navigation":
             nav_cfg = self.registry.section("navigation")
             self.planner.cfg = nav_cfg
@@ -196,11 +215,15 @@ class AutopilotProcess:
                 try:
                     msg = frames.get(timeout=LOOP_IDLE_S)
                 except queue.Empty:
-                    msg = None
-                if msg is None:
                     self._idle_step()
                     continue
-                self._frame_step(link, msg)
+                pending = [msg]
+                while True:  # everything already waiting (a free-running plant while we were late)
+                    try:
+                        pending.append(frames.get_nowait())
+                    except queue.Empty:
+                        break
+                self._serve(link, pending)
         finally:
             try:
                 link.close()
@@ -235,44 +258,95 @@ class AutopilotProcess:
 
         return SensorHealth(imu_ok=True, position_ok=fresh(self._last_pos_t_us), heading_ok=fresh(self._last_head_t_us))
 
-    def _frame_step(self, link: Any, msg: Any) -> None:
+    def _serve(self, link: Any, pending: list) -> None:
+        """One loop pass over the frames waiting now (oldest first)."""
         wall = time.monotonic()
-        t0 = time.perf_counter()
-        c0 = time.thread_time()
-        frame = msg.frame
-        if self._plant_epoch is not None and msg.epoch != self._plant_epoch:
-            self.stats.plant_restarts += 1
-            log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self._plant_epoch, msg.epoch)
-            self.commander.plant_restarted()
-            self._build_core()
-            self._last_answer = None
-            self._last_pos_t_us = self._last_head_t_us = None
-        self._plant_epoch = msg.epoch
-        last = self._last_answer
-        if last is not None and last[0] == msg.epoch and frame.frame <= last[1]:
-            if frame.frame == last[1]:
-                link.send_command(msg, last[2])  # lockstep re-send: same answer
-            self.stats.resends += 1
-            self._last_frame_wall = wall
-            return
+        pass_t0 = time.perf_counter()
         self._last_frame_wall = wall
-        self._last_t_us = frame.t_us
+        fresh = []
+        for msg in pending:
+            if self._plant_epoch is not None and msg.epoch != self._plant_epoch:
+                self.stats.plant_restarts += 1
+                log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self._plant_epoch, msg.epoch)
+                self.commander.plant_restarted()
+                self._build_core()
+                self._last_answer = None
+                self._last_pos_t_us = self._last_head_t_us = None
+                self.overruns.reset()
+                fresh.clear()  # frames of the old session are void
+            self._plant_epoch = msg.epoch
+            last = self._last_answer
+            if last is not None and last[0] == msg.epoch and msg.frame.frame <= last[1]:
+                if msg.frame.frame == last[1]:
+                    link.send_command(msg, last[2])  # lockstep re-send: same answer
+                self.stats.resends += 1
+                continue
+            if fresh and msg.frame.frame <= fresh[-1].frame.frame:
+                continue  # a re-send of a frame already waiting
+            fresh.append(msg)
+        if not fresh:
+            return
+        plan = plan_backlog(fresh)
+        if plan.skipped:
+            self.stats.skipped += plan.skipped
+            self.stats.estimate_only += len(plan.estimate_only)
+            for msg in plan.estimate_only:
+                self._note_sensors(msg.frame)
+                truth = (self._decode_truth(self._truth_raw.get(msg.frame.frame))
+                         if self.estimator_kind == "truth" else None)
+                try:
+                    self.core.observe(msg.frame, truth)
+                except ValueError as exc:  # truth estimator without truth for that frame
+                    log.debug("estimate-only frame skipped: %s", exc)
+        self._frame_step(link, plan.control, plan.skipped, wall, pass_t0)
+
+    def _note_sensors(self, frame: Any) -> None:
         if frame.position is not None:
             self._last_pos_t_us = frame.t_us
             self._last_pos_fix = np.asarray(frame.position.pos_m, float)
         if frame.heading is not None:
             self._last_head_t_us = frame.t_us
+
+    def _report_estimator_gaps(self) -> None:
+        """STATUSTEXT when the estimator had to bridge an IMU gap (rate-limited)."""
+        est = self.estimator
+        gaps = int(getattr(est, "imu_gaps", 0))
+        resets = int(getattr(est, "imu_gap_resets", 0))
+        if resets > self._ekf_gap_resets_reported:
+            self._ekf_gap_resets_reported = resets
+            self.commander.say(f"EKF: IMU gap of {getattr(est, 'last_imu_gap_s', 0.0):.2f} s, position and velocity "
+                               f"re-initialised from the next fix", Severity.WARNING)
+        if gaps > self._ekf_gaps_reported:
+            t_s = self._last_t_us * 1e-6
+            if t_s - self._last_gap_text_s >= 5.0:
+                self._last_gap_text_s = t_s
+                self.commander.say(f"EKF: {gaps - self._ekf_gaps_reported} IMU gap(s) bridged, last "
+                                   f"{getattr(est, 'last_imu_gap_s', 0.0) * 1e3:.0f} ms: covariance inflated",
+                                   Severity.NOTICE)
+                self._ekf_gaps_reported = gaps
+
+    def _frame_step(self, link: Any, msg: Any, skipped: int = 0, wall: float | None = None,
+                    pass_t0: float | None = None) -> None:
+        wall = time.monotonic() if wall is None else wall
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        frame = msg.frame
+        self._last_t_us = frame.t_us
+        self._note_sensors(frame)
         truth_raw = self._truth_raw.get(frame.frame, self._latest_truth_raw)
         truth = self._decode_truth(truth_raw) if self.estimator_kind == "truth" else None
         c = self.commander
         self.core.reference = c.reference
         self.core.set_vehicle_state(c.ground_contact, c.motors_enabled, c.land_suspected, c.touchdown_expected)
+        self.core.note_skipped_frames(skipped)
         try:
             self.core.step(frame, truth)
         except ValueError as exc:  # e.g. truth estimator without truth yet
             log.debug("core step skipped: %s", exc)
+        loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
         c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
-               thrust_ratio=self.core.thrust_ratio)
+               thrust_ratio=self.core.thrust_ratio, loop=loop_status)
+        self._report_estimator_gaps()
         if c.armed and not self._was_armed:
             self.core.inner.reset()
             self.core.outer.reset()
@@ -292,7 +366,9 @@ class AutopilotProcess:
         self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
                                                    self._decode_truth(truth_raw)),
                             sim_s=frame.t_us * 1e-6, wall_s=wall)
-        self.stats.step_s.append(time.perf_counter() - t0)
+        end = time.perf_counter()
+        self._last_pass_s = end - (t0 if pass_t0 is None else pass_t0)
+        self.stats.step_s.append(end - t0)
         self.stats.step_cpu_s.append(time.thread_time() - c0)
         if len(self.stats.step_s) > 100000:
             del self.stats.step_s[:50000]

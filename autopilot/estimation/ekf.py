@@ -86,6 +86,17 @@ POSITION_RESET_REJECTIONS = 2
 POSITION_RESET_MAX_INNOVATION_M = 0.5
 #: Velocity 1-sigma (m/s) after a position/velocity reset.
 POSITION_RESET_VEL_STD_M_S = 0.5
+#: IMU gaps (frames the autopilot could not take in time, a stalled link): over a gap the held
+#: sample is integrated, but the true motion may differ from it by about this much, so the
+#: velocity and attitude covariances are inflated by (std * gap)^2 on top of the process noise.
+GAP_ACCEL_STD_M_S2 = 2.0
+GAP_GYRO_STD_RAD_S = 0.5
+#: After a gap the disturbance pseudo-measurement is held this long: the commands the thrust
+#: model assumes were not the ones the rotors got (late or held), so it would learn a fake wind.
+GAP_DISTURBANCE_HOLD_S = 0.2
+#: A gap longer than this cannot be bridged: position and velocity are re-initialised from the
+#: next fixes and the estimate is unhealthy until then.
+IMU_GAP_RESET_S = 0.5
 
 
 def _finite_vec(v) -> bool:
@@ -189,6 +200,11 @@ class ErrorStateEkf:
         self.stats = {k: SensorStats(k) for k in ("position", "heading", "baro", "specific_force", "zero_velocity")}
         self.imu_nonfinite = 0
         self.imu_gaps = 0
+        self.imu_gap_resets = 0
+        self.last_imu_gap_s = 0.0
+        self._disturbance_hold_until_us = -1
+        self._gap_reset_pending = False
+        self._last_imu_dt_s = self.imu_dt_nominal
         self.imu_out_of_order = 0
         self.last_gyro = np.zeros(3)
         self.last_accel = np.array([0.0, 0.0, self.g])
@@ -225,7 +241,7 @@ class ErrorStateEkf:
                 return self._make_nav(frame)
         else:
             self._predict(frame)
-        self._thrust_lag(collective_thrust_n, self.imu_dt_nominal)
+        self._thrust_lag(collective_thrust_n, self._last_imu_dt_s)
         if frame.position is not None:
             self._update_position(frame)
         if frame.heading is not None:
@@ -266,6 +282,8 @@ class ErrorStateEkf:
             specific_force=self.stats["specific_force"].snapshot(t),
             imu_nonfinite=self.imu_nonfinite,
             imu_gaps=self.imu_gaps,
+            imu_gap_resets=self.imu_gap_resets,
+            last_imu_gap_s=self.last_imu_gap_s,
             imu_out_of_order=self.imu_out_of_order,
             disturbance_resets=self.disturbance_resets,
             position_resets=self.position_resets,
@@ -382,13 +400,40 @@ class ErrorStateEkf:
             self.last_gyro = np.array(gyro, dtype=float)
             self.last_accel = np.array(accel, dtype=float)
         self.t_us = frame.t_us
+        self._last_imu_dt_s = dt
         if dt > self.cfg.max_imu_gap_s:
-            self.imu_gaps += 1
             n = int(math.ceil(dt / self.imu_dt_nominal))
             for _ in range(n):
                 self._predict_step(gyro, accel, dt / n)
+            self._bridge_gap(dt)
         else:
             self._predict_step(gyro, accel, dt)
+
+    def _bridge_gap(self, dt: float) -> None:
+        """After integrating the held sample over a gap of ``dt`` seconds: say how much less is
+        known (covariance inflated), stop learning the disturbance for a while, and re-initialise
+        position and velocity from the next fixes if the gap is too long to bridge."""
+        self.imu_gaps += 1
+        self.last_imu_gap_s = dt
+        P = self.kf.P
+        P[J.IV, J.IV] += np.eye(3) * (GAP_ACCEL_STD_M_S2 * dt) ** 2
+        P[J.IP, J.IP] += np.eye(3) * (0.5 * GAP_ACCEL_STD_M_S2 * dt * dt) ** 2
+        P[J.ITH, J.ITH] += np.eye(3) * (GAP_GYRO_STD_RAD_S * dt) ** 2
+        self._disturbance_hold_until_us = self.t_us + int(GAP_DISTURBANCE_HOLD_S * 1e6)
+        self._sf_sum[:] = 0.0
+        self._u_sum = 0.0
+        self._sf_n = 0
+        if dt > IMU_GAP_RESET_S:
+            self.imu_gap_resets += 1
+            self._gap_reset_pending = True
+            self.last_reset_reason = f"IMU gap {dt:.2f} s"
+
+    def note_late_commands(self) -> None:
+        """The loop just skipped frames, so the rotors ran late or held commands rather than the
+        ones the thrust model assumes: hold the disturbance estimate (no specific-force updates)
+        for ``GAP_DISTURBANCE_HOLD_S`` from now, as after an IMU gap."""
+        self._disturbance_hold_until_us = max(self._disturbance_hold_until_us,
+                                              self.t_us + int(GAP_DISTURBANCE_HOLD_S * 1e6))
 
     def _predict_step(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
         w = gyro - self.bg
@@ -483,6 +528,12 @@ class ErrorStateEkf:
         self.last_pos_meas = z.copy()
         self._fix_history.append((frame.position.t_us, z))
         age = max(0.0, (self.t_us - frame.position.t_us) * 1e-6)
+        if self._gap_reset_pending:
+            self._gap_reset_pending = False
+            self._fix_history.clear()  # fixes from before the gap give no velocity
+            self._fix_history.append((frame.position.t_us, z))
+            self._reset_position_velocity(z, st)
+            return
         if age > 0.0:
             H = J.H_position(age)
             hx = self.p - age * self.v
@@ -582,6 +633,8 @@ class ErrorStateEkf:
         self._check_covariance()
         if self.ground_touch or u_mean < self.cfg.disturbance_min_thrust_fraction * self.m_nom * self.g:
             return  # the ground reaction is not a disturbance: d is held
+        if self.t_us < self._disturbance_hold_until_us:
+            return  # commands late or held after a gap: the thrust model is not what flew
         R = quat_to_rotation(self.q)
         Rt_d = R.T @ self.d
         hx = (u_mean / self.m_nom) * _E3 + Rt_d + self.ba
@@ -661,7 +714,7 @@ class ErrorStateEkf:
 
     def _healthy(self, stds: tuple[float, float, float] | None = None) -> bool:
         stds = stds or self._stds()
-        return (self.aligned and not self.awaiting_reconvergence
+        return (self.aligned and not self.awaiting_reconvergence and not self._gap_reset_pending
                 and self._fresh("position") and self._fresh("heading")
                 and stds[0] <= self.cfg.max_pos_std_m and math.isfinite(stds[0]))
 

@@ -74,3 +74,5 @@ class EkfHealth:
     disturbance_resets: int      # d re-initialised from the specific force after rejections
     position_resets: int = 0     # position/velocity reset to the fixes after repeated rejections
     on_ground: bool = False      # ground-contact flag (ZUPT on, disturbance update off)
+    imu_gap_resets: int = 0      # gaps too long to bridge (position/velocity re-initialised)
+    last_imu_gap_s: float = 0.0  # length of the last IMU gap bridged (s)

@@ -35,6 +35,8 @@ class Sim:
         self.offset = np.zeros(3)  # added to the position the vehicle flies (drift)
         self.thrust_ratio: float | None = None  # flight core's U1 / hover thrust (None: not given)
         self.refs: list[float] = []  # reference z at each step
+        self.monitor = None  # an OverrunMonitor fed by the test (None: no loop status given)
+        self.skip_per_step = 0  # frames the loop skips before each step
 
     def nav(self) -> NavState:
         return NavState(self.t_us, self.pos.copy(), self.vel.copy(), np.zeros(3), np.array([1.0, 0, 0, 0]),
@@ -50,8 +52,9 @@ class Sim:
                 new = np.array([self.pos[0], self.pos[1], max(self.pos[2] - 0.2, 0.0)])  # falls
             self.vel = (new - self.pos) / (DT_US * 1e-6)
             self.pos = new
+            loop = None if self.monitor is None else self.monitor.record(self.t_us, self.skip_per_step)
             self.c.step(self.t_us, self.nav(), LinkStatus(self.plant_silence_s, self.gcs_silence_s), SensorHealth(),
-                        thrust_ratio=self.thrust_ratio)
+                        thrust_ratio=self.thrust_ratio, loop=loop)
             self.refs.append(float(self.c.reference.preview(self.t_us * 1e-6, 0.0, 1)[0][2]))
             self.events += self.c.drain_events()
 
@@ -323,3 +326,69 @@ def test_mission_land_then_takeoff_leaves_ground_contact() -> None:
                        and s.t_us > 3e6, 20.0)
     assert s.run_until(lambda: s.c.landed_state in (LandedState.TAKEOFF, LandedState.IN_AIR), 10.0)
     assert not s.c.ground_contact and s.c.armed
+
+
+# ---- control-loop overrun failsafe -------------------------------------------------------------
+
+
+def _hovering(fs: FailsafeConfig) -> Sim:
+    from autopilot.loop_timing import OverrunMonitor
+
+    s = Sim(fs).boot()
+    s.monitor = OverrunMonitor(1.0, fs.overrun_max_frac, fs.overrun_timeout_s)
+    assert s.c.arm().ok and s.c.takeoff(3.0).ok
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    s.step(10)
+    assert s.c.loop_ok and s.c.mode == FlightMode.GUIDED
+    return s
+
+
+def test_an_occasional_overrun_is_reported_but_changes_nothing() -> None:
+    s = _hovering(FailsafeConfig())
+    s.skip_per_step = 1  # every 20 ms step one frame late: 50 % of 1 s... only for one step
+    s.step()
+    s.skip_per_step = 0
+    assert not s.c.loop_ok
+    assert any("Control loop overrun" in t for t in s.texts())
+    s.step(int(1.5e6 / DT_US))  # the window forgets it
+    assert s.c.loop_ok and s.c.mode == FlightMode.GUIDED
+    assert any("keeps up again" in t for t in s.texts())
+    assert s.c.system_state.name == "ACTIVE"
+
+
+def test_sustained_overrun_holds_then_lands_and_disarms_where_it_was() -> None:
+    s = _hovering(FailsafeConfig(overrun_max_frac=0.2, overrun_timeout_s=1.0, overrun_hold_s=2.0))
+    where = s.pos.copy()
+    s.skip_per_step = 2  # 2 of every 3 frames skipped
+    assert s.run_until(lambda: s.c.mode == FlightMode.BRAKE, 3.0)
+    assert s.c.system_state.name == "CRITICAL"
+    assert any("Failsafe: control loop overrun -> BRAKE" in t for t in s.texts())
+    t_brake = s.t_us
+    assert s.run_until(lambda: s.c.mode == FlightMode.LAND, 3.0)
+    assert (s.t_us - t_brake) * 1e-6 == pytest.approx(2.0, abs=0.05)
+    assert any("still overrunning -> LAND" in t for t in s.texts())
+    assert s.run_until(lambda: not s.c.armed, 20.0)
+    assert np.linalg.norm(s.pos[:2] - where[:2]) < 0.05  # landed below where it was, never climbed
+    assert max(s.refs[-int(25e6 / DT_US):]) <= where[2] + 1e-6
+
+
+def test_overrun_failsafe_recovery_during_the_hold_keeps_holding() -> None:
+    s = _hovering(FailsafeConfig(overrun_timeout_s=0.5, overrun_hold_s=3.0))
+    s.skip_per_step = 2
+    assert s.run_until(lambda: s.c.mode == FlightMode.BRAKE, 3.0)
+    s.skip_per_step = 0
+    s.step(int(4e6 / DT_US))
+    assert s.c.mode == FlightMode.BRAKE and s.c.armed and s.c.loop_ok
+    assert any("loop recovered, holding position" in t for t in s.texts())
+
+
+def test_overrun_action_report_only_and_land() -> None:
+    from autopilot.failsafe_config import OVERRUN_ACTION_LAND, OVERRUN_ACTION_REPORT
+
+    s = _hovering(FailsafeConfig(overrun_action=OVERRUN_ACTION_REPORT, overrun_timeout_s=0.5))
+    s.skip_per_step = 3
+    s.step(int(3e6 / DT_US))
+    assert s.c.mode == FlightMode.GUIDED and not s.c.loop_ok
+    s = _hovering(FailsafeConfig(overrun_action=OVERRUN_ACTION_LAND, overrun_timeout_s=0.5))
+    s.skip_per_step = 3
+    assert s.run_until(lambda: s.c.mode == FlightMode.LAND, 3.0)

@@ -1,0 +1,142 @@
+"""Control-loop timing: what to do with a backlog of sensor frames, and overrun accounting.
+
+Pure (no I/O, no clock reads): the process hands in the frames that are waiting and the
+simulated time; durations it measured on the wall clock are passed in as numbers.
+
+Why this exists. With a free-running plant (``sitl --free-running``), sensor frames arrive at
+the plant's pace whether or not the autopilot keeps up. The loop used to take them strictly in
+order from a 1024-deep queue: once a ground station stole enough CPU for the queue to fill, every
+command was computed on a frame tens to hundreds of milliseconds old and reached the plant that
+much later. The inner attitude loop (250 Hz) and the altitude loop are not stable with that delay,
+so the vehicle oscillated and flew away, and nothing said so. A flight controller acts on the
+newest sample: :func:`plan_backlog` feeds the older frames to the estimator only (so it knows
+exactly which time each IMU sample covers), drops what is too old to be worth integrating (the
+estimator then sees a gap and inflates its covariance), and runs the controllers once, on the
+newest frame. Frames that were not controlled are *overruns*, counted by :class:`OverrunMonitor`,
+which also tells the commander when they are sustained (the overrun failsafe).
+
+In lockstep the plant waits for every answer, so a backlog never forms and no frame is an overrun:
+a slow loop only makes the simulation slower (the achieved speed-up says so).
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import deque
+from dataclasses import dataclass
+from typing import Generic, Sequence, TypeVar
+
+T = TypeVar("T")
+
+#: At most this many frames older than the newest are fed to the estimator in one loop pass
+#: (about 32 ms of IMU at 250 Hz); older ones are dropped and the estimator bridges the gap.
+MAX_CATCHUP_FRAMES = 8
+
+
+@dataclass(frozen=True)
+class BacklogPlan(Generic[T]):
+    """How to serve the frames waiting at one loop pass (oldest first in ``estimate_only``)."""
+
+    estimate_only: tuple[T, ...]  # fed to the estimator, not controlled, not answered
+    dropped: int                  # frames too old to use at all (the estimator sees a gap)
+    control: T                    # the newest frame: estimated, controlled and answered
+
+    @property
+    def skipped(self) -> int:
+        """Frames that got no command of their own (overruns)."""
+        return len(self.estimate_only) + self.dropped
+
+
+def plan_backlog(frames: Sequence[T], max_catchup: int = MAX_CATCHUP_FRAMES) -> BacklogPlan[T]:
+    """Plan one loop pass over ``frames`` (waiting frames, oldest first, at least one)."""
+    if not frames:
+        raise ValueError("plan_backlog needs at least one frame")
+    older = frames[:-1]
+    keep = older[-max_catchup:] if max_catchup > 0 else ()
+    return BacklogPlan(tuple(keep), len(older) - len(keep), frames[-1])
+
+
+class OverrunLevel(enum.IntEnum):
+    OK = 0          # every frame of the window was controlled
+    OVERRUN = 1     # some frames of the window were skipped (reported)
+    SUSTAINED = 2   # more than the allowed fraction skipped for ``sustain_s`` (failsafe)
+
+
+@dataclass(frozen=True)
+class OverrunStatus:
+    level: OverrunLevel
+    skipped_total: int        # frames never controlled since start
+    skipped_window: int       # ... within the last window
+    window_fraction: float    # skipped / (skipped + controlled) within the last window
+    worst_step_s: float       # longest loop pass within the window (wall seconds, as measured)
+
+    @property
+    def healthy(self) -> bool:
+        return self.level == OverrunLevel.OK
+
+
+class OverrunMonitor:
+    """Counts frames the loop could not serve in time over a sliding window of simulated time.
+
+    Args:
+        window_s: length of the sliding window (simulated seconds).
+        max_fraction: skipped fraction of the window's frames above which the loop is failing.
+        sustain_s: failing continuously this long (simulated seconds) -> ``SUSTAINED``.
+    """
+
+    def __init__(self, window_s: float = 1.0, max_fraction: float = 0.2, sustain_s: float = 1.0) -> None:
+        if window_s <= 0 or not 0 <= max_fraction <= 1 or sustain_s < 0:
+            raise ValueError("OverrunMonitor: window_s > 0, 0 <= max_fraction <= 1, sustain_s >= 0")
+        self.window_us = int(round(window_s * 1e6))
+        self.max_fraction = float(max_fraction)
+        self.sustain_us = int(round(sustain_s * 1e6))
+        self.reset()
+
+    def reset(self) -> None:
+        self._events: deque[tuple[int, int, int, float]] = deque()  # (t_us, controlled, skipped, step_s)
+        self._controlled = 0
+        self._skipped = 0
+        self.skipped_total = 0
+        self.controlled_total = 0
+        self._failing_since_us: int | None = None
+        self.status = OverrunStatus(OverrunLevel.OK, 0, 0, 0.0, 0.0)
+
+    def record(self, t_us: int, skipped: int, step_s: float = 0.0) -> OverrunStatus:
+        """One loop pass that controlled the frame at ``t_us`` after skipping ``skipped`` older
+        ones; ``step_s`` is how long the pass took (wall seconds, for the report only)."""
+        skipped = max(0, int(skipped))
+        if self._events and t_us < self._events[-1][0]:  # the clock went back (plant restart)
+            self._events.clear()
+            self._controlled = self._skipped = 0
+            self._failing_since_us = None
+        ev = (int(t_us), 1, skipped, float(step_s))
+        self._events.append(ev)
+        self._controlled += 1
+        self._skipped += skipped
+        self.controlled_total += 1
+        self.skipped_total += skipped
+        horizon = t_us - self.window_us
+        while self._events and self._events[0][0] <= horizon:
+            old = self._events.popleft()
+            self._controlled -= old[1]
+            self._skipped -= old[2]
+        total = self._controlled + self._skipped
+        frac = self._skipped / total if total else 0.0
+        failing = frac > self.max_fraction
+        if failing:
+            if self._failing_since_us is None:
+                self._failing_since_us = t_us
+        else:
+            self._failing_since_us = None
+        if failing and t_us - self._failing_since_us >= self.sustain_us:
+            level = OverrunLevel.SUSTAINED
+        elif self._skipped > 0:
+            level = OverrunLevel.OVERRUN
+        else:
+            level = OverrunLevel.OK
+        worst = max((e[3] for e in self._events), default=0.0)
+        self.status = OverrunStatus(level, self.skipped_total, self._skipped, frac, worst)
+        return self.status
+
+
+__all__ = ["BacklogPlan", "MAX_CATCHUP_FRAMES", "OverrunLevel", "OverrunMonitor", "OverrunStatus", "plan_backlog"]
