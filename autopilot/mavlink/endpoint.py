@@ -17,12 +17,23 @@ for instance 1), the system id is ``1 + I``. Explicit ``--mavlink`` endpoints ar
 Framing is pymavlink's: every channel owns a ``MAVLink`` parser object (``parse_buffer``, robust
 parsing) used only by the I/O thread, and a separate ``MAVLink`` packer object (its own sequence
 numbers) used only by the thread that calls :meth:`MavlinkEndpoint.send`. Nothing here blocks
-the caller: sockets are non-blocking, received messages go to a bounded queue drained with
-:meth:`poll`, a TCP client that does not read has its backlog capped (excess counted and dropped).
+the caller: sockets are non-blocking, received messages go to a bounded queue per channel
+(``RX_QUEUE_PER_LINK``; when full the **oldest** message is dropped and counted in
+``rx_dropped``) drained round-robin over the channels with :meth:`poll` (a flood on one link does
+not starve another), a TCP client that does not read has its backlog capped (excess counted and
+dropped).
+
+Inbound flood protection: every socket has a receive budget of ``RX_BYTES_PER_S`` bytes per second
+(token bucket of ``RX_BURST_BYTES``) and all sockets together ``RX_BYTES_PER_S_TOTAL``; a socket
+over budget is not read until its bucket refills (``rx_paused`` counts the pauses). For TCP that
+is back-pressure on the sender (nothing lost that was not sent in excess); for UDP the kernel
+drops the excess datagrams. This bounds the I/O thread's parsing (pymavlink, ~0.5 us per byte,
+holding the GIL the control loop needs) to a few per cent of a core whatever arrives.
 
 Bad input never raises: bad prefix/CRC/length frames, unknown message ids, messages addressed to
-another system or component, and our own messages echoed back are counted in
-:class:`EndpointStats` and dropped. Heartbeats from ground stations (MAV_TYPE_GCS) are tracked
+another system or component, our own messages echoed back and (when ``accept_types`` is set, as
+the server does) message types the vehicle does not handle are counted in :class:`EndpointStats`
+and dropped in the I/O thread, before they are queued. Heartbeats from ground stations (MAV_TYPE_GCS) are tracked
 per channel (:meth:`MavlinkEndpoint.gcs_seen`).
 """
 
@@ -45,7 +56,17 @@ DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:
 PORT_STEP_PER_INSTANCE = 10
 MAX_UDP_PEERS = 16
 MAX_TCP_CLIENTS = 32
-RX_QUEUE_MAX = 5000
+#: Received messages waiting per channel (the oldest is dropped when full): 12 service calls of
+#: the server's 20 messages, i.e. ~50 ms of a flood; a ground station waits for replies.
+RX_QUEUE_PER_LINK = 256
+#: Inbound bytes per socket and second (5.5x a 115200-baud link; a 121-item mission upload is
+#: ~7 kB) and its burst; all sockets together at most RX_BYTES_PER_S_TOTAL. At ~0.5 us/byte of
+#: parsing that is <= 3 % of a core per socket, <= 13 % in all.
+RX_BYTES_PER_S = 64_000
+RX_BURST_BYTES = 32_768
+RX_BYTES_PER_S_TOTAL = 256_000
+#: Bytes read from a TCP socket at once.
+RX_CHUNK = 8192
 TCP_BACKLOG_MAX_BYTES = 512 * 1024
 TCP_RECONNECT_S = 1.0
 
@@ -87,7 +108,9 @@ class EndpointStats:
     other_target: int = 0  # addressed to another system/component
     own_echo: int = 0  # our own system/component id (loopback or a clone)
     parse_errors: int = 0  # exceptions inside the parser (parser reset)
-    rx_dropped: int = 0  # receive queue full
+    rx_dropped: int = 0  # receive queue full (the oldest message dropped)
+    unhandled_types: int = 0  # valid, for us, but a type the vehicle does not handle (accept_types)
+    rx_paused: int = 0  # times a socket was left unread for its receive budget
     tx_messages: int = 0
     tx_dropped: int = 0  # TCP backlog full or socket error
     tcp_accepted: int = 0
@@ -112,6 +135,7 @@ class Channel:
     gcs_system: int | None = None
     last_rx_wall_s: float | None = None
     rx_messages: int = 0
+    rx: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RX_QUEUE_PER_LINK))
 
 
 @dataclass(frozen=True, slots=True)
@@ -161,7 +185,12 @@ class MavlinkEndpoint:
         self._listeners: list[tuple[socket.socket, str]] = []
         self._udp: list[tuple[socket.socket, str, str, tuple[str, int]]] = []  # sock, kind, name, dest/bind
         self._tcp_out: list[dict[str, Any]] = []
-        self._rx: collections.deque[Received] = collections.deque()
+        self._orphans: collections.deque[Channel] = collections.deque()  # closed, messages pending
+        self._poll_rr = 0
+        #: message types to queue (None: all); others are counted in ``unhandled_types``
+        self.accept_types: frozenset[str] | None = None
+        self._rx_budget = _ByteBuckets(RX_BYTES_PER_S, RX_BURST_BYTES)
+        self._rx_total = _ByteBuckets(RX_BYTES_PER_S_TOTAL, max(RX_BURST_BYTES, RX_BYTES_PER_S_TOTAL // 4))
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wake_r, self._wake_w = socket.socketpair()
@@ -244,12 +273,32 @@ class MavlinkEndpoint:
 
     # ---- public API (caller's thread) ---------------------------------------------------
     def poll(self, max_messages: int = 500) -> list[Received]:
-        """Received messages (oldest first), at most ``max_messages``; never blocks."""
-        out = []
-        rx = self._rx
-        while rx and len(out) < max_messages:
-            out.append(rx.popleft())
+        """Received messages, at most ``max_messages``, taken round-robin over the channels
+        (oldest first within a channel); never blocks."""
+        out: list[Received] = []
+        while self._orphans and not self._orphans[0].rx:
+            self._orphans.popleft()
+        queues = [c.rx for c in list(self._orphans) + self.channels() if c.rx]
+        if not queues:
+            return out
+        self._poll_rr = (self._poll_rr + 1) % len(queues)
+        queues = queues[self._poll_rr:] + queues[:self._poll_rr]
+        while queues and len(out) < max_messages:
+            for q in list(queues):
+                try:
+                    out.append(q.popleft())
+                except IndexError:
+                    queues.remove(q)
+                    continue
+                if not q:
+                    queues.remove(q)
+                if len(out) >= max_messages:
+                    break
         return out
+
+    def pending(self) -> int:
+        """Received messages waiting to be polled (all channels)."""
+        return sum(len(c.rx) for c in list(self._orphans) + self.channels())
 
     def channels(self) -> list[Channel]:
         with self._chan_lock:
@@ -296,8 +345,11 @@ class MavlinkEndpoint:
     def _drop_channel(self, ch: Channel) -> None:
         ch.alive = False
         with self._chan_lock:
-            self._channels.pop(ch.link_id, None)
+            gone = self._channels.pop(ch.link_id, None)
+        if gone is not None and ch.rx:
+            self._orphans.append(ch)  # what it sent before closing is still handled
         if ch.kind in ("tcpin", "tcp") and ch.sock is not None:
+            self._rx_budget.forget(id(ch.sock))
             _close(ch.sock)
             self.stats.tcp_closed += 1
 
@@ -364,6 +416,10 @@ class MavlinkEndpoint:
                 if mtype != "HEARTBEAT":
                     self.stats.other_target += 1
                     continue
+            accept = self.accept_types
+            if accept is not None and mtype not in accept:
+                self.stats.unhandled_types += 1
+                continue
             ch.rx_messages += 1
             ch.last_rx_wall_s = now
             if mtype == "HEARTBEAT" and m.type == mavlink.MAV_TYPE_GCS:
@@ -371,10 +427,10 @@ class MavlinkEndpoint:
                 ch.gcs_system = src_sys
                 self._gcs_last_wall_s = now
             self.stats.rx_messages += 1
-            if len(self._rx) >= RX_QUEUE_MAX:
-                self.stats.rx_dropped += 1
-                continue
-            self._rx.append(Received(ch.link_id, m, now))
+            q = ch.rx
+            if len(q) >= RX_QUEUE_PER_LINK:
+                self.stats.rx_dropped += 1  # the append below pushes the oldest out
+            q.append(Received(ch.link_id, m, now))
 
     def _udp_channel_for(self, sock: socket.socket, kind: str, name: str, addr: tuple[str, int]) -> Channel | None:
         with self._chan_lock:
@@ -437,12 +493,21 @@ class MavlinkEndpoint:
                     tcp_chans.remove(c)
             rlist: list[Any] = [self._wake_r]
             rlist += [s for s, _ in self._listeners]
-            rlist += [s for s, *_ in self._udp]
-            rlist += [c.sock for c in tcp_chans]
+            paused = 0
+            if self._rx_total.tokens(0, now) > 0:
+                for s in [s for s, *_ in self._udp] + [c.sock for c in tcp_chans]:
+                    if self._rx_budget.tokens(id(s), now) > 0:
+                        rlist.append(s)
+                    else:
+                        paused += 1
+            else:
+                paused = 1
+            if paused:
+                self.stats.rx_paused += paused
             wlist = [c.sock for c in tcp_chans if c.outbuf]
             wlist += [t["connecting"] for t in self._tcp_out if t.get("connecting") is not None]
             try:
-                readable, writable, _ = select.select(rlist, wlist, [], 0.05)
+                readable, writable, _ = select.select(rlist, wlist, [], 0.01 if paused else 0.05)
             except (OSError, ValueError):
                 # A socket closed under us: rebuild the lists on the next round.
                 time.sleep(0.005)
@@ -467,7 +532,7 @@ class MavlinkEndpoint:
                 ch = next((c for c in tcp_chans if c.sock is s), None)
                 if ch is not None:
                     try:
-                        data = s.recv(buf_size)
+                        data = s.recv(RX_CHUNK)
                     except (BlockingIOError, InterruptedError):
                         continue
                     except OSError:
@@ -475,6 +540,7 @@ class MavlinkEndpoint:
                     if not data:
                         self._drop_channel(ch)
                         continue
+                    self._charge_rx(s, len(data), now)
                     self._deliver(ch, data, now)
             for s in writable:
                 ch = next((c for c in tcp_chans if c.sock is s), None)
@@ -489,6 +555,10 @@ class MavlinkEndpoint:
                     except OSError:
                         ch.outbuf.clear()
                         ch.alive = False
+
+    def _charge_rx(self, sock: socket.socket, n: int, now: float) -> None:
+        self._rx_budget.charge(id(sock), n, now)
+        self._rx_total.charge(0, n, now)
 
     def _accept(self, listener: socket.socket, url: str) -> None:
         for _ in range(8):
@@ -510,17 +580,47 @@ class MavlinkEndpoint:
     def _read_udp(self, udp: tuple[socket.socket, str, str, tuple[str, int]], now: float, buf_size: int) -> None:
         s, kind, name, _ = udp
         for _ in range(64):
+            if self._rx_budget.tokens(id(s), now) <= 0 or self._rx_total.tokens(0, now) <= 0:
+                return  # over budget: the rest waits in (or overflows) the kernel buffer
             try:
                 data, addr = s.recvfrom(buf_size)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable reported on the socket
+            self._charge_rx(s, len(data), now)
             ch = self._udp_channel_for(s, kind, name, addr)
             if ch is None:
                 self.stats.rx_bytes += len(data)
                 continue
             self._deliver(ch, data, now)
+
+
+class _ByteBuckets:
+    """Token buckets of bytes keyed by an int, refilled at ``rate`` bytes/s up to ``burst``;
+    used only by the I/O thread."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate = float(rate)
+        self.burst = float(burst)
+        self._b: dict[int, list[float]] = {}
+
+    def tokens(self, key: int, now: float) -> float:
+        b = self._b.get(key)
+        if b is None:
+            b = self._b[key] = [self.burst, now]
+        elif now > b[1]:
+            b[0] = min(self.burst, b[0] + (now - b[1]) * self.rate)
+            b[1] = now
+        return b[0]
+
+    def charge(self, key: int, n: int, now: float) -> None:
+        self.tokens(key, now)
+        b = self._b[key]
+        b[0] = max(-self.burst, b[0] - n)
+
+    def forget(self, key: int) -> None:
+        self._b.pop(key, None)
 
 
 def _close(s: socket.socket) -> None:

@@ -3,10 +3,15 @@ wired to the :class:`~autopilot.commander.Commander`.
 
 The process calls :meth:`MavlinkServer.service` from its control loop (same thread as the
 commander, so no locks), with the simulated time, the wall clock and a fresh
-:class:`VehicleSnapshot`. One call handles at most ``max_messages`` received messages (a flood
-cannot stall the loop; the rest waits in the endpoint's bounded queue), runs protocol timers,
-sends the telemetry that is due, and forwards the commander's events (STATUSTEXT,
-MISSION_ITEM_REACHED, MISSION_CURRENT).
+:class:`VehicleSnapshot`. One call handles at most ``max_messages`` (``MAX_MESSAGES_PER_SERVICE``)
+received messages (a flood cannot stall the loop; the rest waits in the endpoint's bounded
+per-link queues, which drop the oldest), runs protocol timers, forwards the commander's events
+(STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT) and then sends the telemetry that is due.
+
+Send priority: protocol replies (COMMAND_ACK, MISSION_*, PARAM_VALUE, STATUSTEXT, MESSAGE_INTERVAL,
+...) are sent at once, are charged to the link's :class:`~autopilot.mavlink.telemetry.SendBudget`
+and are never refused; streams come last in the call and get what the budget leaves (the rest
+is skipped and counted per link: :meth:`MavlinkServer.telemetry_dropped`).
 
 Messages handled besides the protocols: HEARTBEAT (GCS tracking), SET_MODE (id 11; ArduCopter
 custom_mode), REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED and
@@ -43,9 +48,14 @@ from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
 from autopilot.mavlink.telemetry import (  # noqa: E402
+    MIN_INTERVAL_US,
+    STREAM_FRAME_BYTES,
+    STREAM_MSGS_PER_CALL,
+    SendBudget,
     StreamScheduler,
     TelemetryBuilder,
     VehicleSnapshot,
+    frame_bytes,
     statustext_messages,
 )
 from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  # noqa: E402
@@ -64,6 +74,12 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 official (FIRMWARE_VERSION_TYPE_OFFICIAL)
+#: Received messages handled per service call (was 200: a flood of commands that each need a
+#: reply cost >10 ms of a 4 ms frame). 20 per 4 ms frame is 5,000 messages/s, far above what a
+#: ground station sends (a mission upload is one item per round trip).
+MAX_MESSAGES_PER_SERVICE = 20
+#: Streams never skipped for the send budget (link liveness; 1 Hz on the wall clock).
+BUDGET_EXEMPT = frozenset({"HEARTBEAT"})
 
 def _int(v: float, default: int = -1) -> int:
     """A command parameter as an int; ``default`` for NaN, infinities and absurd sizes."""
@@ -83,6 +99,7 @@ class ServerCounters:
     position_targets: int = 0
     position_targets_refused: int = 0
     handler_errors: int = 0
+    telemetry_dropped: int = 0  # stream messages skipped for a link's send budget (all links)
 
 
 class _Calibration:
@@ -135,6 +152,9 @@ class MavlinkServer:
         sysid, compid = endpoint.system_id, endpoint.component_id
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.scheduler = StreamScheduler()
+        self.budget = SendBudget()
+        self._rr = 0  # rotates the stream order so that budget drops are shared out
+        self._wall = wall_clock()
         self.builder = TelemetryBuilder(local_frame, self.mav)
         self.missions = MissionProtocol(
             mission_store, self._send, sysid, compid,
@@ -148,6 +168,10 @@ class MavlinkServer:
                                     on_changed=on_param_changed, statustext=self.statustext)
         self.commands = CommandDispatcher(self, self._send, sysid, compid, statustext=self.statustext)
         self.counters = ServerCounters()
+        # cheap rejection in the I/O thread: only the types some handler takes are queued
+        endpoint.accept_types = frozenset(
+            {n[4:].upper() for n in dir(type(self)) if n.startswith("_on_")}
+            | MissionProtocol.MESSAGE_TYPES | ParamProtocol.MESSAGE_TYPES | CommandDispatcher.MESSAGE_TYPES)
         self._text_id = 0
         self._snapshot: VehicleSnapshot | None = None
         self._snapshot_fn: Callable[[], VehicleSnapshot] | None = None
@@ -167,16 +191,27 @@ class MavlinkServer:
 
     # ---- sending ------------------------------------------------------------------------
     def _send(self, msg: Any, link_id: int | None) -> None:
+        """A protocol reply or event: sent now, charged to the budget, never refused."""
+        n = frame_bytes(msg)
+        if link_id is None:
+            for ch in self.endpoint.channels():
+                self.budget.charge(ch.link_id, n, self._wall)
+        else:
+            self.budget.charge(link_id, n, self._wall)
         self.endpoint.send(msg, link_id)
+
+    def telemetry_dropped(self, link_id: int) -> int:
+        """Stream messages skipped on ``link_id`` because its send budget was spent."""
+        return self.budget.dropped.get(link_id, 0)
 
     def statustext(self, severity: int, text: str) -> None:
         self._text_id = (self._text_id + 1) & 0xFFFF
         for m in statustext_messages(self.mav, int(severity), text, self._text_id):
-            self.endpoint.send(m, None)
+            self._send(m, None)
 
     # ---- the service call -----------------------------------------------------------------
     def service(self, snapshot: VehicleSnapshot | Callable[[], VehicleSnapshot], sim_s: float | None = None,
-                wall_s: float | None = None, max_messages: int = 200) -> None:
+                wall_s: float | None = None, max_messages: int = MAX_MESSAGES_PER_SERVICE) -> None:
         """Handle received messages, timers, commander events and due telemetry.
 
         ``snapshot`` may be a zero-argument callable returning the snapshot: it is then built
@@ -185,6 +220,7 @@ class MavlinkServer:
         snapshot would carry). Most control-loop frames need none.
         """
         wall = self.wall_clock() if wall_s is None else wall_s
+        self._wall = wall
         if callable(snapshot):
             self._snapshot = None
             self._snapshot_fn = snapshot
@@ -223,14 +259,14 @@ class MavlinkServer:
             if ev.kind == "statustext":
                 self.statustext(int(ev.severity), ev.text)
             elif ev.kind == "item_reached":
-                self.endpoint.send(self.mav.mission_item_reached_encode(ev.seq & 0xFFFF), None)
+                self._send(self.mav.mission_item_reached_encode(ev.seq & 0xFFFF), None)
             elif ev.kind in ("mission_current", "mission_complete"):
-                self._send_mission_current(None)
+                self._send(self._mission_current_msg(), None)
 
-    def _send_mission_current(self, link_id: int | None) -> None:
+    def _mission_current_msg(self) -> Any:
         seq, total, state = self.commander.mission_progress()
         in_auto = 1 if self.commander.mode == FlightMode.AUTO else 0
-        self.endpoint.send(self.mav.mission_current_encode(seq, total, int(state), in_auto), link_id)
+        return self.mav.mission_current_encode(seq, total, int(state), in_auto)
 
     def _send_telemetry(self, sim: float, wall: float) -> None:
         links = [c.link_id for c in self.endpoint.channels()]
@@ -239,23 +275,44 @@ class MavlinkServer:
             for link in gone:
                 self.scheduler.forget(link)
                 self.params.forget(link)
+                self.budget.forget(link)
             self._known_links = set(links)
-        due = self.scheduler.due(links, sim, wall)
+        due = self.scheduler.due(links, sim, wall, max_per_link=STREAM_MSGS_PER_CALL)
         if not due:
             return
         unix = self.unix_clock()
         s = None
-        for name, targets in due.items():
+        names = list(due)
+        if len(names) > 1:  # HEARTBEAT first, the others in a rotating order (fair budget drops)
+            self._rr = (self._rr + 1) % len(names)
+            names = names[self._rr:] + names[:self._rr]
+            if "HEARTBEAT" in due:
+                names.remove("HEARTBEAT")
+                names.insert(0, "HEARTBEAT")
+        budget = self.budget
+        for name in names:
+            n = STREAM_FRAME_BYTES[name]
+            targets = due[name]
+            if name not in BUDGET_EXEMPT:
+                fits = [link for link in targets if budget.allows(link, n, wall)]
+                if len(fits) < len(targets):
+                    for link in targets:
+                        if link not in fits:
+                            budget.drop(link)
+                            self.counters.telemetry_dropped += 1
+                    if not fits:
+                        continue  # not even built
+                    targets = fits
             if name == "MISSION_CURRENT":
-                for link in targets:
-                    self._send_mission_current(link)
-                continue
-            if s is None:
-                s = self.current_snapshot()
-            msg = self.builder.build(name, s, unix)
+                msg = self._mission_current_msg()
+            else:
+                if s is None:
+                    s = self.current_snapshot()
+                msg = self.builder.build(name, s, unix)
             if msg is None:
                 continue
             for link in targets:
+                budget.charge(link, n, wall)
                 self.endpoint.send(msg, link)
 
     # ---- message dispatch -------------------------------------------------------------------
@@ -272,7 +329,7 @@ class MavlinkServer:
             self._after_ack = []
             self.commands.handle(msg, link_id, wall)
             for m, link in self._after_ack:
-                self.endpoint.send(m, link)
+                self._send(m, link)
             self._after_ack = []
             return
         handler = getattr(self, "_on_" + mtype.lower(), None)
@@ -422,7 +479,12 @@ class MavlinkServer:
             yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))
             return self._decision(c.guided_target(target, yaw))
         if n == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, _int(cmd.param1), cmd.param2)
+            mid = _int(cmd.param1)
+            ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, mid, cmd.param2)
+            if ok and 0 < cmd.param2 < MIN_INTERVAL_US:
+                # capped at MAX_RATE_HZ: accepted, and the interval in effect follows the ACK
+                self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)),
+                           cmd.link_id)
             return Outcome(ACCEPTED if ok else UNSUPPORTED)
         if n == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             mid = _int(cmd.param1)
