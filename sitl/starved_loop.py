@@ -96,7 +96,8 @@ def run(config: Config, policy: str = "newest", duration_s: float = 20.0, seed: 
     ini = config.scenario.initial
     hover = np.asarray(ini.position_m, float)
     core = FlightCore(config, make_estimator(config), HoverReference(hover, float(ini.euler_rad[2])))
-    monitor = OverrunMonitor(window_s=1.0, max_fraction=0.5, sustain_s=2.0)
+    fs = config.failsafe
+    monitor = OverrunMonitor(window_s=1.0, max_fraction=fs.overrun_max_frac, sustain_s=fs.overrun_timeout_s)
     rng = np.random.default_rng(stalls.seed)
     period_s = plant.frame_period_us * 1e-6
     n_frames = int(round(duration_s / period_s))

@@ -625,3 +625,65 @@ def test_position_jump_still_ends_in_divergence_reset_not_position_reset() -> No
     fl = fly("paper-nominal", 0, 6.5, tamper=tamper)
     h = fl.ekf.health()
     assert h.position_resets == 0 and h.reset_count == 1
+
+
+# ---- IMU gaps (frames the loop could not take in time) ---------------------------------------------
+
+
+def _fly_with_gaps(gaps: dict[int, int], duration: float = 8.0, seed: int = 2):
+    """The PD pilot flies on truth; the EKF does not see the frames of each gap (start frame ->
+    number of frames missed). Returns (cfg, ekf, per-frame (k, nav, truth) the EKF saw)."""
+    cfg = load_config("paper-nominal")
+    plant = Plant(cfg, seed)
+    ekf = ErrorStateEkf(cfg)
+    pilot = PdPilot(cfg, 0.3)
+    frame = plant.initial_frame()
+    u1 = cfg.vehicle.mass_kg * cfg.vehicle.gravity_m_s2
+    seen = []
+    skip_until = -1
+    for k in range(int(round(duration * 1e6 / plant.frame_period_us))):
+        tr = plant.truth()
+        if k in gaps:
+            skip_until = k + gaps[k]
+        if k >= skip_until:
+            seen.append((k, ekf.update(frame, u1), tr, ekf.covariance))
+        Rt = quat_to_rotation(tr.quat_wxyz)
+        omega, u1 = pilot.command(tr.t_us * 1e-6, tr.pos_m, tr.vel_m_s, Rt, tr.body_rates_rad_s)
+        frame = plant.advance(omega)
+    return cfg, ekf, seen
+
+
+def test_imu_gaps_are_bridged_with_inflated_covariance_and_a_bounded_estimate() -> None:
+    gaps = {750 + 250 * i: 15 + 5 * i for i in range(5)}  # 64 .. 144 ms gaps, one per second
+    cfg, ekf, seen = _fly_with_gaps(gaps)
+    _, _, ref = _fly_with_gaps({})
+    assert ekf.imu_gaps == len(gaps) and ekf.imu_gap_resets == 0
+    h = ekf.health()
+    assert h.imu_gaps == len(gaps) and h.last_imu_gap_s == pytest.approx(0.144, abs=0.001)
+    for start, n in gaps.items():
+        after = next(i for i, s in enumerate(seen) if s[0] >= start + n)
+        before = after - 1
+        P0, P1 = seen[before][3], seen[after][3]
+        # the velocity and attitude uncertainty after the gap covers what the held sample may miss
+        assert np.trace(P1[3:6, 3:6]) > np.trace(P0[3:6, 3:6]) + 3 * (2.0 * n * 0.004) ** 2 * 0.9
+        assert np.trace(P1[6:9, 6:9]) > np.trace(P0[6:9, 6:9])
+    err = np.array([np.linalg.norm(nav.pos_m - tr.pos_m) for _, nav, tr, _ in seen])
+    ref_err = np.array([np.linalg.norm(nav.pos_m - tr.pos_m) for _, nav, tr, _ in ref])
+    assert err.max() < 0.1 and err.max() < 4 * ref_err.max()
+    # consistent: the error stays within ~4 sigma of the reported uncertainty after every gap
+    assert all(np.linalg.norm(nav.pos_m - tr.pos_m) <= 4 * nav.pos_std_m + 0.01 for _, nav, tr, _ in seen)
+    assert all(nav.healthy for _, nav, _, _ in seen[300:])
+    assert h.reset_count == 0
+
+
+def test_imu_gap_too_long_to_bridge_reinitialises_from_the_next_fix() -> None:
+    cfg, ekf, seen = _fly_with_gaps({1000: 203})  # 0.8 s without a frame; 1203 carries no fix
+    assert ekf.imu_gap_resets == 1 and ekf.health().imu_gap_resets == 1
+    i = next(i for i, s in enumerate(seen) if s[0] >= 1203)
+    # unhealthy from the gap until the first position fix re-initialises position and velocity
+    assert not seen[i][1].healthy
+    fix = next(j for j in range(i, len(seen)) if seen[j][1].healthy)
+    assert seen[fix][0] - 1203 <= 5  # position fixes come at 50 Hz
+    assert np.linalg.norm(seen[fix][1].pos_m - seen[fix][2].pos_m) < 0.08
+    later = [np.linalg.norm(nav.pos_m - tr.pos_m) for _, nav, tr, _ in seen[fix + 250:]]
+    assert max(later) < 0.05 and all(nav.healthy for _, nav, _, _ in seen[fix + 250:])
