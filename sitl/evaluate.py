@@ -27,10 +27,13 @@ import numpy as np  # noqa: E402
 
 from autopilot.configuration import Config, ConfigError, add_config_arguments, config_from_args  # noqa: E402
 from autopilot.flight_core import FlightCore  # noqa: E402
-from autopilot.navigation.reference import HelixReference, ReferenceSource  # noqa: E402
+from autopilot.navigation.reference import HelixReference, HoverReference, ReferenceSource  # noqa: E402
 
 EXTRA_COLUMNS = ("ref_x_m", "ref_y_m", "ref_z_m", "u1_n", "u2_nm", "u3_nm", "u4_nm")
 ERROR_WINDOW_START_S = 5.0
+#: Reference sources whose position is a pure function of time (exact types; a subclass may keep
+#: state): their error figures are computed after the flight in one vectorized evaluation.
+_PURE_REFERENCES = frozenset({HelixReference, HoverReference})
 
 
 @dataclass
@@ -105,6 +108,13 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
     max_err = 0.0
     err = float("nan")
     finite = True
+    # A reference that is a pure function of time (exact types) is evaluated once, vectorized,
+    # after the flight (same figures, none of its per-frame cost inside the loop); any other
+    # reference (it may change as the flight goes on) is read every frame.
+    batch = type(ref) in _PURE_REFERENCES
+    pos_log = np.empty((n_frames, 3)) if batch else None
+    t_log = np.empty(n_frames, dtype=np.int64) if batch else None
+    n_done = 0
     frame = plant.initial_frame()
     truth = plant.truth()
     wall0 = time.perf_counter()
@@ -115,6 +125,15 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
                 log.write(truth, extra=[*core.reference_m, *core.u])
             frame = plant.advance(cmd.omega_rad_s)
             truth = plant.truth()
+            if batch:
+                p = truth.pos_m
+                if not math.isfinite(float(p[0]) + float(p[1]) + float(p[2])):
+                    finite = False
+                    break
+                pos_log[n_done] = p
+                t_log[n_done] = truth.t_us
+                n_done += 1
+                continue
             t_s = truth.t_us * 1e-6
             r = ref.preview(t_s, 0.0, 1)[0]
             err = float(np.linalg.norm(truth.pos_m - r))
@@ -128,6 +147,24 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
     finally:
         if log is not None:
             log.close()
+    wall = time.perf_counter() - wall0
+    if batch:
+        if not finite:
+            err = float("nan")
+        elif n_done:
+            t_s = t_log[:n_done] * 1e-6
+            steps = np.diff(t_log[:n_done])
+            if n_done == 1 or np.all(steps == steps[0]):
+                r = ref.preview(float(t_s[0]), float(steps[0]) * 1e-6 if n_done > 1 else 0.0, n_done)
+            else:  # pragma: no cover - the plant's frames are evenly spaced
+                r = np.array([ref.preview(float(t), 0.0, 1)[0] for t in t_s])
+            errs = np.linalg.norm(pos_log[:n_done] - r, axis=1)
+            err = float(errs[-1])
+            win = errs[t_s >= ERROR_WINDOW_START_S - 1e-9]
+            n_err = int(win.size)
+            if n_err:
+                sq_sum = float(np.dot(win, win))
+                max_err = float(win.max())
     wall = time.perf_counter() - wall0
     c = core.counters
     tstats = core.timing.summary()

@@ -19,12 +19,15 @@ Pure math: no I/O, no clock; time comes from the sample timestamps.
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from autopilot.frames import euler_to_rotation
+import numpy as np
 
 
 class DisturbanceObserver:
+    """The observer of the module docstring, in plain float math (3-vectors: numpy's per-call cost
+    would dominate); the state is kept as Python floats, the public arrays are built on demand."""
+
     def __init__(self, mass_kg: float, gravity_m_s2: float, bandwidth_rad_s: float,
                  damping: float = 1.0, max_accel_m_s2: float = 8.0) -> None:
         self.mass = mass_kg
@@ -35,27 +38,46 @@ class DisturbanceObserver:
         self.reset()
 
     def reset(self) -> None:
-        self.v_hat: np.ndarray | None = None
-        self.d_hat = np.zeros(3)
+        self._v: list[float] | None = None
+        self._d = [0.0, 0.0, 0.0]
         self._t_us: int | None = None
-        self._a_nom = np.zeros(3)
+        self._a = [0.0, 0.0, 0.0]
+
+    @property
+    def v_hat(self) -> np.ndarray | None:
+        return None if self._v is None else np.array(self._v)
+
+    @property
+    def d_hat(self) -> np.ndarray:
+        return np.array(self._d)
 
     @property
     def estimate_m_s2(self) -> np.ndarray:
-        return self.d_hat.copy()
+        return np.array(self._d)
 
     def update(self, t_us: int, vel_m_s: np.ndarray, euler_rad: np.ndarray, thrust_n: float) -> np.ndarray:
         """Feed the velocity at ``t_us``; ``thrust_n`` and the attitude act from now on."""
-        v = np.asarray(vel_m_s, float)
-        if self.v_hat is None or self._t_us is None:
-            self.v_hat = v.copy()
+        v0, v1, v2 = float(vel_m_s[0]), float(vel_m_s[1]), float(vel_m_s[2])
+        if self._v is None or self._t_us is None:
+            self._v = [v0, v1, v2]
         else:
             dt = (t_us - self._t_us) * 1e-6
             if dt > 0.0:
-                e = v - self.v_hat
-                self.v_hat = self.v_hat + dt * (self._a_nom + self.d_hat + 2.0 * self.zeta * self.w * e)
-                self.d_hat = np.clip(self.d_hat + dt * self.w * self.w * e, -self.max_accel, self.max_accel)
+                vh, d, a = self._v, self._d, self._a
+                k1 = 2.0 * self.zeta * self.w
+                k2 = dt * self.w * self.w
+                lim = self.max_accel
+                for i, vi in enumerate((v0, v1, v2)):
+                    e = vi - vh[i]
+                    vh[i] = vh[i] + dt * (a[i] + d[i] + k1 * e)
+                    di = d[i] + k2 * e
+                    d[i] = -lim if di < -lim else (lim if di > lim else di)
         self._t_us = t_us
-        r = euler_to_rotation(float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2]))
-        self._a_nom = r[:, 2] * (thrust_n / self.mass) - np.array([0.0, 0.0, self.g])
-        return self.d_hat.copy()
+        # third column of R = Rz(psi) Ry(theta) Rx(phi) (autopilot.frames.euler_to_rotation)
+        phi, theta, psi = float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2])
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        k = thrust_n / self.mass
+        self._a = [(cp * st * cf + sp * sf) * k, (sp * st * cf - cp * sf) * k, ct * cf * k - self.g]
+        return np.array(self._d)

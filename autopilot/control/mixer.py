@@ -38,6 +38,7 @@ class Mixer:
         ])
         self.M_inv = np.linalg.inv(self.M)
         self.u1_max = 4.0 * b * self.w_max
+        self._m_inv_rows = [tuple(r) for r in self.M_inv.tolist()]  # plain floats for mix()
 
     def squared_speeds(self, u: np.ndarray) -> np.ndarray:
         """Omega_i^2 = M^-1 U, unsaturated (may be negative or above the limit)."""
@@ -63,11 +64,15 @@ class Mixer:
     def mix(self, u: np.ndarray) -> tuple[np.ndarray, bool]:
         """U -> (Omega (4,), saturated flag) with the priority of the module docstring."""
         u = np.asarray(u, float)
-        if not np.all(np.isfinite(u)):
+        u0, u1, u2, u3 = u.tolist()
+        if not math.isfinite(u0 + u1 + u2 + u3):
             u = np.where(np.isfinite(u), u, 0.0)
-        w = self.M_inv @ u
-        if np.all(w >= 0.0) and np.all(w <= self.w_max):
-            return np.sqrt(w), False
+            u0, u1, u2, u3 = u.tolist()
+        # unsaturated case in plain floats (4-vectors: numpy's per-call cost dominates)
+        w_max = self.w_max
+        w = [a * u0 + b * u1 + c * u2 + d * u3 for a, b, c, d in self._m_inv_rows]
+        if min(w) >= 0.0 and max(w) <= w_max:
+            return np.array([math.sqrt(wi) for wi in w]), False
         u1 = min(max(u[0], 0.0), self.u1_max)
         base = self.M_inv[:, 0] * u1
         rp = self.M_inv[:, 1:3] @ u[1:3]
