@@ -24,6 +24,14 @@ drag on the air-relative velocity of the step-start state are held over the step
 constants m / c are seconds, the step is 1 ms). Turbulence advances once per frame, at the frame
 start (see :mod:`sitl.atmosphere`). Slow sensors measure at the end of steps whose index their
 divider divides; the IMU measures at the end of the frame.
+
+Speed: for the rigid-body model the integration loop of one frame (wind, drag, ground contact,
+RK4, specific force) runs in the compiled kernel :func:`sitl.kernels.rb_frame` (numba; compiled
+or loaded from its cache when the first ``Plant`` is built, never mid-flight); the paper model,
+or ``SITL_NO_NUMBA=1``, runs the pure-Python :mod:`sitl.dynamics` models. Both give the same
+results to floating-point tolerance (same operation order). ``self.dynamics`` stays the
+authoritative state holder either way (its ``x``/``omega``/``on_ground`` are updated after every
+frame).
 """
 
 from __future__ import annotations
@@ -35,10 +43,12 @@ import numpy as np
 
 from autopilot.configuration.schema import Config, UncertaintyScale, VehicleParams
 from autopilot.samples import SensorFrame, TruthState
+from sitl import kernels
 from sitl.atmosphere import Atmosphere
-from sitl.dynamics import QuadrotorDynamics, make_model
+from sitl.dynamics import QuadrotorDynamics, RigidBodyModel, make_model
 from sitl.sensors import BaroSensor, HeadingSensor, ImuSensor, PositionSensor
 
+_rb_frame = kernels.rb_frame
 _UNCERTAINTY_FIELDS = ("mass", "arm_length", "thrust_coeff", "drag_coeff", "ixx", "iyy", "izz", "rotor_inertia")
 _N_STREAMS = 6
 
@@ -79,6 +89,8 @@ class Plant:
         self._step_us = self.frame_period_us / self.steps_per_frame
         self.model = make_model(self.vehicle, sc.plant, self.omega_max_rad_s)
         self.rejected_commands = 0
+        self.use_kernel = kernels.AVAILABLE and isinstance(self.model, RigidBodyModel)
+        self.kernel_load_s = kernels.warm_up() if self.use_kernel else 0.0
         self.reset()
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -109,6 +121,13 @@ class Plant:
         self._pending_heading = None
         self._pending_baro = None
         self._sample_slow_sensors()
+        if self.use_kernel:
+            self._kP = kernels.params_vector(self.model, self.atmosphere, sc.plant.ground_enabled)
+            self._kG = kernels.gust_table(self.atmosphere.gusts)
+            self._kW = np.zeros(kernels.W_SIZE)
+            self._kstates = np.empty((self.steps_per_frame, 13))
+            self._kx_ref = None
+            self._kom_ref = None
         self._frame0 = self._make_frame()
 
     def initial_frame(self) -> SensorFrame:
@@ -157,10 +176,12 @@ class Plant:
         if cmd.shape != (4,):
             raise ValueError(f"rotor command must have 4 entries, got shape {np.shape(omega_cmd_rad_s)}")
         vals = cmd.tolist()
-        if not all(math.isfinite(v) for v in vals):
+        if not math.isfinite(vals[0] + vals[1] + vals[2] + vals[3]) and not all(math.isfinite(v) for v in vals):
             self.rejected_commands += 1
         self.command = self.model.clip_command(vals)
 
+        if self.use_kernel:
+            return self._advance_kernel()
         dyn = self.dynamics
         atm = self.atmosphere
         x = dyn.x
@@ -180,11 +201,64 @@ class Plant:
         self.t_us += self.frame_period_us
         return self._make_frame()
 
+    def _advance_kernel(self) -> SensorFrame:
+        """:meth:`advance` with the frame's integration loop in :func:`sitl.kernels.rb_frame`."""
+        dyn = self.dynamics
+        x = dyn.x
+        atm = self.atmosphere
+        atm.step_turbulence((x[3], x[4], x[5]))
+        W = self._kW
+        if x is not self._kx_ref:     # state set from outside (reset, set_state): reload it
+            W[0:13] = x
+        if dyn.omega is not self._kom_ref:
+            W[13:17] = dyn.omega
+        W[17:24] = self.command + atm._turb
+        n0 = self.step_count
+        spf = self.steps_per_frame
+        og = _rb_frame(W, self._kP, self._kG, n0, spf, 1 if dyn.on_ground else 0, self._kstates)
+        w = W.tolist()
+        dyn.x = self._kx_ref = xn = tuple(w[0:13])
+        dyn.omega = self._kom_ref = tuple(w[13:17])
+        dyn.on_ground = og == 1
+        self.wind_m_s = tuple(w[24:27])
+        self.aero_force_n = tuple(w[27:30])
+        ps, hs, baro = self.position_sensor, self.heading_sensor, self.baro
+        n1 = n0 + spf
+        if n1 // ps.divider != n0 // ps.divider or n1 // hs.divider != n0 // hs.divider or (
+                baro is not None and n1 // baro.divider != n0 // baro.divider):
+            states = self._kstates.tolist()
+            baro_div = baro.divider if baro is not None else 0
+            for i in range(spf):
+                n = n0 + i + 1
+                r = states[i]
+                if n % ps.divider == 0:
+                    ps.measure(n, self._step_t_us(n), (r[0], r[1], r[2]))
+                if n % hs.divider == 0:
+                    self._pending_heading = hs.measure(self._step_t_us(n), self.model.euler(r)[2])
+                if baro_div and n % baro_div == 0:
+                    self._pending_baro = baro.measure(self._step_t_us(n), r[2])
+        self.step_count = n1
+        self.frame += 1
+        self.t_us += self.frame_period_us
+        imu = self.imu.measure(self.t_us, (xn[10], xn[11], xn[12]), (w[30], w[31], w[32]))
+        frame = SensorFrame(self.frame, self.t_us, imu, ps.deliver(n1), self._pending_heading, self._pending_baro)
+        self._pending_heading = None
+        self._pending_baro = None
+        return frame
+
     # ---- state ----------------------------------------------------------------------------
 
     @property
     def on_ground(self) -> bool:
         return self.dynamics.on_ground
+
+    def truth_values(self) -> tuple:
+        """The truth as one flat float tuple in TRUTH order (pos, vel, quat, euler, body rates,
+        euler rates, rotor speeds, wind, aero force; 29 floats), without building arrays."""
+        dyn, model = self.dynamics, self.model
+        x = dyn.x
+        return (x[0], x[1], x[2], x[3], x[4], x[5], *model.quat(x), *model.euler(x), *model.body_rates(x),
+                *model.euler_rates(x), *dyn.omega, *self.wind_m_s, *self.aero_force_n)
 
     def truth(self) -> TruthState:
         dyn, model = self.dynamics, self.model

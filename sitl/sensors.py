@@ -49,21 +49,39 @@ class ImuSensor:
         self._gw = cfg.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt)
         self._aw = cfg.accel_bias_walk_m_s2_sqrt_s * math.sqrt(dt)
         b = rng.standard_normal(6)
+        self._nblock: list[float] = []
+        self._ni = 0
         self.gyro_bias = b[:3] * cfg.gyro_bias_initial_rad_s
         self.accel_bias = b[3:] * cfg.accel_bias_initial_m_s2
+
+    _BLOCK = 12 * 512  # noise drawn in blocks: the same sequence as 12 draws per sample
+
+    def _noise12(self) -> list[float]:
+        i = self._ni
+        if i + 12 > len(self._nblock):
+            self._nblock = self.rng.standard_normal(self._BLOCK).tolist()
+            i = 0
+        self._ni = i + 12
+        return self._nblock[i:i + 12]
 
     def measure(self, t_us: int, gyro_true: Sequence[float], accel_true: Sequence[float]) -> ImuSample:
         """One sample of the true body rates and specific force; then the biases walk one step."""
         cfg = self.cfg
-        n = self.rng.standard_normal(12).tolist()
+        n = self._noise12()
         gb, ab = self._gb, self._ab
         gs, as_ = cfg.gyro_noise_rad_s, cfg.accel_noise_m_s2
         gl, al = cfg.gyro_range_rad_s, cfg.accel_range_m_s2
-        gyro = np.array([_clip(gyro_true[i] + gb[i] + gs * n[i], gl) for i in range(3)])
-        accel = np.array([_clip(accel_true[i] + ab[i] + as_ * n[3 + i], al) for i in range(3)])
+        g0 = gyro_true[0] + gb[0] + gs * n[0]
+        g1 = gyro_true[1] + gb[1] + gs * n[1]
+        g2 = gyro_true[2] + gb[2] + gs * n[2]
+        a0 = accel_true[0] + ab[0] + as_ * n[3]
+        a1 = accel_true[1] + ab[1] + as_ * n[4]
+        a2 = accel_true[2] + ab[2] + as_ * n[5]
+        gyro = np.array((_clip(g0, gl), _clip(g1, gl), _clip(g2, gl)))
+        accel = np.array((_clip(a0, al), _clip(a1, al), _clip(a2, al)))
         gw, aw = self._gw, self._aw
-        self._gb = [gb[i] + gw * n[6 + i] for i in range(3)]
-        self._ab = [ab[i] + aw * n[9 + i] for i in range(3)]
+        self._gb = [gb[0] + gw * n[6], gb[1] + gw * n[7], gb[2] + gw * n[8]]
+        self._ab = [ab[0] + aw * n[9], ab[1] + aw * n[10], ab[2] + aw * n[11]]
         return ImuSample(t_us=t_us, gyro_rad_s=gyro, accel_m_s2=accel)
 
     @property

@@ -34,7 +34,9 @@ log line every 5 s prints both.
 from __future__ import annotations
 
 import logging
+import math
 import queue
+import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -43,8 +45,74 @@ import numpy as np
 
 from autopilot import plant_link as pl
 from autopilot.configuration import Config
+from autopilot.samples import RotorCommand
 
 log = logging.getLogger("sitl")
+
+# Whole-message formats (header + body) for the per-frame fast encoders below; they produce the
+# same bytes as ``pl.encode_sensor_frame`` / ``pl.encode_truth`` (tests/unit/test_plant.py checks).
+_SENSORS_MSG = struct.Struct(pl.HEADER.format + pl.SENSORS_BODY.format[1:])
+_TRUTH_MSG = struct.Struct(pl.HEADER.format + pl.TRUTH_BODY.format[1:])
+_isfinite = math.isfinite
+_COMMAND_MSG = struct.Struct(pl.HEADER.format + pl.COMMAND_BODY.format[1:])
+_COMMAND_SIZE = pl.SIZES[pl.MSG_COMMAND]
+_COMMAND_PREFIX = pl.MAGIC + bytes((pl.VERSION, pl.MSG_COMMAND))
+
+
+def decode_command_fast(payload: bytes, instance: int) -> pl.CommandMessage:
+    """``pl.decode_rotor_command`` for a well-formed command in one ``struct.unpack``; anything
+    else goes through it (so every rejection is exactly the protocol's)."""
+    if len(payload) == _COMMAND_SIZE and payload.startswith(_COMMAND_PREFIX):
+        v = _COMMAND_MSG.unpack(payload)
+        o = v[11:15]
+        if v[3] == instance and v[4] == _COMMAND_SIZE and _isfinite(o[0] + o[1] + o[2] + o[3]):
+            return pl.CommandMessage(v[6], v[3], v[7], v[8] & pl.COMMAND_FLAGS,
+                                     RotorCommand(v[9], v[10], np.array(o)))
+    return pl.decode_rotor_command(payload, instance=instance)
+
+
+def encode_sensor_frame_fast(frame, instance: int, epoch: int) -> bytes:
+    """``pl.encode_sensor_frame`` in one ``struct.pack`` (falls back to it for non-finite values)."""
+    imu = frame.imu
+    try:
+        g = imu.gyro_rad_s.tolist()
+        a = imu.accel_m_s2.tolist()
+    except AttributeError:  # not numpy arrays: the generic encoder
+        return pl.encode_sensor_frame(frame, instance=instance, epoch=epoch)
+    present = 0
+    pos = frame.position
+    if pos is not None:
+        present = pl.HAS_POSITION
+        p = np.asarray(pos.pos_m, dtype=float).tolist()
+        pt = pos.t_us
+    else:
+        p = (0.0, 0.0, 0.0)
+        pt = 0
+    h = frame.heading
+    if h is not None:
+        present |= pl.HAS_HEADING
+        ht, hv = h.t_us, float(h.psi_rad)
+    else:
+        ht, hv = 0, 0.0
+    b = frame.baro
+    if b is not None:
+        present |= pl.HAS_BARO
+        bt, bv = b.t_us, float(b.alt_m)
+    else:
+        bt, bv = 0, 0.0
+    if not _isfinite(g[0] + g[1] + g[2] + a[0] + a[1] + a[2] + p[0] + p[1] + p[2] + hv + bv) or len(g) != 3 \
+            or len(a) != 3 or len(p) != 3:
+        return pl.encode_sensor_frame(frame, instance=instance, epoch=epoch)  # raises NonFiniteValue
+    return _SENSORS_MSG.pack(pl.MAGIC, pl.VERSION, pl.MSG_SENSORS, instance, pl.SIZES[pl.MSG_SENSORS], 0, epoch,
+                             frame.frame, frame.t_us, present, 0, imu.t_us, *g, *a, pt, *p, ht, hv, bt, bv)
+
+
+def encode_truth_fast(values: tuple, t_us: int, on_ground: bool, frame: int, instance: int, epoch: int) -> bytes:
+    """TRUTH message from :meth:`sitl.plant.Plant.truth_values` (same bytes as ``pl.encode_truth``)."""
+    if not _isfinite(sum(values)) and not all(_isfinite(v) for v in values):
+        raise pl.NonFiniteValue(f"truth: non-finite value in {values!r}")
+    return _TRUTH_MSG.pack(pl.MAGIC, pl.VERSION, pl.MSG_TRUTH, instance, pl.SIZES[pl.MSG_TRUTH], 0, epoch,
+                           frame, t_us, pl.TRUTH_ON_GROUND if on_ground else 0, 0, *values)
 
 _STOP = object()  # sentinel put in the command queue to wake the main loop
 
@@ -133,6 +201,8 @@ class PlantServer:
         self._stop = threading.Event()
         self._session = None
         self._pubs: dict = {}
+        self._publish_truth = bool(self.link.publish_truth)
+        self._put_sensors = self._put_truth = None  # bound publisher.put methods, set in _open
         self._frame = None            # last published SensorFrame
         self._frame_bytes = b""       # its encoding (re-published as is)
         self._last_clock = 0.0
@@ -170,6 +240,8 @@ class PlantServer:
         for name in ("sensors", "truth", "clock"):
             self._pubs[name] = self._session.declare_publisher(getattr(self.keys, name), congestion_control=cc,
                                                                express=True)
+        self._put_sensors = self._pubs["sensors"].put
+        self._put_truth = self._pubs["truth"].put
         self._cmd_sub = self._session.declare_subscriber(self.keys.command, self._on_command_sample)
         try:
             self._matching = self._pubs["sensors"].declare_matching_listener(self._on_matching)
@@ -207,16 +279,15 @@ class PlantServer:
     # -- publishing -----------------------------------------------------------------------------
     def _publish_frame(self, frame) -> None:
         self._frame = frame
-        self._frame_bytes = pl.encode_sensor_frame(frame, instance=self.instance, epoch=self.epoch)
-        self._pubs["sensors"].put(self._frame_bytes)
-        truth = None
-        if self.link.publish_truth or self.truth_log is not None:
-            truth = self.plant.truth()
-        if self.link.publish_truth:
-            self._pubs["truth"].put(pl.encode_truth(truth, frame=frame.frame, instance=self.instance,
-                                                    epoch=self.epoch))
+        self._frame_bytes = data = encode_sensor_frame_fast(frame, self.instance, self.epoch)
+        self._put_sensors(data)
+        # Truth only when someone needs it (publish_truth or the truth log).
+        if self._publish_truth:
+            plant = self.plant
+            self._put_truth(encode_truth_fast(plant.truth_values(), plant.t_us, plant.on_ground, frame.frame,
+                                              self.instance, self.epoch))
         if self.truth_log is not None:
-            self.truth_log.write(truth)
+            self.truth_log.write(self.plant.truth())
 
     def _republish(self) -> None:
         self._pubs["sensors"].put(self._frame_bytes)
@@ -264,7 +335,7 @@ class PlantServer:
     # -- commands -------------------------------------------------------------------------------
     def _decode(self, payload: bytes) -> pl.CommandMessage | None:
         try:
-            return pl.decode_rotor_command(payload, instance=self.instance)
+            return decode_command_fast(payload, self.instance)
         except pl.MalformedMessage as exc:
             c = self.counters
             c.malformed += 1

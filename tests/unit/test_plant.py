@@ -220,3 +220,78 @@ def test_turbulence_in_plant_has_configured_sigma_scale():
         w.append(p.truth().wind_m_s)
     w = np.array(w)
     np.testing.assert_allclose(w.std(axis=0), 0.5, rtol=0.35)
+
+
+@pytest.mark.parametrize("scenario", ["paper-nominal", "ground-disturbed"])
+def test_server_fast_encoders_match_the_protocol_encoders(scenario):
+    """sitl.server's per-frame encoders give exactly the bytes of autopilot.plant_link's."""
+    from autopilot import plant_link as pl
+    from sitl.server import encode_sensor_frame_fast, encode_truth_fast
+
+    p = Plant(cfg(scenario), seed=2)
+    frames = [p.initial_frame()]
+    for k in range(60):
+        frames.append(p.advance(hover(p) * (1.2 if k < 30 else 0.8)))
+        f = frames[-1]
+        assert encode_sensor_frame_fast(f, 3, 0xABCDEF) == pl.encode_sensor_frame(f, instance=3, epoch=0xABCDEF)
+        t = p.truth()
+        assert encode_truth_fast(p.truth_values(), p.t_us, p.on_ground, f.frame, 3, 9) == \
+            pl.encode_truth(t, frame=f.frame, instance=3, epoch=9)
+    assert any(f.position is not None for f in frames) and any(f.position is None for f in frames)
+    bad = frames[-1]
+    bad.imu.gyro_rad_s[0] = np.nan
+    with pytest.raises(pl.NonFiniteValue):
+        encode_sensor_frame_fast(bad, 0, 1)
+    with pytest.raises(pl.NonFiniteValue):
+        encode_truth_fast((np.inf,) + p.truth_values()[1:], p.t_us, False, 1, 0, 1)
+
+
+@pytest.mark.parametrize("scenario", ["paper-nominal", "paper-disturbed", "ground-start", "ground-disturbed"])
+def test_compiled_kernel_matches_the_python_models(scenario):
+    """The numba frame kernel (sitl.kernels) and the pure-Python models give the same run:
+    take-off, gusts/turbulence/drag, touchdown, slow sensors."""
+    from sitl import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba not available")
+    a, b = Plant(cfg(scenario), seed=5), Plant(cfg(scenario), seed=5)
+    b.use_kernel = False
+    assert a.use_kernel
+    rng = np.random.default_rng(0)
+    h = a.vehicle.omega_hover_rad_s
+    for k in range(1500):
+        scale = 1.15 if k < 400 else (0.97 if k < 1000 else 0.0)
+        c = h * scale * (1.0 + 0.01 * rng.standard_normal(4))
+        fa, fb = a.advance(c), b.advance(c)
+        assert frames_equal(fa, fb), k
+        if k % 50 == 0 or k > 1400:
+            ta, tb = a.truth(), b.truth()
+            assert ta.on_ground == tb.on_ground
+            for name in ("pos_m", "vel_m_s", "quat_wxyz", "body_rates_rad_s", "omega_rad_s", "wind_m_s",
+                         "aero_force_n"):
+                np.testing.assert_allclose(getattr(ta, name), getattr(tb, name), rtol=1e-12, atol=1e-12,
+                                           err_msg=f"{name} frame {k}")
+    assert a.truth_values() == tuple(np.concatenate([getattr(a.truth(), n) for n in (
+        "pos_m", "vel_m_s", "quat_wxyz", "euler_rad", "body_rates_rad_s", "euler_rates_rad_s", "omega_rad_s",
+        "wind_m_s", "aero_force_n")]).tolist())
+
+
+def test_server_fast_command_decoder_matches_the_protocol_decoder():
+    from autopilot import plant_link as pl
+    from autopilot.samples import RotorCommand
+    from sitl.server import decode_command_fast
+
+    good = pl.encode_rotor_command(RotorCommand(7, 28000, np.array([1.0, 2.0, 3.5, 400.0])), instance=2, epoch=11,
+                                   plant_epoch=12, flags=pl.FLAG_HELLO)
+    a, b = decode_command_fast(good, 2), pl.decode_rotor_command(good, instance=2)
+    assert (a.epoch, a.instance, a.plant_epoch, a.flags, a.command.frame, a.command.t_us) == \
+        (b.epoch, b.instance, b.plant_epoch, b.flags, b.command.frame, b.command.t_us)
+    np.testing.assert_array_equal(a.command.omega_rad_s, b.command.omega_rad_s)
+    with pytest.raises(pl.WrongInstance):
+        decode_command_fast(good, 3)
+    bad = bytearray(good)
+    bad[-8:] = np.array([np.nan]).tobytes()
+    with pytest.raises(pl.NonFiniteValue):
+        decode_command_fast(bytes(bad), 2)
+    with pytest.raises(pl.WrongSize):
+        decode_command_fast(good[:-1], 2)

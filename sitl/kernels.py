@@ -1,0 +1,317 @@
+"""Compiled (numba) kernel of the plant's hot loop: one sensor frame of the rigid-body model.
+
+:func:`rb_frame` does what :meth:`sitl.plant.Plant.advance` does between the turbulence step and
+the sensors, for ``scenario.plant.model = "rigid-body"``: the wind and drag at the frame start,
+then per integration step the ground-contact logic of :class:`sitl.dynamics.QuadrotorDynamics`,
+one RK4 step of :class:`sitl.dynamics.RigidBodyModel` (exact rotor lag, quaternion
+renormalised), and the wind (mean + turbulence + 1-cosine gusts) and drag at the step end; at
+the frame end the ideal accelerometer reading (specific force, body frame). The arithmetic is
+written in the same order as the Python models (no ``fastmath``), so results agree with them to
+the last bit or to a few ulp (libm ``sin``/``cos``/``atan2``); the unit tests of the plant run
+on this kernel and ``tests/unit/test_plant.py`` cross-checks it against the Python models.
+
+Compiled with ``cache=True`` (``__pycache__`` next to this file): the first process on a machine
+pays the JIT compile (about 2-4 s), later processes load the cached machine code (~0.3 s plus
+the numba import). :func:`warm_up` compiles/loads at process start (``Plant`` calls it), never
+mid-flight. Set ``SITL_NO_NUMBA=1`` (or uninstall numba) to run the pure-Python models instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+AVAILABLE = False
+if os.environ.get("SITL_NO_NUMBA", "") not in ("1", "true", "yes"):
+    try:
+        import numba
+
+        AVAILABLE = True
+    except ImportError:  # pragma: no cover - numba is a dependency
+        AVAILABLE = False
+
+# Parameter vector layout (float64).
+P_M, P_G, P_B, P_BL, P_D, P_IXX, P_IYY, P_IZZ, P_J, P_TAU, P_EHALF, P_EFULL, P_DT = range(13)
+P_CL = 13      # 3 linear drag coefficients
+P_CQ = 16      # 3 quadratic drag coefficients
+P_HAS_DRAG = 19
+P_GROUND = 20
+P_MEAN = 21    # 3 mean wind components
+P_SIZE = 24
+# Gust table columns: start, end, duration, peak, dx, dy, dz
+G_COLS = 7
+
+
+def _jit(fn):
+    if not AVAILABLE:
+        return fn
+    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+
+
+def _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, out):
+    m = P[P_M]
+    a = U1 / m
+    jo = P[P_J] * Or
+    ixx, iyy, izz = P[P_IXX], P[P_IYY], P[P_IZZ]
+    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+    p, q, r = x[10], x[11], x[12]
+    out[0] = x[3]
+    out[1] = x[4]
+    out[2] = x[5]
+    out[3] = 2.0 * (qx * qz + qw * qy) * a + f0 / m
+    out[4] = 2.0 * (qy * qz - qw * qx) * a + f1 / m
+    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * a + f2 / m - P[P_G]
+    out[6] = -0.5 * (qx * p + qy * q + qz * r)
+    out[7] = 0.5 * (qw * p + qy * r - qz * q)
+    out[8] = 0.5 * (qw * q - qx * r + qz * p)
+    out[9] = 0.5 * (qw * r + qx * q - qy * p)
+    out[10] = ((iyy - izz) * q * r + jo * q + U2) / ixx
+    out[11] = ((izz - ixx) * r * p - jo * p + U3) / iyy
+    out[12] = ((ixx - iyy) * p * q + U4) / izz
+
+
+_deriv = _jit(_deriv)
+
+
+def _aero(x, t_s, turb, P, G, wind, aero):
+    """Wind (mean + turbulence + gusts) at ``t_s`` and the drag on the state's velocity."""
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
+    for i in range(G.shape[0]):
+        if G[i, 0] <= t_s <= G[i, 1]:
+            tau = t_s - G[i, 0]
+            dur = G[i, 2]
+            s = 0.0
+            if not (tau < 0.0 or tau > dur):
+                s = 0.5 * G[i, 3] * (1.0 - math.cos(2.0 * math.pi * tau / dur))
+            gx += s * G[i, 4]
+            gy += s * G[i, 5]
+            gz += s * G[i, 6]
+    wind[0] = P[P_MEAN] + turb[0] + gx
+    wind[1] = P[P_MEAN + 1] + turb[1] + gy
+    wind[2] = P[P_MEAN + 2] + turb[2] + gz
+    if P[P_HAS_DRAG] != 0.0:
+        for i in range(3):
+            v = x[3 + i] - wind[i]
+            aero[i] = -(P[P_CL + i] * v + P[P_CQ + i] * abs(v) * v)
+    else:
+        aero[0] = 0.0
+        aero[1] = 0.0
+        aero[2] = 0.0
+
+
+_aero = _jit(_aero)
+
+
+# Work vector layout (float64, one array so the kernel call converts few arguments).
+W_X, W_OM, W_CMD, W_TURB, W_WIND, W_AERO, W_SF = 0, 13, 17, 21, 24, 27, 30
+W_SIZE = 33
+
+
+def rb_frame(W, P, G, step0, n_steps, on_ground, states):
+    """One frame of ``n_steps`` rigid-body steps holding the (already clipped) command.
+
+    ``W`` (work vector, :data:`W_SIZE` floats): in/out the state ``W[W_X:W_X+13]`` and rotor
+    speeds ``W[W_OM:W_OM+4]``; in the command ``W[W_CMD:]`` (4) and turbulence ``W[W_TURB:]``
+    (3); out the wind and drag force at the frame end ``W[W_WIND:]``, ``W[W_AERO:]`` (3 each)
+    and the specific force (body) ``W[W_SF:]`` (3). ``states[i]``: the state after step i.
+    ``step0``: integration steps before this frame (wind time). Returns the ground-contact flag
+    (1 on the ground) after the frame.
+    """
+    x = W[W_X:W_X + 13]
+    om = W[W_OM:W_OM + 4]
+    cmd = W[W_CMD:W_CMD + 4]
+    turb = W[W_TURB:W_TURB + 3]
+    wind = W[W_WIND:W_WIND + 3]
+    aero = W[W_AERO:W_AERO + 3]
+    sf = W[W_SF:W_SF + 3]
+    dt = P[P_DT]
+    m = P[P_M]
+    g = P[P_G]
+    b = P[P_B]
+    bl = P[P_BL]
+    dd = P[P_D]
+    tau_s = P[P_TAU]
+    e_half = P[P_EHALF]
+    e_full = P[P_EFULL]
+    ground_enabled = P[P_GROUND] != 0.0
+    k1 = np.empty(13)
+    k2 = np.empty(13)
+    k3 = np.empty(13)
+    k4 = np.empty(13)
+    xt = np.empty(13)
+    _aero(x, step0 * dt, turb, P, G, wind, aero)
+    c1, c2, c3, c4 = cmd[0], cmd[1], cmd[2], cmd[3]
+    for n in range(n_steps):
+        f0, f1, f2 = aero[0], aero[1], aero[2]
+        integrate = True
+        if on_ground:
+            o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+            thrust = b * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+            if thrust + f2 <= m * g:
+                om[0] = c1 + (o1 - c1) * e_full
+                om[1] = c2 + (o2 - c2) * e_full
+                om[2] = c3 + (o3 - c3) * e_full
+                om[3] = c4 + (o4 - c4) * e_full
+                integrate = False
+            else:
+                on_ground = 0
+        if integrate:
+            o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+            if tau_s <= 0.0 or (o1 == c1 and o2 == c2 and o3 == c3 and o4 == c4):
+                e1, e2, e3, e4 = c1, c2, c3, c4
+                s1, s2, s3, s4 = e1 * e1, e2 * e2, e3 * e3, e4 * e4
+                U1 = b * (s1 + s2 + s3 + s4)
+                U2 = bl * (s2 - s4)
+                U3 = bl * (s3 - s1)
+                U4 = dd * (s1 - s2 + s3 - s4)
+                Or = e1 - e2 + e3 - e4
+                V1, V2, V3, V4, Vr = U1, U2, U3, U4, Or
+                W1, W2, W3, W4, Wr = U1, U2, U3, U4, Or
+            else:
+                s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+                U1 = b * (s1 + s2 + s3 + s4)
+                U2 = bl * (s2 - s4)
+                U3 = bl * (s3 - s1)
+                U4 = dd * (s1 - s2 + s3 - s4)
+                Or = o1 - o2 + o3 - o4
+                h1 = c1 + (o1 - c1) * e_half
+                h2_ = c2 + (o2 - c2) * e_half
+                h3 = c3 + (o3 - c3) * e_half
+                h4 = c4 + (o4 - c4) * e_half
+                s1, s2, s3, s4 = h1 * h1, h2_ * h2_, h3 * h3, h4 * h4
+                V1 = b * (s1 + s2 + s3 + s4)
+                V2 = bl * (s2 - s4)
+                V3 = bl * (s3 - s1)
+                V4 = dd * (s1 - s2 + s3 - s4)
+                Vr = h1 - h2_ + h3 - h4
+                e1 = c1 + (o1 - c1) * e_full
+                e2 = c2 + (o2 - c2) * e_full
+                e3 = c3 + (o3 - c3) * e_full
+                e4 = c4 + (o4 - c4) * e_full
+                s1, s2, s3, s4 = e1 * e1, e2 * e2, e3 * e3, e4 * e4
+                W1 = b * (s1 + s2 + s3 + s4)
+                W2 = bl * (s2 - s4)
+                W3 = bl * (s3 - s1)
+                W4 = dd * (s1 - s2 + s3 - s4)
+                Wr = e1 - e2 + e3 - e4
+            h = dt
+            h2 = 0.5 * h
+            _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, k1)
+            for i in range(13):
+                xt[i] = x[i] + h2 * k1[i]
+            _deriv(xt, V1, V2, V3, V4, Vr, f0, f1, f2, P, k2)
+            for i in range(13):
+                xt[i] = x[i] + h2 * k2[i]
+            _deriv(xt, V1, V2, V3, V4, Vr, f0, f1, f2, P, k3)
+            for i in range(13):
+                xt[i] = x[i] + h * k3[i]
+            _deriv(xt, W1, W2, W3, W4, Wr, f0, f1, f2, P, k4)
+            h6 = h / 6.0
+            for i in range(13):
+                x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+            qw, qx, qy, qz = x[6], x[7], x[8], x[9]
+            nrm = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            x[6] = qw * nrm
+            x[7] = qx * nrm
+            x[8] = qy * nrm
+            x[9] = qz * nrm
+            om[0], om[1], om[2], om[3] = e1, e2, e3, e4
+            if ground_enabled and x[2] < 0.0:
+                # touchdown: level on the ground, yaw kept (RigidBodyModel.levelled)
+                w, qx, qy, qz = x[6], x[7], x[8], x[9]
+                psi = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                cf, sf_, ct, st = 1.0, 0.0, 1.0, 0.0
+                cp, sp = math.cos(0.5 * psi), math.sin(0.5 * psi)
+                x[2] = 0.0
+                x[3] = 0.0
+                x[4] = 0.0
+                x[5] = 0.0
+                x[6] = cf * ct * cp + sf_ * st * sp
+                x[7] = sf_ * ct * cp - cf * st * sp
+                x[8] = cf * st * cp + sf_ * ct * sp
+                x[9] = cf * ct * sp - sf_ * st * cp
+                x[10] = 0.0
+                x[11] = 0.0
+                x[12] = 0.0
+                on_ground = 1
+        for i in range(13):
+            states[n, i] = x[i]
+        _aero(x, (step0 + n + 1) * dt, turb, P, G, wind, aero)
+    # specific force at the frame end (QuadrotorDynamics.specific_force_body)
+    w, qx, qy, qz = x[6], x[7], x[8], x[9]
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - w * qz)
+    r02 = 2 * (qx * qz + w * qy)
+    r10 = 2 * (qx * qy + w * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - w * qx)
+    r20 = 2 * (qx * qz - w * qy)
+    r21 = 2 * (qy * qz + w * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    if on_ground:
+        v0, v1, v2 = 0.0, 0.0, g
+    else:
+        v0, v1, v2 = aero[0], aero[1], aero[2]
+    fb0 = r00 * v0 + r10 * v1 + r20 * v2
+    fb1 = r01 * v0 + r11 * v1 + r21 * v2
+    fb2 = r02 * v0 + r12 * v1 + r22 * v2
+    if on_ground:
+        sf[0], sf[1], sf[2] = fb0, fb1, fb2
+    else:
+        o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+        thrust = b * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+        sf[0] = fb0 / m
+        sf[1] = fb1 / m
+        sf[2] = fb2 / m + thrust / m
+    return on_ground
+
+
+rb_frame = _jit(rb_frame)
+
+
+def params_vector(model, atmosphere, ground_enabled: bool) -> np.ndarray:
+    """The kernel's parameter vector for a :class:`sitl.dynamics.RigidBodyModel` and an
+    :class:`sitl.atmosphere.Atmosphere`."""
+    P = np.zeros(P_SIZE)
+    P[P_M], P[P_G], P[P_B], P[P_BL], P[P_D] = model.m, model.g, model.b, model.bl, model.d
+    P[P_IXX], P[P_IYY], P[P_IZZ], P[P_J] = model.ixx, model.iyy, model.izz, model.j
+    P[P_TAU], P[P_EHALF], P[P_EFULL], P[P_DT] = model.tau_s, model._e_half, model._e_full, model.dt_s
+    P[P_CL:P_CL + 3] = atmosphere._cl
+    P[P_CQ:P_CQ + 3] = atmosphere._cq
+    P[P_HAS_DRAG] = 1.0 if atmosphere.has_drag else 0.0
+    P[P_GROUND] = 1.0 if ground_enabled else 0.0
+    P[P_MEAN:P_MEAN + 3] = atmosphere.mean
+    return P
+
+
+def gust_table(gusts) -> np.ndarray:
+    """The kernel's gust table for an :class:`sitl.atmosphere.Gusts`."""
+    G = np.zeros((len(gusts.gusts), G_COLS))
+    for i, (g, (t0, t1), d) in enumerate(zip(gusts.gusts, gusts._windows, gusts._dirs)):
+        G[i] = (t0, t1, g.duration_s, g.peak_m_s, d[0], d[1], d[2])
+    return G
+
+
+_warm = False
+
+
+def warm_up() -> float:
+    """Compile (first run on this machine) or load the cached kernel now; returns seconds taken."""
+    global _warm
+    if not AVAILABLE or _warm:
+        return 0.0
+    import time
+
+    t0 = time.perf_counter()
+    P = np.zeros(P_SIZE)
+    P[P_M] = P[P_IXX] = P[P_IYY] = P[P_IZZ] = 1.0
+    P[P_DT] = 1e-3
+    W = np.zeros(W_SIZE)
+    W[W_X + 6] = 1.0
+    rb_frame(W, P, np.zeros((0, G_COLS)), 0, 1, 0, np.zeros((1, 13)))
+    _warm = True
+    return time.perf_counter() - t0
