@@ -90,18 +90,21 @@ def bench_plant(scenario: str, seconds: float) -> dict:
     for _ in range(1000):
         plant.truth()
     truth_us = (time.perf_counter() - truth_t0) / 1000 * 1e6
-    # Everything sitl does per lockstep frame except zenoh: decode the command, step, encode the
-    # sensor frame, take and encode the truth.
+    # Everything sitl does per lockstep frame except zenoh, with sitl.server's own codec: decode
+    # the command, step, encode the sensor frame and the truth (CPU time of this thread).
+    from sitl.server import decode_command_fast, encode_sensor_frame_fast, encode_truth_fast
+
     cmd = pl.encode_rotor_command(RotorCommand(0, 0, omega), instance=0, epoch=1, plant_epoch=1)
-    w0 = time.perf_counter()
-    m = 500
+    w0 = time.thread_time()
+    m = 2000
     for _ in range(m):
-        c = pl.decode_rotor_command(cmd)
+        c = decode_command_fast(cmd, 0)
         f = plant.advance(c.command.omega_rad_s)
-        pl.encode_sensor_frame(f, instance=0, epoch=1)
-        pl.encode_truth(plant.truth(), frame=f.frame, instance=0, epoch=1)
-    work_us = (time.perf_counter() - w0) / m * 1e6
+        encode_sensor_frame_fast(f, 0, 1)
+        encode_truth_fast(plant.truth_values(), plant.t_us, plant.on_ground, f.frame, 0, 1)
+    work_us = (time.thread_time() - w0) / m * 1e6
     return {"scenario": scenario, "model": cfg.scenario.plant.model, "frames_per_s": frames_s,
+            "kernel": plant.use_kernel, "kernel_load_s": plant.kernel_load_s,
             "rk4_only_steps_per_s": bench_rk4(plant, seconds),
             "rk4_steps_per_s": frames_s * plant.steps_per_frame, "steps_per_frame": plant.steps_per_frame,
             "frame_us": 1e6 / frames_s, "truth_us": truth_us, "sitl_frame_work_us": work_us,
@@ -109,7 +112,8 @@ def bench_plant(scenario: str, seconds: float) -> dict:
 
 
 def bench_rk4(plant, seconds: float) -> float:
-    """RK4 steps per second of the rigid-body/paper dynamics alone (no wind, sensors, framing).
+    """RK4 steps per second of the pure-Python rigid-body/paper dynamics alone (no wind, sensors,
+    framing; the plant's compiled kernel is not used here).
 
     The command alternates every frame (as from a controller), so the rotor lag is always active.
     """
@@ -476,7 +480,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{pt['rk4_only_steps_per_s']:10.0f} RK4-only steps/s   "
           f"{pt['frame_us']:6.1f} us/frame   x{pt['real_time_factor']:.0f} real time   truth() {pt['truth_us']:.1f} us")
     print(f"  sitl work per lockstep frame without zenoh (decode, step, encode frame + truth): "
-          f"{pt['sitl_frame_work_us']:.0f} us")
+          f"{pt['sitl_frame_work_us']:.0f} us CPU  (compiled kernel: {pt['kernel']}, load {pt['kernel_load_s']:.2f} s)")
     c = res["codec"]
     print(f"codec: sensor frame encode+decode {c['sensor_encode_decode_us']:.1f} us, "
           f"command {c['command_encode_decode_us']:.1f} us")

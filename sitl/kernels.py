@@ -107,8 +107,8 @@ _aero = _jit(_aero)
 
 
 # Work vector layout (float64, one array so the kernel call converts few arguments).
-W_X, W_OM, W_CMD, W_TURB, W_WIND, W_AERO, W_SF = 0, 13, 17, 21, 24, 27, 30
-W_SIZE = 33
+W_X, W_OM, W_CMD, W_TURB, W_WIND, W_AERO, W_SF, W_EULER, W_EULER_RATES = 0, 13, 17, 21, 24, 27, 30, 33, 36
+W_SIZE = 39
 
 
 def rb_frame(W, P, G, step0, n_steps, on_ground, states):
@@ -117,7 +117,8 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
     ``W`` (work vector, :data:`W_SIZE` floats): in/out the state ``W[W_X:W_X+13]`` and rotor
     speeds ``W[W_OM:W_OM+4]``; in the command ``W[W_CMD:]`` (4) and turbulence ``W[W_TURB:]``
     (3); out the wind and drag force at the frame end ``W[W_WIND:]``, ``W[W_AERO:]`` (3 each)
-    and the specific force (body) ``W[W_SF:]`` (3). ``states[i]``: the state after step i.
+    and the specific force (body) ``W[W_SF:]`` (3), the Euler angles and their rates at the
+    frame end ``W[W_EULER:]``, ``W[W_EULER_RATES:]`` (3 each, for the truth). ``states[i]``: the state after step i.
     ``step0``: integration steps before this frame (wind time). Returns the ground-contact flag
     (1 on the ground) after the frame.
     """
@@ -259,6 +260,22 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
     fb0 = r00 * v0 + r10 * v1 + r20 * v2
     fb1 = r01 * v0 + r11 * v1 + r21 * v2
     fb2 = r02 * v0 + r12 * v1 + r22 * v2
+    # Euler angles and rates (RigidBodyModel.euler / euler_rates) for the truth
+    phi = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    sn = max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx)))
+    th = math.asin(sn)
+    W[W_EULER] = phi
+    W[W_EULER + 1] = th
+    W[W_EULER + 2] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    p, q, r = x[10], x[11], x[12]
+    sphi, cphi = math.sin(phi), math.cos(phi)
+    ct = math.cos(th)
+    if abs(ct) < 1e-9:
+        ct = math.copysign(1e-9, ct)
+    tt = math.sin(th) / ct
+    W[W_EULER_RATES] = p + (q * sphi + r * cphi) * tt
+    W[W_EULER_RATES + 1] = q * cphi - r * sphi
+    W[W_EULER_RATES + 2] = (q * sphi + r * cphi) / ct
     if on_ground:
         sf[0], sf[1], sf[2] = fb0, fb1, fb2
     else:

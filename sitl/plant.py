@@ -216,7 +216,7 @@ class Plant:
         n0 = self.step_count
         spf = self.steps_per_frame
         og = _rb_frame(W, self._kP, self._kG, n0, spf, 1 if dyn.on_ground else 0, self._kstates)
-        w = W.tolist()
+        self._kw = w = W.tolist()
         dyn.x = self._kx_ref = xn = tuple(w[0:13])
         dyn.omega = self._kom_ref = tuple(w[13:17])
         dyn.on_ground = og == 1
@@ -257,6 +257,9 @@ class Plant:
         euler rates, rotor speeds, wind, aero force; 29 floats), without building arrays."""
         dyn, model = self.dynamics, self.model
         x = dyn.x
+        if self.use_kernel and x is self._kx_ref and self.frame > 0:  # as computed by the kernel
+            w = self._kw
+            return (*x[0:10], *w[33:36], *x[10:13], *w[36:39], *dyn.omega, *self.wind_m_s, *self.aero_force_n)
         return (x[0], x[1], x[2], x[3], x[4], x[5], *model.quat(x), *model.euler(x), *model.body_rates(x),
                 *model.euler_rates(x), *dyn.omega, *self.wind_m_s, *self.aero_force_n)
 
