@@ -320,9 +320,21 @@ class ObserverConfig:
 class SolverConfig:
     """OSQP settings shared by both MPCs."""
 
-    eps_abs: float = param(1e-5, lo=1e-12, hi=1.0, doc="OSQP absolute tolerance")
-    eps_rel: float = param(1e-5, lo=0.0, hi=1.0, doc="OSQP relative tolerance")
+    eps_abs: float = param(3e-6, lo=1e-12, hi=1.0, doc="OSQP absolute tolerance")
+    eps_rel: float = param(3e-6, lo=0.0, hi=1.0, doc="OSQP relative tolerance")
     max_iter: int = param(4000, lo=1, hi=1000000, doc="OSQP iteration limit (reaching it selects the fallback)")
+    check_termination: int = param(2, lo=1, hi=1000, doc="OSQP checks the termination criteria every this many iterations")
+    adaptive_rho: bool = param(True, doc="OSQP adapts its step size rho (iteration-based)")
+    adaptive_rho_interval: int = param(50, lo=1, hi=100000, doc="OSQP iterations between rho updates")
+    warm_starting: bool = param(True, doc="OSQP starts from the previous solution")
+    polishing: bool = param(False, doc="OSQP polishes the solution by an active-set solve")
+
+    def osqp_settings(self) -> dict:
+        """The settings as OSQP keyword arguments."""
+        return dict(eps_abs=self.eps_abs, eps_rel=self.eps_rel, max_iter=self.max_iter,
+                    check_termination=self.check_termination, adaptive_rho=self.adaptive_rho,
+                    adaptive_rho_interval=self.adaptive_rho_interval,
+                    warm_starting=self.warm_starting, polishing=self.polishing)
 
 
 @dataclass(frozen=True)

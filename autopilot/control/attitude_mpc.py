@@ -118,8 +118,7 @@ class AttitudeMpc:
             slack_weight_linear=cfg.slack_weight_linear,
             poly_matrix=self.mixer.M_inv[:, 1:],
             soft_steps=list(range(self.hp - 1, -1, -cfg.soft_limit_stride)),
-            osqp_settings=dict(eps_abs=controller.solver.eps_abs, eps_rel=controller.solver.eps_rel,
-                               max_iter=controller.solver.max_iter),
+            osqp_settings=controller.solver.osqp_settings(),
             reference_map=np.kron(np.ones((self.hp, 1)), np.eye(NY, 3)),  # (phi, theta, psi)_r held
         )
         # Plain-float copies for the per-step code (tiny vectors: numpy's per-call cost dominates).

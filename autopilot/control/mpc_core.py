@@ -306,9 +306,10 @@ class CondensedMpc:
         p_pattern = sp.csc_matrix((p_data, indices, indptr), shape=(nz, nz))
         self._q_slack = np.full(ns, float(slack_weight_linear))
 
+        # Defaults = config/controller.toml [controller.solver] (measured there).
         settings = dict(
-            verbose=False, warm_starting=True, polishing=False, eps_abs=1e-5, eps_rel=1e-5,
-            max_iter=4000, check_termination=10, adaptive_rho=True,
+            verbose=False, warm_starting=True, polishing=False, eps_abs=3e-6, eps_rel=3e-6,
+            max_iter=4000, check_termination=2, adaptive_rho=True, adaptive_rho_interval=50,
         )
         settings.update(osqp_settings or {})
         self._settings = settings

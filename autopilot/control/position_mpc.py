@@ -100,8 +100,7 @@ class PositionMpc:
         self.mpc = CondensedMpc(
             nx, NU, ny, self.hp, self.hu, q, np.array(cfg.du_weight),
             self.u_min, self.u_max, -du, du,
-            osqp_settings=dict(eps_abs=controller.solver.eps_abs, eps_rel=controller.solver.eps_rel,
-                               max_iter=controller.solver.max_iter),
+            osqp_settings=controller.solver.osqp_settings(),
         )
         dt = self.dt
         A = np.eye(NX)
