@@ -121,7 +121,7 @@ class SimVehicle:
 
     def __init__(self, manager: ProcessManager, log_dir: Path, scenario: str = "ground-start",
                  seed: int = SEED, speedup: str = "max", name: str = "sim-vehicle",
-                 overrides: tuple[str, ...] = ()) -> None:
+                 overrides: tuple[str, ...] = (), extra_args: tuple[str, ...] = ()) -> None:
         self.log_dir = Path(log_dir)
         self.mavlink_port = free_tcp_port()
         self.zenoh_port = free_tcp_port()
@@ -133,6 +133,7 @@ class SimVehicle:
                 "--set", f"link.base_port={self.zenoh_port}", "--log", str(self.log_dir)]
         for item in overrides:
             args += ["--set", item]
+        args += list(extra_args)
         self.proc = manager.start(name, args, env={"MAVLINK20": "1", "OPENBLAS_NUM_THREADS": "1"})
         self.child_pids: list[int] = []
         self.stopped = False

@@ -1,0 +1,145 @@
+"""The safety report's reproductions, end to end: a ground station that floods the vehicle must
+never make it fly away silently.
+
+Real ``sim-vehicle`` stacks (``ground-start``) on free ports; a pymavlink ground station arms in
+GUIDED, takes off to 2 m and, while the vehicle hovers, either
+
+- sends one legal REQUEST_DATA_STREAM (MAV_DATA_STREAM_ALL, 20,000 Hz, start), or
+- pushes 200,000 mixed random, bit-flipped and CRC-valid frames (``helpers.mavlink_flood``) over
+  a second TCP connection as fast as the socket takes them,
+
+and keeps reading telemetry for ``REPRO_S`` seconds. Pass: the plant's truth stays within 0.3 m
+of the hover point for the whole window, or the vehicle reported a control-loop failsafe and
+landed below where it was. The plant is free-running at 1x (``--free-running``: the real-time
+deadline case, where a late loop could lose control) for the repeated runs, and lockstep at 1x
+(the default, where a late loop only slows simulated time) once each.
+
+Repetitions: ``STARVATION_REPEAT`` (environment, default 10; the report asked for ten runs of
+each reproduction).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+import pytest
+
+from gcs_tools.api import ArmingRefused, connect, mavlink
+from helpers.mavlink_flood import mixed_flood
+from helpers.processes import ProcessManager
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_e2e_helix import SimVehicle, Truth  # noqa: E402
+
+REPEAT = int(os.environ.get("STARVATION_REPEAT", "10"))
+HOVER_ALT_M = 2.0
+REPRO_S = 20.0
+TOLERANCE_M = 0.3
+FLOOD_FRAMES = 200_000
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+_FLOOD: bytes | None = None
+
+
+def _flood_bytes() -> bytes:
+    global _FLOOD
+    if _FLOOD is None:
+        _FLOOD = mixed_flood(FLOOD_FRAMES, seed=7)
+    return _FLOOD
+
+
+def _push_flood(port: int, data: bytes, done: threading.Event) -> None:
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+        for i in range(0, len(data), 16384):
+            s.sendall(data[i:i + 16384])
+        done.set()
+        s.settimeout(0.2)
+        end = time.monotonic() + REPRO_S
+        while time.monotonic() < end:  # read (and drop) the replies so the vehicle's sends never block
+            try:
+                if not s.recv(65536):
+                    break
+            except (socket.timeout, OSError):
+                pass
+
+
+def _arm_when_ready(v, timeout_s: float = 30.0) -> None:
+    """Arm as soon as the estimator has converged after the ground alignment."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            v.arm()
+            return
+        except ArmingRefused:
+            if time.monotonic() > deadline:
+                raise
+            v.pump(0.5)
+
+
+def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> None:
+    extra = ("--free-running",) if free_running else ()
+    with ProcessManager(tmp_path / "proc-logs") as manager:
+        stack = SimVehicle(manager, tmp_path / "stack", "ground-start", speedup="1", extra_args=extra)
+        try:
+            v = connect(stack.connect_string, timeout_s=30)
+            try:
+                v.set_mode("GUIDED")
+                _arm_when_ready(v)
+                v.takeoff(HOVER_ALT_M, wait_s=40, tol_m=0.05)
+                v.pump(3.0)  # settle
+                lp = v.wait_message("LOCAL_POSITION_NED", 5.0)
+                t_start_s = lp.time_boot_ms * 1e-3
+                flood_done = threading.Event()
+                if repro == "stream":
+                    v.conn.mav.request_data_stream_send(v.target_system, v.target_component,
+                                                        mavlink.MAV_DATA_STREAM_ALL, 20000, 1)
+                else:
+                    threading.Thread(target=_push_flood, args=(stack.mavlink_port, _flood_bytes(), flood_done),
+                                     daemon=True).start()
+                end = time.monotonic() + REPRO_S
+                while time.monotonic() < end:
+                    v.recv(0.05)
+                texts = [t.text for t in v.statustexts]
+            finally:
+                v.close()
+        finally:
+            stack.stop(check=False)
+        stack.stop()
+    truth = Truth.read(stack.truth_csv)
+    i0 = int(np.searchsorted(truth.t_s, t_start_s))
+    hover = truth.pos_m[i0]
+    dev = np.linalg.norm(truth.pos_m[i0:] - hover, axis=1)
+    mode = "free-running" if free_running else "lockstep"
+    sim_s = truth.t_s[-1] - truth.t_s[i0]
+    print(f"\n[starvation] {repro} {mode}: max deviation {dev.max():.3f} m over {sim_s:.1f} s simulated; "
+          f"overrun texts: {[t for t in texts if 'overrun' in t.lower()][:3]}"
+          + (f"; flood sent: {flood_done.is_set()}" if repro == "flood" else ""))
+    if dev.max() <= TOLERANCE_M:
+        return
+    # otherwise only a reported failsafe that landed where the vehicle was is acceptable
+    failsafe = [t for t in texts if "Failsafe: control loop overrun" in t]
+    assert failsafe, (f"hover lost ({dev.max():.2f} m) without a control-loop failsafe; texts: {texts[-20:]}\n"
+                      f"{stack.logs()}")
+    assert truth.pos_m[-1, 2] < 0.2, f"failsafe reported but the vehicle did not land: z {truth.pos_m[-1, 2]:.2f} m"
+    assert np.linalg.norm(truth.pos_m[-1, :2] - hover[:2]) < TOLERANCE_M
+    assert np.max(truth.pos_m[i0:, 2]) < hover[2] + TOLERANCE_M  # it never climbed away
+
+
+@pytest.mark.parametrize("run", range(REPEAT))
+@pytest.mark.parametrize("repro", ["stream", "flood"])
+def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro, run) -> None:
+    _hover_under(tmp_path, repro, free_running=True)
+
+
+@pytest.mark.parametrize("repro", ["stream", "flood"])
+def test_hover_holds_under_gcs_traffic_lockstep(tmp_path, repro) -> None:
+    _hover_under(tmp_path, repro, free_running=False)
