@@ -139,4 +139,40 @@ class OverrunMonitor:
         return self.status
 
 
-__all__ = ["BacklogPlan", "MAX_CATCHUP_FRAMES", "OverrunLevel", "OverrunMonitor", "OverrunStatus", "plan_backlog"]
+
+
+class SpeedupMonitor:
+    """Watches the plant's achieved speed-up against the requested one (lockstep, paced).
+
+    Fed with each clock status (about 1 Hz); :meth:`update` returns a message to report when the
+    run falls below ``threshold`` of the request for ``samples`` consecutive statuses, and when it
+    is back, else None. Unpaced runs (requested 0) and free-running plants are never "slow".
+    """
+
+    def __init__(self, threshold: float = 0.9, samples: int = 3) -> None:
+        self.threshold = float(threshold)
+        self.samples = int(samples)
+        self.slow = False
+        self._run = 0
+        self.achieved = 0.0
+        self.requested = 0.0
+
+    def update(self, lockstep: bool, requested: float, achieved: float) -> str | None:
+        self.requested, self.achieved = float(requested), float(achieved)
+        if not lockstep or requested <= 0 or achieved <= 0:
+            self._run = 0
+            return None
+        below = achieved < self.threshold * requested
+        self._run = self._run + 1 if below else 0
+        if below and not self.slow and self._run >= self.samples:
+            self.slow = True
+            return (f"Simulation slower than requested: x{achieved:.2f} of x{requested:g} "
+                    f"(CPU-bound; lockstep, no frame skipped)")
+        if not below and self.slow:
+            self.slow = False
+            return f"Simulation back at the requested speed: x{achieved:.2f} of x{requested:g}"
+        return None
+
+
+__all__ = ["BacklogPlan", "MAX_CATCHUP_FRAMES", "OverrunLevel", "OverrunMonitor", "OverrunStatus", "SpeedupMonitor",
+           "plan_backlog"]

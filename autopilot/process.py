@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 from autopilot.commander import Commander, LinkStatus, NavigationPlanner, SensorHealth, Severity  # noqa: E402
 from autopilot.configuration import add_config_arguments, config_from_args  # noqa: E402
 from autopilot.configuration.schema import Config  # noqa: E402
-from autopilot.loop_timing import OverrunMonitor, plan_backlog  # noqa: E402
+from autopilot.loop_timing import OverrunMonitor, SpeedupMonitor, plan_backlog  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
@@ -126,6 +126,10 @@ class AutopilotProcess:
         self.overruns = self._new_overrun_monitor()
         self._last_pass_s = 0.0
         self._last_gap_text_s = -math.inf
+        self.speedup = SpeedupMonitor()
+        self._clock: Any = None  # the plant's last clock status (set in a zenoh thread)
+        self._clock_seen: Any = None
+        self.load_fraction = 0.0  # SYS_STATUS.load: loop pass time over the frame's wall budget
         self._stop = threading.Event()
         self._rebuild_pending = False
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
@@ -200,8 +204,12 @@ class AutopilotProcess:
 
         self.server.start()
         log.info("MAVLink endpoints: %s (system id %d)", ", ".join(self.endpoint.urls), self.endpoint.system_id)
+        def on_clock(msg: Any) -> None:
+            self._clock = msg.status  # one reference assignment: read by the loop thread
+
         link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
-                               listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw)
+                               listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw,
+                               on_clock=on_clock)
         self._link = link
         frames = link.sensors
         self._open_log()
@@ -246,7 +254,21 @@ class AutopilotProcess:
         gcs = self.endpoint.gcs_seen()
         return LinkStatus(plant_silence, None if gcs is None else wall - gcs)
 
+    def _check_speedup(self) -> None:
+        """A STATUSTEXT when lockstep falls below 90 % of the requested speed-up (and back)."""
+        status = self._clock
+        if status is None or status is self._clock_seen:
+            return
+        self._clock_seen = status
+        from autopilot.plant_link import Mode
+
+        text = self.speedup.update(status.mode == Mode.LOCKSTEP, status.speedup, status.achieved_speedup)
+        if text is not None:
+            log.warning(text)
+            self.commander.say(text, Severity.WARNING if self.speedup.slow else Severity.NOTICE)
+
     def _idle_step(self) -> None:
+        self._check_speedup()
         wall = time.monotonic()
         self.commander.step(self._last_t_us, None, self._link_status(wall))
         t_us = self._last_t_us
@@ -347,6 +369,7 @@ class AutopilotProcess:
         c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
         self._report_estimator_gaps()
+        self._check_speedup()
         if c.armed and not self._was_armed:
             self.core.inner.reset()
             self.core.outer.reset()
@@ -368,6 +391,8 @@ class AutopilotProcess:
                             sim_s=frame.t_us * 1e-6, wall_s=wall)
         end = time.perf_counter()
         self._last_pass_s = end - (t0 if pass_t0 is None else pass_t0)
+        budget_s = self.core.inner_period_us * 1e-6 / max(self.speedup.requested or 1.0, 1e-3)
+        self.load_fraction += 0.01 * (min(self._last_pass_s / budget_s, 1.0) - self.load_fraction)
         self.stats.step_s.append(end - t0)
         self.stats.step_cpu_s.append(time.thread_time() - c0)
         if len(self.stats.step_s) > 100000:
@@ -408,7 +433,7 @@ class AutopilotProcess:
             truth = self._decode_truth(self._latest_truth_raw)
         return make_snapshot(c, t_us, truth=truth, target=target,
                              position_fix_m=self._last_pos_fix, max_thrust_n=v.max_total_thrust_n,
-                             comm_errors=self.endpoint.stats.bad_frames,
+                             comm_errors=self.endpoint.stats.bad_frames, load_fraction=self.load_fraction,
                              baro_present=self.config.sensors.baro.enabled)
 
 

@@ -534,6 +534,7 @@ def make_snapshot(commander: Commander, t_us: int, *, truth: Any = None, target:
         plant_link_ok=c.plant_ok, imu_ok=c.sensors.imu_ok, position_ok=c.sensors.position_ok,
         heading_ok=c.sensors.heading_ok, baro_present=baro_present,
         estimator_ok=nav is not None and nav.healthy, estimator_converged=nav is not None and nav.converged,
+        control_loop_ok=c.loop_ok,
         prearm_ok=c.arming_check() is None, motors_ok=c.plant_ok,
         fence_enabled=bool(c.fs.fence_enabled), fence_ok=c.fence_ok,
     )

@@ -86,6 +86,7 @@ class HealthFlags:
     baro_present: bool = False
     baro_ok: bool = True
     estimator_ok: bool = True
+    control_loop_ok: bool = True  # every sensor frame controlled in time (no overrun in the last 1 s)
     estimator_converged: bool = True
     prearm_ok: bool = False  # every arming check passes (MAVSDK is_armable)
     motors_ok: bool = True
@@ -470,7 +471,9 @@ class TelemetryBuilder:
         if link and h.position_ok:
             health |= b["gps"]
         if h.estimator_ok and link:
-            health |= b["ahrs"] | b["rate_ctl"] | b["att_ctl"] | b["yaw_ctl"] | b["z_ctl"] | b["xy_ctl"]
+            health |= b["ahrs"]
+            if h.control_loop_ok:  # a loop that skips frames controls late: say so as ArduPilot does
+                health |= b["rate_ctl"] | b["att_ctl"] | b["yaw_ctl"] | b["z_ctl"] | b["xy_ctl"]
         if h.motors_ok and link:
             health |= b["motors"]
         if h.fence_enabled and h.fence_ok:

@@ -53,3 +53,32 @@ def test_overrun_monitor_survives_a_clock_reset() -> None:
         m.record(k * 4000, 1)
     st = m.record(4000, 0)  # plant restarted: time went back
     assert st.skipped_window == 0 and st.level == OverrunLevel.OK
+
+
+def test_speedup_monitor_reports_a_slow_lockstep_run_and_its_recovery() -> None:
+    from autopilot.loop_timing import SpeedupMonitor
+
+    m = SpeedupMonitor(threshold=0.9, samples=3)
+    assert m.update(True, 20.0, 19.0) is None
+    assert m.update(True, 20.0, 12.0) is None and m.update(True, 20.0, 12.0) is None
+    text = m.update(True, 20.0, 12.5)
+    assert text is not None and "x12.50 of x20" in text and m.slow
+    assert m.update(True, 20.0, 12.0) is None  # said once
+    assert "back" in m.update(True, 20.0, 19.5)
+    assert not m.slow
+    # unpaced (requested 0) and free-running runs are never slow
+    for _ in range(5):
+        assert m.update(True, 0.0, 3.0) is None
+        assert m.update(False, 1.0, 0.5) is None
+
+
+def test_sys_status_control_health_follows_the_loop() -> None:
+    from autopilot.mavlink.telemetry import SENSOR_BITS, HealthFlags, TelemetryBuilder, VehicleSnapshot
+    from autopilot.navigation.geodesy import LocalFrame
+
+    b = TelemetryBuilder(LocalFrame(47.0, 8.0, 400.0))
+    ctl = SENSOR_BITS["rate_ctl"] | SENSOR_BITS["att_ctl"] | SENSOR_BITS["z_ctl"] | SENSOR_BITS["xy_ctl"]
+    _, _, ok = b.sensor_bits(VehicleSnapshot(t_us=0, armed=True, health=HealthFlags()))
+    _, _, late = b.sensor_bits(VehicleSnapshot(t_us=0, armed=True, health=HealthFlags(control_loop_ok=False)))
+    assert ok & ctl == ctl and late & ctl == 0
+    assert late & SENSOR_BITS["ahrs"]  # the estimate itself is fine
