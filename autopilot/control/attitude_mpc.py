@@ -39,9 +39,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.configuration.schema import ControllerConfig, VehicleParams
+from autopilot.control import kernels as _k
 from autopilot.control.mixer import Mixer
 from autopilot.control.mpc_core import CondensedMpc, MpcResult, SoftOutputLimit
-from autopilot.frames import wrap_pi
 
 NU, NY = 3, 6
 _ZERO3 = np.zeros(NU)
@@ -57,16 +57,6 @@ def _zoh_series(m: np.ndarray, dt: float, order: int = 6) -> np.ndarray:
         term = term @ md / k
         out = out + term
     return out
-
-
-def _max_abs_diff(a: tuple, b: tuple) -> float:
-    """max |a_i - b_i| (same value as max(abs(x - y) for x, y in zip(a, b)), without a generator)."""
-    m = abs(a[0] - b[0])
-    for i in range(1, len(a)):
-        d = abs(a[i] - b[i])
-        if d > m:
-            m = d
-    return m
 
 
 @dataclass
@@ -107,7 +97,6 @@ class AttitudeMpc:
         # Relinearize (new P and A values, refactorization) only when the linearization point
         # (phi, theta, p, q, r, jx w0) moved by more than this; 0: every step.
         self.relin_tol = cfg.relinearize_tolerance
-        self._lin_point = None
         self._c = None
         self.relinearizations = 0
         self.mpc = CondensedMpc(
@@ -121,9 +110,11 @@ class AttitudeMpc:
             osqp_settings=controller.solver.osqp_settings(),
             reference_map=np.kron(np.ones((self.hp, 1)), np.eye(NY, 3)),  # (phi, theta, psi)_r held
         )
-        # Plain-float copies for the per-step code (tiny vectors: numpy's per-call cost dominates).
-        self._m_thrust = self.mixer.M_inv[:, 0].tolist()        # Omega_i^2 per N of U1
-        self._m_torque = self.mixer.M_inv[:, 1:].tolist()       # Omega_i^2 per (U2, U3, U4)
+        # Rotor rows of M_inv for the compiled step data (Omega_i^2 per N of U1, per (U2, U3, U4)).
+        self._m_thrust_a = np.ascontiguousarray(self.mixer.M_inv[:, 0])
+        self._m_torque_a = np.ascontiguousarray(self.mixer.M_inv[:, 1:])
+        self._lin_arr = np.full(6, np.nan)  # linearization point as an array (NaN: none yet)
+        self._point = np.zeros(6)
         self._aug = np.zeros((nx + NU + 1, nx + NU + 1))
         tcol = 6 if nx == 9 else nx  # columns the rate rows take the torques from
         self._aug[3, tcol + 0] = 1.0 / self.ixx
@@ -138,7 +129,7 @@ class AttitudeMpc:
     def reset(self) -> None:
         self.u_prev = np.zeros(NU)
         self.torque_est = np.zeros(NU)
-        self._lin_point = None
+        self._lin_arr[:] = np.nan
         self.mpc.reset()
 
     def discrete_model(self, euler_rad: np.ndarray, body_rates: np.ndarray,
@@ -196,54 +187,28 @@ class AttitudeMpc:
             u1_n: the collective thrust this step will fly with (for the rotor limits).
             omega_rotor_sum: Omega_1 - Omega_2 + Omega_3 - Omega_4 (rad/s) of the last command.
         """
-        phi, theta, psi = float(euler_rad[0]), float(euler_rad[1]), float(euler_rad[2])
-        p, q, r = float(body_rates_rad_s[0]), float(body_rates_rad_s[1]), float(body_rates_rad_s[2])
-        point = (phi, theta, p, q, r, self.jx * omega_rotor_sum)
-        lp = self._lin_point
         mpc = self.mpc
-        if lp is None or _max_abs_diff(point, lp) > self.relin_tol:
-            A, B, c = self.discrete_model(euler_rad, body_rates_rad_s, omega_rotor_sum)
+        e = euler_rad if type(euler_rad) is np.ndarray else np.asarray(euler_rad, float)
+        w = body_rates_rad_s if type(body_rates_rad_s) is np.ndarray else np.asarray(body_rates_rad_s, float)
+        rf = ref_euler_rad if type(ref_euler_rad) is np.ndarray else np.asarray(ref_euler_rad, float)
+        # state, held reference (yaw unwrapped next to psi), rotor bounds at this thrust, the
+        # relinearization test and the rotor-bound check of u(k-1): one compiled call
+        flags = _k.attitude_step_data(
+            e, w, rf, float(u1_n), self.jx * float(omega_rotor_sum), self.u_prev, self.torque_est,
+            self._lin_arr, self.relin_tol, self._m_thrust_a, self._m_torque_a, self.w_min, self.w_max,
+            self.mixer.u1_max, self._point, mpc.w_x, mpc.w_r, mpc.w_lo, mpc.w_hi)
+        if flags & 1:
+            A, B, c = self.discrete_model(e, w, omega_rotor_sum)
             mpc.set_model(A, B, self._C)
             self._c = c
-            self._lin_point = point
+            self._lin_arr[:] = self._point
             self.relinearizations += 1
-        wx = mpc.w_x
-        wx[0] = phi
-        wx[1] = theta
-        wx[2] = psi
-        wx[3] = p
-        wx[4] = q
-        wx[5] = r
-        if self.nx == 9:
-            wx[6:9] = self.torque_est
         mpc.w_c[:] = self._c
-        wr = mpc.w_r
-        wr[0] = float(ref_euler_rad[0])
-        wr[1] = float(ref_euler_rad[1])
-        wr[2] = psi + wrap_pi(float(ref_euler_rad[2]) - psi)
-        # per-rotor bounds on M_inv[:, 1:] (U2, U3, U4) at this thrust (rotor_bounds, in floats)
-        u1 = min(max(float(u1_n), 0.0), self.mixer.u1_max)
-        w_min, w_max = self.w_min, self.w_max
-        lo = [w_min - m * u1 for m in self._m_thrust]
-        hi = [w_max - m * u1 for m in self._m_thrust]
-        if max(lo) > 0.0 or min(hi) < 0.0:
-            # the thrust itself is outside the rotor box (w_min too high): zero torques only
-            lo = [min(v, 0.0) for v in lo]
-            hi = [max(v, 0.0) for v in hi]
-        mpc.w_lo[:] = lo
-        mpc.w_hi[:] = hi
-        up = self.u_prev.tolist()
-        violated = False
-        for k, row in enumerate(self._m_torque):
-            f = row[0] * up[0] + row[1] * up[1] + row[2] * up[2]
-            if f < lo[k] or f > hi[k]:
-                violated = True
-                break
-        if violated:
-            u_prev = mpc.clamp(self.u_prev, self.u_prev, np.array(lo), np.array(hi), safe_u=np.zeros(NU))
-            mpc.w_u[:] = u_prev
+        if flags & 2:
+            mpc.w_u[:] = mpc.clamp(self.u_prev, self.u_prev, mpc.w_lo.copy(), mpc.w_hi.copy(),
+                                   safe_u=np.zeros(NU))
         else:
-            mpc.w_u[:] = up
+            mpc.w_u[:] = self.u_prev
         res = mpc.solve_prepared(safe_u=_ZERO3)
         self.u_prev = res.u.copy()
         # open-loop actuator state: the torque reached at the end of this period

@@ -61,8 +61,12 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from autopilot.control import kernels as _k
+
 _INF = 1e30
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+#: Polytope check of a solved answer: reject beyond this fraction of each range.
+_POLY_TOL = 1e-3
 #: Status reported when the step data is not finite (OSQP is not called).
 _NONFINITE = int(osqp.SolverStatus.OSQP_UNSOLVED)
 
@@ -187,16 +191,15 @@ class CondensedMpc:
         if np.any(self.u_min > self.u_max):
             raise ValueError("u_min > u_max")
         self._u_span = np.maximum(self.u_max - self.u_min, 1e-9)
-        self._u_min_l, self._u_max_l = self.u_min.tolist(), self.u_max.tolist()
         self.du_min = np.full(nu, -np.inf) if du_min is None else np.asarray(du_min, float).copy()
         self.du_max = np.full(nu, np.inf) if du_max is None else np.asarray(du_max, float).copy()
         if np.any(self.du_min > 0) or np.any(self.du_max < 0):
             raise ValueError("the Delta-u box must contain 0")
-        self._du_min_l, self._du_max_l = self.du_min.tolist(), self.du_max.tolist()
         self.soft = tuple(soft_outputs)
         self.poly = None if poly_matrix is None else np.asarray(poly_matrix, float).copy()
         self.nf = 0 if self.poly is None else self.poly.shape[0]
         self._poly_t = None if self.poly is None else self.poly.T
+        self._poly_t_c = np.zeros((nu, 0)) if self.poly is None else np.ascontiguousarray(self.poly.T)
         # Row scaling of the polytope (its rows can be ~1e5 for rotor-speed limits): the QP sees
         # F_k / ||F_k|| with bounds scaled alike.
         self._poly_scale = None if self.poly is None else 1.0 / np.maximum(np.linalg.norm(self.poly, axis=1), 1e-300)
@@ -390,6 +393,7 @@ class CondensedMpc:
             k0[self._rows_soft_hi] = self._soft_ymax
             k0[self._rows_soft_lo] = self._soft_ymin
         self._soft_rows_flat = self._soft_rows.ravel()
+        _k.warm_up()
         self._k0 = k0
         self._K = K
         self._p_flat = self._p_rows * ndu + self._p_cols  # P data = (2 sigma H).flat[_p_flat]
@@ -506,16 +510,12 @@ class CondensedMpc:
         if not self._have_model:
             raise RuntimeError("set_model() must be called before solve()")
         w = self._w
-        nu, hu, ndu = self.nu, self.hu, self.ndu
-        u_prev_l = self.w_u.tolist()
+        hu, nu, ndu = self.hu, self.nu, self.ndu
         ok = False
-        if not math.isfinite(float(np.dot(w, w))):
+        if not _k.step_data(self._K, self._k0, w, self._out):
             # non-finite data never reaches OSQP (it would poison the warm start)
             status, iters = _NONFINITE, 0
         else:
-            out = self._out
-            np.dot(self._K, w, out=out)
-            out += self._k0
             raw = self._raw
             if raw is not None:
                 raw.update_data_vec(q=self._q_view, l=self._l_view, u=self._u_view)
@@ -533,37 +533,17 @@ class CondensedMpc:
             if self.inject_failure:
                 status = int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED)
             if status == _SOLVED:
-                zl = z.tolist()
-                ok = math.isfinite(sum(zl))
-        if ok:
-            # OSQP meets the constraints to its tolerance: make the rate and input boxes exact
-            # (rate box on the increments, then the input box; exact for the applied input).
-            # Plain float math: the arrays are a few elements, numpy's per-call cost dominates.
-            dmin, dmax, umin, umax = self._du_min_l, self._du_max_l, self._u_min_l, self._u_max_l
-            acc = u_prev_l[:]
-            plan_l = []
-            k = 0
-            for _ in range(hu):
-                row = []
-                for i in range(nu):
-                    d = zl[k]
-                    k += 1
-                    if d < dmin[i]:
-                        d = dmin[i]
-                    elif d > dmax[i]:
-                        d = dmax[i]
-                    a = acc[i] + d
-                    acc[i] = a
-                    row.append(umin[i] if a < umin[i] else (umax[i] if a > umax[i] else a))
-                plan_l.append(row)
-            plan = np.array(plan_l)
-            if self.nf:
-                ok = self._poly_within_limits(plan, self.w_lo, self.w_hi)
+                # OSQP meets the constraints to its tolerance: make the rate and input boxes
+                # exact (rate box on the increments, then the input box; exact for the applied
+                # input), then reject answers clearly outside the polytope.
+                plan = np.empty((hu, nu))
+                ok = _k.finish_plan(z, self.w_u, self.du_min, self.du_max, self.u_min, self.u_max,
+                                    self._poly_t_c, self.w_lo, self.w_hi, _POLY_TOL, plan)
         if ok:
             self._last_plan = plan
-            return MpcResult(u=np.array(plan_l[0]), du=z[:ndu].reshape(hu, nu), plan=plan,
+            return MpcResult(u=plan[0].copy(), du=z[:ndu].reshape(hu, nu), plan=plan,
                              status=status, fallback=False, slack=z[ndu:], iterations=iters)
-        u_prev = np.array(u_prev_l)
+        u_prev = self.w_u.copy()
         poly_lo = self.w_lo.copy() if self.nf else None
         poly_hi = self.w_hi.copy() if self.nf else None
         uf = self.fallback(u_prev, poly_lo, poly_hi, safe_u)
@@ -571,24 +551,6 @@ class CondensedMpc:
         self._last_plan = plan
         return MpcResult(u=uf, du=np.zeros((hu, nu)), plan=plan, status=status, fallback=True,
                          iterations=iters)
-
-    def _poly_within_limits(self, plan, poly_lo, poly_hi, tol: float = 1e-3) -> bool:
-        """Reject answers clearly outside the polytope (tolerance: ``tol`` of each range)."""
-        lo = poly_lo.tolist()
-        hi = poly_hi.tolist()
-        nf = self.nf
-        lim_lo = [0.0] * nf
-        lim_hi = [0.0] * nf
-        for k in range(nf):
-            ft = tol * abs(hi[k] - lo[k]) + 1e-9
-            lim_lo[k] = lo[k] - ft
-            lim_hi[k] = hi[k] + ft
-        for row in (plan @ self._poly_t).tolist():
-            for k in range(nf):
-                f = row[k]
-                if f < lim_lo[k] or f > lim_hi[k]:
-                    return False
-        return True
 
     def clamp(self, u: np.ndarray, u_prev: np.ndarray, poly_lo=None, poly_hi=None,
               safe_u: np.ndarray | None = None) -> np.ndarray:

@@ -1,0 +1,192 @@
+"""Compiled (numba) kernels of the MPC steps: the small fixed-size algebra around the OSQP calls.
+
+A step of either MPC is a few tens of tiny-vector operations (3..12 elements) around one OSQP
+solve; in numpy each costs a microsecond of call overhead, in plain Python floats about as much
+per element. These kernels do them in one compiled call each:
+
+- :func:`step_data`: (q, l, u) = k0 + K w with the finiteness check of w (mpc_core);
+- :func:`finish_plan`: rate box, cumulative sum, input box and the polytope check of an OSQP
+  answer (mpc_core);
+- :func:`attitude_step_data`: the attitude MPC's step data (state, held reference with the
+  wrapped yaw, per-rotor bounds at the thrust, the polytope check of u(k-1), the
+  relinearization test).
+
+Arithmetic is the same as the numpy/float code it replaces (no ``fastmath``); sums may associate
+differently (last-bit differences). Compiled with ``cache=True`` (``__pycache__`` next to this
+file), at construction of the controllers (:func:`warm_up`), never mid-flight. Without numba
+(or with ``AUTOPILOT_NO_NUMBA=1``) the same functions run as plain Python (slowly, same results).
+
+Pure math: no I/O, no clock in the kernels.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+AVAILABLE = False
+if os.environ.get("AUTOPILOT_NO_NUMBA", "") not in ("1", "true", "yes"):
+    try:
+        import numba
+
+        AVAILABLE = True
+    except ImportError:  # pragma: no cover - numba is a dependency
+        AVAILABLE = False
+
+_TWO_PI = 2.0 * math.pi
+
+
+def _jit(fn):
+    if not AVAILABLE:
+        return fn
+    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+
+
+@_jit
+def step_data(K, k0, w, out):
+    """out = k0 + K w; False (out untouched) when w is not finite."""
+    s = 0.0
+    for c in range(w.shape[0]):
+        s += w[c] * w[c]
+    if not math.isfinite(s):
+        return False
+    nr, nc = K.shape
+    for r in range(nr):
+        acc = 0.0
+        for c in range(nc):
+            acc += K[r, c] * w[c]
+        out[r] = k0[r] + acc
+    return True
+
+
+@_jit
+def finish_plan(z, u_prev, du_min, du_max, u_min, u_max, poly_t, lo, hi, tol, plan):
+    """Plan (hu, nu) from OSQP's z: increments clipped to the rate box, summed onto u(k-1),
+    clipped to the input box. False when z is not finite or the plan is clearly outside the
+    polytope lo <= F u <= hi (tolerance ``tol`` of each range; F' = poly_t, nf = lo.size)."""
+    hu, nu = plan.shape
+    s = 0.0
+    for k in range(z.shape[0]):
+        s += z[k]
+    if not math.isfinite(s):
+        return False
+    for i in range(nu):
+        acc = u_prev[i]
+        for j in range(hu):
+            d = z[j * nu + i]
+            if d < du_min[i]:
+                d = du_min[i]
+            elif d > du_max[i]:
+                d = du_max[i]
+            acc += d
+            v = acc
+            if v < u_min[i]:
+                v = u_min[i]
+            elif v > u_max[i]:
+                v = u_max[i]
+            plan[j, i] = v
+    for k in range(lo.shape[0]):
+        ft = tol * abs(hi[k] - lo[k]) + 1e-9
+        lim_lo = lo[k] - ft
+        lim_hi = hi[k] + ft
+        for j in range(hu):
+            f = 0.0
+            for i in range(nu):
+                f += plan[j, i] * poly_t[i, k]
+            if f < lim_lo or f > lim_hi:
+                return False
+    return True
+
+
+@_jit
+def attitude_step_data(euler, rates, ref, u1, jw0, u_prev, torque_est, lin_point, relin_tol,
+                       m_thrust, m_torque, w_min, w_max, u1_max, point, wx, wr, wlo, whi):
+    """Step data of the attitude MPC (see :meth:`AttitudeMpc.step`).
+
+    Writes the state (phi, theta, psi, p, q, r[, lagged torques]) to ``wx``, the held reference
+    (phi_r, theta_r, psi_r unwrapped next to psi) to ``wr``, the rotor bounds at thrust ``u1`` to
+    ``wlo``/``whi`` and the linearization point to ``point``. Returns 1 (relinearize: no point
+    yet, lin_point[0] is NaN, or it moved by more than relin_tol) + 2 (u(k-1) violates the rotor
+    bounds).
+    """
+    phi, theta, psi = euler[0], euler[1], euler[2]
+    p, q, r = rates[0], rates[1], rates[2]
+    point[0] = phi
+    point[1] = theta
+    point[2] = p
+    point[3] = q
+    point[4] = r
+    point[5] = jw0
+    flags = 0
+    if math.isnan(lin_point[0]):
+        flags = 1
+    else:
+        m = 0.0
+        for k in range(6):
+            d = abs(point[k] - lin_point[k])
+            if d > m:
+                m = d
+        if m > relin_tol:
+            flags = 1
+    wx[0] = phi
+    wx[1] = theta
+    wx[2] = psi
+    wx[3] = p
+    wx[4] = q
+    wx[5] = r
+    for k in range(wx.shape[0] - 6):
+        wx[6 + k] = torque_est[k]
+    wr[0] = ref[0]
+    wr[1] = ref[1]
+    a = np.fmod(ref[2] - psi + math.pi, _TWO_PI)  # autopilot.frames.wrap_pi (C fmod)
+    if a <= 0.0:
+        a += _TWO_PI
+    wr[2] = psi + (a - math.pi)
+    if u1 < 0.0:
+        u1 = 0.0
+    elif u1 > u1_max:
+        u1 = u1_max
+    nf = m_thrust.shape[0]
+    lo_max = -1e300
+    hi_min = 1e300
+    for k in range(nf):
+        wlo[k] = w_min - m_thrust[k] * u1
+        whi[k] = w_max - m_thrust[k] * u1
+        lo_max = max(lo_max, wlo[k])
+        hi_min = min(hi_min, whi[k])
+    if lo_max > 0.0 or hi_min < 0.0:
+        # the thrust itself is outside the rotor box (w_min too high): zero torques only
+        for k in range(nf):
+            wlo[k] = min(wlo[k], 0.0)
+            whi[k] = max(whi[k], 0.0)
+    for k in range(nf):
+        f = m_torque[k, 0] * u_prev[0] + m_torque[k, 1] * u_prev[1] + m_torque[k, 2] * u_prev[2]
+        if f < wlo[k] or f > whi[k]:
+            flags |= 2
+            break
+    return flags
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (first run on this machine) or load the cached kernels now, not mid-flight."""
+    global _warm
+    if not AVAILABLE or _warm:
+        return
+    K = np.zeros((2, 3))
+    out = np.zeros(2)
+    step_data(K, np.zeros(2), np.zeros(3), out)
+    e = np.zeros(0)
+    finish_plan(np.zeros(2), np.zeros(1), -np.ones(1), np.ones(1), -np.ones(1), np.ones(1),
+                np.zeros((1, 0)), e, e, 1e-3, np.zeros((2, 1)))
+    finish_plan(np.zeros(2), np.zeros(1), -np.ones(1), np.ones(1), -np.ones(1), np.ones(1),
+                np.zeros((1, 1)), np.zeros(1), np.ones(1), 1e-3, np.zeros((2, 1)))
+    z3 = np.zeros(3)
+    attitude_step_data(z3, z3, z3, 1.0, 0.0, z3, z3, np.full(6, np.nan), 0.05, np.zeros(4),
+                       np.zeros((4, 3)), 0.0, 1.0, 10.0, np.zeros(6), np.zeros(9), z3,
+                       np.zeros(4), np.zeros(4))
+    _warm = True
