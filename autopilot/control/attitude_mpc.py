@@ -167,8 +167,11 @@ class AttitudeMpc:
         m[3, -1] = -self.ax * q * r
         m[4, -1] = -self.ay * p * r
         m[5, -1] = -self.az * p * q
-        e = _zoh_series(m, self.dt)
         nx = self.nx
+        if _k.AVAILABLE:
+            e = _k.zoh_top(m, nx, self.dt, 6, 0, np.empty((nx, m.shape[0])))
+        else:
+            e = _zoh_series(m, self.dt)
         return e[:nx, :nx], e[:nx, nx:nx + NU], e[:nx, -1]
 
     def rotor_bounds(self, u1_n: float) -> tuple[np.ndarray, np.ndarray]:

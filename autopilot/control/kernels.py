@@ -9,7 +9,9 @@ per element. These kernels do them in one compiled call each:
   answer (mpc_core);
 - :func:`attitude_step_data`: the attitude MPC's step data (state, held reference with the
   wrapped yaw, per-rotor bounds at the thrust, the polytope check of u(k-1), the
-  relinearization test).
+  relinearization test);
+- :func:`zoh_top`, :func:`condense`: the model rebuild (zero-order hold by a Taylor series of the
+  augmented matrix; Psi, Upsilon, Theta, Xi of Eq. 11).
 
 Arithmetic is the same as the numpy/float code it replaces (no ``fastmath``); sums may associate
 differently (last-bit differences). Compiled with ``cache=True`` (``__pycache__`` next to this
@@ -169,6 +171,134 @@ def attitude_step_data(euler, rates, ref, u1, jw0, u_prev, torque_est, lin_point
     return flags
 
 
+@_jit
+def zoh_top(m, nx, dt, order, squarings, out):
+    """Rows 0..nx-1 of exp(m dt) for an augmented matrix m whose rows nx.. are zero
+    ([[Ac, Bc, ...], [0, 0, ...]]): Taylor series of order ``order`` of exp(m dt / 2^s), squared
+    s = ``squarings`` times. out: (nx, n). Only the top block row is ever formed."""
+    n = m.shape[0]
+    h = dt / (2.0 ** squarings)
+    term = np.empty((nx, n))
+    nxt = np.empty((nx, n))
+    for i in range(nx):
+        for j in range(n):
+            v = m[i, j] * h
+            term[i, j] = v
+            out[i, j] = v
+        out[i, i] += 1.0
+    for k in range(2, order + 1):
+        for i in range(nx):
+            for j in range(n):
+                acc = 0.0
+                for l in range(nx):
+                    acc += term[i, l] * m[l, j]
+                nxt[i, j] = acc * h / k
+        for i in range(nx):
+            for j in range(n):
+                term[i, j] = nxt[i, j]
+                out[i, j] += nxt[i, j]
+    for _ in range(squarings):
+        # [[E1, E2], [0, I]]^2 = [[E1 E1, E1 E2 + E2], [0, I]]
+        for i in range(nx):
+            for j in range(n):
+                acc = 0.0
+                for l in range(nx):
+                    acc += out[i, l] * out[l, j]
+                if j >= nx:
+                    acc += out[i, j]
+                nxt[i, j] = acc
+        for i in range(nx):
+            for j in range(n):
+                out[i, j] = nxt[i, j]
+    return out
+
+
+@_jit
+def condense(A, B, C, hp, hu, psi, ups, theta, xi):
+    """Psi, Upsilon (= T_i stacked), Theta, Xi of mpc_core.prediction_matrices, in place."""
+    ny, nx = C.shape
+    nu = B.shape[1]
+    cap = np.empty((ny, nx))  # C A^i
+    acc = np.zeros((ny, nx))  # sum_{m<i} C A^m
+    for r in range(ny):
+        for c in range(nx):
+            cap[r, c] = C[r, c]
+    nxt = np.empty((ny, nx))
+    for i in range(hp):
+        row0 = i * ny
+        for r in range(ny):
+            for c in range(nx):
+                acc[r, c] += cap[r, c]
+                xi[row0 + r, c] = acc[r, c]
+        for r in range(ny):
+            for c in range(nx):
+                v = 0.0
+                for l in range(nx):
+                    v += cap[r, l] * A[l, c]
+                nxt[r, c] = v
+        for r in range(ny):
+            for c in range(nx):
+                cap[r, c] = nxt[r, c]
+                psi[row0 + r, c] = nxt[r, c]
+        for r in range(ny):
+            for c in range(nu):
+                v = 0.0
+                for l in range(nx):
+                    v += acc[r, l] * B[l, c]
+                ups[row0 + r, c] = v
+    # Theta block (i, j) = T_{i+1-j} for prediction step i+1 > j, else 0
+    for i in range(hp):
+        for j in range(hu):
+            for r in range(ny):
+                for c in range(nu):
+                    if i + 1 > j:
+                        theta[i * ny + r, j * nu + c] = ups[(i - j) * ny + r, c]
+                    else:
+                        theta[i * ny + r, j * nu + c] = 0.0
+
+
+@_jit
+def qp_model(H, G, R, phi, theta, r_diag, p_flat, soft_rows, rows_soft_hi, rows_soft_lo,
+             a_theta_pos, a_theta_src, m0, r0, neg_ref, K, px, ax):
+    """The model-dependent QP data of mpc_core.CondensedMpc.set_condensed.
+
+    In: H = Qt' Theta (ndu, ndu; R is added to its diagonal here), G = Qt' [Psi Upsilon Xi],
+    R = Qt' S (or Qt'), phi = [Psi Upsilon Xi], theta. Out: sigma (returned); px[:p_flat.size] =
+    2 sigma H at p_flat; K rows 0..ndu-1: 2 sigma G at columns m0.., -2 sigma R (neg_ref) at
+    r0..; soft rows of K: -phi at the constrained rows; ax at a_theta_pos from Theta's soft rows.
+    """
+    ndu = H.shape[0]
+    dmax = 0.0
+    for i in range(ndu):
+        H[i, i] += r_diag[i]
+        if H[i, i] > dmax:
+            dmax = H[i, i]
+    sigma = 1.0 / max(2.0 * dmax, 1e-300)
+    ks = 2.0 * sigma
+    for k in range(p_flat.shape[0]):
+        f = p_flat[k]
+        px[k] = H[f // ndu, f % ndu] * ks
+    nm = G.shape[1]
+    for i in range(ndu):
+        for c in range(nm):
+            K[i, m0 + c] = G[i, c] * ks
+    sr = -ks if neg_ref else ks
+    for i in range(ndu):
+        for c in range(R.shape[1]):
+            K[i, r0 + c] = R[i, c] * sr
+    for k in range(soft_rows.shape[0]):
+        src = soft_rows[k]
+        for c in range(nm):
+            v = -phi[src, c]
+            K[rows_soft_hi[k], m0 + c] = v
+            K[rows_soft_lo[k], m0 + c] = v
+    nd = theta.shape[1]
+    for k in range(a_theta_pos.shape[0]):
+        f = a_theta_src[k]
+        ax[a_theta_pos[k]] = theta[soft_rows[f // nd], f % nd]
+    return sigma
+
+
 _warm = False
 
 
@@ -189,4 +319,12 @@ def warm_up() -> None:
     attitude_step_data(z3, z3, z3, 1.0, 0.0, z3, z3, np.full(6, np.nan), 0.05, np.zeros(4),
                        np.zeros((4, 3)), 0.0, 1.0, 10.0, np.zeros(6), np.zeros(9), z3,
                        np.zeros(4), np.zeros(4))
+    zoh_top(np.zeros((4, 4)), 2, 0.1, 6, 1, np.zeros((2, 4)))
+    ii = np.zeros(1, dtype=np.int64)
+    for soft in (np.zeros(0, dtype=np.int64), ii):
+        qp_model(np.eye(1), np.zeros((1, 2)), np.zeros((1, 1)), np.zeros((1, 2)), np.zeros((1, 1)),
+                 np.zeros(1), ii, soft, soft, soft, soft, soft, 0, 2, True, np.zeros((1, 3)),
+                 np.zeros(1), np.zeros(1))
+    condense(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), 3, 2, np.zeros((3, 2)), np.zeros((3, 1)),
+             np.zeros((3, 2)), np.zeros((3, 2)))
     _warm = True

@@ -102,6 +102,14 @@ def prediction_matrices(
     """
     ny, nx = C.shape
     nu = B.shape[1]
+    if _k.AVAILABLE:
+        psi = np.empty((hp * ny, nx))
+        ups = np.empty((hp * ny, nu))
+        theta = np.empty((hp * ny, hu * nu))
+        xi = np.empty((hp * ny, nx))
+        _k.condense(np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float),
+                    np.ascontiguousarray(C, dtype=float), hp, hu, psi, ups, theta, xi)
+        return psi, ups, theta, xi
     cap = np.empty((hp + 1, ny, nx))  # C A^i, i = 0..hp
     cap[0] = C
     for i in range(1, hp + 1):
@@ -392,11 +400,15 @@ class CondensedMpc:
             self._rows_soft_lo = lo_off + np.arange(self._row_soft_lo.start, self._row_soft_lo.stop)
             k0[self._rows_soft_hi] = self._soft_ymax
             k0[self._rows_soft_lo] = self._soft_ymin
-        self._soft_rows_flat = self._soft_rows.ravel()
+        self._soft_rows_flat = self._soft_rows.ravel().astype(np.int64)
+        self._k_soft_hi = self._rows_soft_hi.astype(np.int64) if ns else np.zeros(0, dtype=np.int64)
+        self._k_soft_lo = self._rows_soft_lo.astype(np.int64) if ns else np.zeros(0, dtype=np.int64)
+        self._a_theta_pos = self._a_theta_pos.astype(np.int64)
+        self._a_theta_src = self._a_theta_src.astype(np.int64)
         _k.warm_up()
         self._k0 = k0
         self._K = K
-        self._p_flat = self._p_rows * ndu + self._p_cols  # P data = (2 sigma H).flat[_p_flat]
+        self._p_flat = (self._p_rows * ndu + self._p_cols).astype(np.int64)  # P data = (2 sigma H).flat[_p_flat]
         self._px = np.empty(self._p_rows.size + ns)
         self._px[self._p_rows.size:] = self._p_slack
         self._ax = self._a_const.copy()
@@ -417,41 +429,28 @@ class CondensedMpc:
     def set_condensed(self, psi: np.ndarray, ups: np.ndarray, theta: np.ndarray, xi: np.ndarray) -> None:
         """Use precomputed prediction matrices (fast paths of the specific controllers)."""
         self._psi, self._ups, self._theta, self._xi = psi, ups, theta, xi
+        nx, nu = self.nx, self.nu
         qt = theta * self.q_diag[:, None]
-        H = qt.T @ theta
-        H.flat[:: self.ndu + 1] += self.r_diag
-        self._H = H
-        self._qt = qt
-        # Scale the whole objective so that the largest diagonal entry of 2 sigma H is 1: the
-        # minimiser is unchanged, OSQP's absolute tolerances become meaningful.
-        sigma = 1.0 / max(2.0 * float(H.diagonal().max()), 1e-300)
-        self._sigma = sigma
-        px = self._px
-        np.multiply(H.ravel().take(self._p_flat), 2.0 * sigma, out=px[: self._p_flat.size])
-        # Step map: q = 2 sigma Qt' (Psi x + Upsilon u(k-1) + Xi c - S r); soft rows of (l, u):
-        # y_lim - (Psi x + Upsilon u(k-1) + Xi c) at the constrained rows.
-        ndu, nx, nu = self.ndu, self.nx, self.nu
+        qtt = qt.T
+        H = qtt @ theta  # R is added by the kernel
         phi = np.empty((psi.shape[0], 2 * nx + nu))
         phi[:, :nx] = psi
         phi[:, nx:nx + nu] = ups
         phi[:, nx + nu:] = xi
-        K = self._K
-        ks = 2.0 * sigma
-        K[:ndu, self._w_model] = qt.T @ phi
-        K[:ndu, self._w_model] *= ks
-        if self._ref_map is None:
-            K[:ndu, self._w_ref] = qt.T
-            K[:ndu, self._w_ref] *= -ks
-        else:
-            K[:ndu, self._w_ref] = qt.T @ self._ref_map
-            K[:ndu, self._w_ref] *= -ks
-        ax = None
-        if self.ns:
-            phi_s = phi[self._soft_rows_flat]
-            K[self._rows_soft_hi, self._w_model] = -phi_s
-            K[self._rows_soft_lo, self._w_model] = -phi_s
-            ax = self._ax
-            ax[self._a_theta_pos] = theta[self._soft_rows_flat].ravel()[self._a_theta_src]
+        G = qtt @ phi
+        Rm = qtt if self._ref_map is None else qtt @ self._ref_map
+        # Scale the whole objective so that the largest diagonal entry of 2 sigma H is 1: the
+        # minimiser is unchanged, OSQP's absolute tolerances become meaningful. Step map:
+        # q = 2 sigma Qt' (Psi x + Upsilon u(k-1) + Xi c - S r); soft rows of (l, u):
+        # y_lim - (Psi x + Upsilon u(k-1) + Xi c) at the constrained rows.
+        px = self._px
+        ax = self._ax if self.ns else None
+        self._sigma = _k.qp_model(
+            H, G, np.ascontiguousarray(Rm), phi, theta, self.r_diag, self._p_flat,
+            self._soft_rows_flat, self._k_soft_hi, self._k_soft_lo, self._a_theta_pos,
+            self._a_theta_src, self._w_model.start, self._w_ref.start, True, self._K, px, self._ax)
+        self._H = H
+        self._qt = qt
         if self._raw is not None:
             self._raw.update_data_mat(P_x=px, P_i=None, A_x=ax, A_i=None)
         elif ax is not None:  # pragma: no cover - public API path

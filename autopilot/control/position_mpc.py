@@ -42,6 +42,7 @@ import math
 import numpy as np
 
 from autopilot.configuration.schema import ControllerConfig, VehicleParams
+from autopilot.control import kernels as _k
 from autopilot.control.mpc_core import CondensedMpc, MpcResult, prediction_matrices
 
 NX, NU, NY = 6, 3, 3
@@ -97,10 +98,26 @@ class PositionMpc:
         # weight gives the paper's cost on positions only.
         self.ny = ny = 6 if nx == 8 else NY
         q = np.array(cfg.position_weight) if ny == NY else np.r_[cfg.position_weight, cfg.velocity_weight]
+        # Lag model: the velocity references are np.gradient(r, dt, axis=0) of the position preview,
+        # a constant linear map; with the positions it maps r (hp*3,) to the (hp*6,) output
+        # reference, folded into the QP's step map (mpc_core reference_map).
+        hp = self.hp
+        if hp > 1:
+            dmat = np.gradient(np.eye(hp), self.dt, axis=0)
+        else:
+            dmat = np.zeros((1, 1))
+        ref_map = np.zeros((hp, 6, hp, 3))
+        for i in range(hp):
+            ref_map[i, :3, i, :] = np.eye(3)
+            for j in range(hp):
+                if dmat[i, j] != 0.0:
+                    ref_map[i, 3:, j, :] = dmat[i, j] * np.eye(3)
+        self._ref_map = ref_map.reshape(hp * 6, hp * 3)
         self.mpc = CondensedMpc(
             nx, NU, ny, self.hp, self.hu, q, np.array(cfg.du_weight),
             self.u_min, self.u_max, -du, du,
             osqp_settings=controller.solver.osqp_settings(),
+            reference_map=self._ref_map if nx == 8 else None,
         )
         dt = self.dt
         A = np.eye(NX)
@@ -136,20 +153,6 @@ class PositionMpc:
         self._lin = None
         self.relinearizations = 0
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0])
-        # Lag model: the velocity references are np.gradient(r, dt, axis=0) of the position preview,
-        # a constant linear map; with the positions it maps r (hp*3,) to the (hp*6,) output
-        # reference in one matrix-vector product.
-        if hp > 1:
-            dmat = np.gradient(np.eye(hp), self.dt, axis=0)
-        else:
-            dmat = np.zeros((1, 1))
-        ref_map = np.zeros((hp, 6, hp, 3))
-        for i in range(hp):
-            ref_map[i, :3, i, :] = np.eye(3)
-            for j in range(hp):
-                if dmat[i, j] != 0.0:
-                    ref_map[i, 3:, j, :] = dmat[i, j] * np.eye(3)
-        self._ref_map = ref_map.reshape(hp * 6, hp * 3)
 
     def reset(self, u_prev: np.ndarray | None = None) -> None:
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
@@ -204,6 +207,9 @@ class PositionMpc:
             m[k, 8] = jac[i, 0]
             m[k, -1] = a0[i] - jac[i] @ x0
         # exp(m dt): 6th-order series of exp(m dt / 2), squared once
+        if _k.AVAILABLE:
+            e = _k.zoh_top(m, 8, self.dt, 6, 1, np.empty((8, m.shape[0])))
+            return e[:8, :8], e[:8, 8:8 + NU], e[:8, -1], e[:8, 8 + NU:8 + NU + 3]
         md = m * (0.5 * self.dt)
         e = np.eye(m.shape[0]) + md
         term = md
@@ -243,7 +249,7 @@ class PositionMpc:
         wx[6] = phi
         wx[7] = theta
         mpc.w_u[:] = u0l
-        np.dot(self._ref_map, np.asarray(ref_pos_m, float).reshape(-1), out=mpc.w_r)
+        mpc.w_r[:] = np.asarray(ref_pos_m, float).reshape(-1)  # velocities: the reference map
         res = mpc.solve_prepared()
         self.u_prev = res.u.copy()
         return res
