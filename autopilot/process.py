@@ -81,15 +81,17 @@ class LoopStats:
     step_s: list = field(default_factory=list)
     step_cpu_s: list = field(default_factory=list)  # the same steps in this thread's CPU time
 
-    def summary(self) -> str:
+    def summary(self, limit: int | None = 20000) -> str:
+        """Counters and the step figures of the last ``limit`` steps (None: all kept)."""
         if not self.step_s:
             return "no frames"
-        a = np.array(self.step_s[-20000:]) * 1e3
+        k = -limit if limit else 0
+        a = np.array(self.step_s[k:]) * 1e3
         text = (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
                 f"skipped {self.skipped} (estimated {self.estimate_only}), "
                 f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
         if self.step_cpu_s:
-            c = np.array(self.step_cpu_s[-20000:]) * 1e3
+            c = np.array(self.step_cpu_s[k:]) * 1e3
             text += f", cpu ms p50 {np.percentile(c, 50):.3f} p99 {np.percentile(c, 99):.3f}"
         return text
 
@@ -131,6 +133,8 @@ class AutopilotProcess:
         self._clock_seen: Any = None
         self.load_fraction = 0.0  # SYS_STATUS.load: loop pass time over the frame's wall budget
         self._stop = threading.Event()
+        self._mark_requested = False
+        self._window_start = 0  # index into stats.step_s of the current measurement window
         self._rebuild_pending = False
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
         self._plant_epoch: int | None = None
@@ -188,6 +192,10 @@ class AutopilotProcess:
 
     def stop(self) -> None:
         self._stop.set()
+
+    def mark_stats(self) -> None:
+        """Ask the loop to log its step figures since the previous mark and start a new window."""
+        self._mark_requested = True
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> int:
@@ -395,9 +403,17 @@ class AutopilotProcess:
         self.load_fraction += 0.01 * (min(self._last_pass_s / budget_s, 1.0) - self.load_fraction)
         self.stats.step_s.append(end - t0)
         self.stats.step_cpu_s.append(time.thread_time() - c0)
+        if self._mark_requested:
+            self._mark_requested = False
+            w = LoopStats(self.stats.frames, self.stats.resends, self.stats.plant_restarts, self.stats.skipped,
+                          self.stats.estimate_only, self.stats.step_s[self._window_start:],
+                          self.stats.step_cpu_s[self._window_start:])
+            log.info("loop window: %s", w.summary(limit=None))
+            self._window_start = len(self.stats.step_s)
         if len(self.stats.step_s) > 100000:
             del self.stats.step_s[:50000]
             del self.stats.step_cpu_s[:50000]
+            self._window_start = max(0, self._window_start - 50000)
         if self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None:
             n = self.core.nav
             r = self.core.reference_m
@@ -489,6 +505,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _signal)
     signal.signal(signal.SIGTERM, _signal)
+    # SIGUSR1: log the loop figures since the last SIGUSR1 (benchmarks measure a window with it)
+    signal.signal(signal.SIGUSR1, lambda _s, _f: proc.mark_stats())
     try:
         return proc.run(args.duration)
     except OSError as exc:

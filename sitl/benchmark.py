@@ -27,6 +27,15 @@ hover ``--hover`` simulated seconds, then report
 - the time to upload a 100-item mission (MISSION_COUNT .. MISSION_ACK) while hovering.
 
     python -m sitl.benchmark --stack [--hover 40] [--estimator ekf|truth] [--json FILE]
+
+``--all`` runs every figure the speed work is judged by, in one sitting, and prints one JSON
+object (``summary`` first-level figures plus the detail of each part): plant and codec cost, zenoh
+and lockstep round trips, the numba kernel's cold compile and warm load, the stack's hover factor
+at ``--speedup max`` with per-process CPU per frame and frames answered, a 200,000-frame MAVLink
+flood while hovering at 1x (loop p50/p99 of that window, truth deviation from SIM_STATE), the
+helix main job, and ``sitl.evaluate`` on truth and on the EKF::
+
+    python -m sitl.benchmark --all --json bench.json
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import signal  # noqa: E402
 import socket  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -307,25 +317,65 @@ def bench_lockstep(seconds: float, publish_truth: bool, scenario: str) -> dict:
 
 # ------------------------------------------------------------------------------------------------
 
-def _loop_stats(text: str) -> dict:
+def _loop_stats(text: str, marker: str = "autopilot stopped:") -> dict:
+    """The autopilot's ``LoopStats`` figures from the last log line containing ``marker``."""
     import re
 
-    m = re.search(r"frames (\d+), resends (\d+), plant restarts (\d+), loop step ms p50 ([0-9.]+) "
-                  r"p99 ([0-9.]+) max ([0-9.]+)", text)
-    if not m:
+    lines = [ln for ln in text.splitlines() if marker in ln]
+    if not lines:
         return {}
-    out = {"frames": int(m.group(1)), "resends": int(m.group(2)), "plant_restarts": int(m.group(3)),
-           "step_ms_p50": float(m.group(4)), "step_ms_p99": float(m.group(5)), "step_ms_max": float(m.group(6))}
-    c = re.search(r"cpu ms p50 ([0-9.]+) p99 ([0-9.]+)", text)
+    line = lines[-1]
+    out: dict = {}
+    for key, pat in (("frames", r"frames (\d+)"), ("resends", r"resends (\d+)"),
+                     ("plant_restarts", r"plant restarts (\d+)"), ("skipped", r"skipped (\d+)")):
+        m = re.search(pat, line)
+        if m:
+            out[key] = int(m.group(1))
+    m = re.search(r"loop step ms p50 ([0-9.]+) p99 ([0-9.]+) max ([0-9.]+)", line)
+    if m:
+        out.update(step_ms_p50=float(m.group(1)), step_ms_p99=float(m.group(2)), step_ms_max=float(m.group(3)))
+    c = re.search(r"cpu ms p50 ([0-9.]+) p99 ([0-9.]+)", line)
     if c:
         out["step_cpu_ms_p50"], out["step_cpu_ms_p99"] = float(c.group(1)), float(c.group(2))
     return out
 
 
+def _sitl_stats(text: str) -> dict:
+    """Frames and accepted commands from the sitl's final log line."""
+    import re
+
+    out: dict = {}
+    m = re.findall(r"stopped at frame (\d+) t=([0-9.]+) s; accepted=(\d+)", text)
+    if m:
+        frame, t, accepted = m[-1]
+        out = {"frames": int(frame), "sim_s": float(t), "commands_accepted": int(accepted)}
+    for key in ("duplicate", "stale", "future", "wrong_epoch", "malformed", "motor_cuts", "overruns"):
+        mm = re.findall(rf"{key}=(\d+)", text)
+        if mm:
+            out[key] = int(mm[-1])
+    return out
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """user + system CPU seconds of a live process (Linux /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None = None,
                 scenario: str = "ground-start", n_commands: int = 200, mission_items: int = 100,
-                extra_set: list[str] | None = None) -> dict:
-    """The whole stack in lockstep, driven over MAVLink (see the module docstring)."""
+                extra_set: list[str] | None = None, speedup: str = "max", flood_frames: int = 0) -> dict:
+    """The whole stack in lockstep, driven over MAVLink (see the module docstring).
+
+    ``speedup``: the plant's ``--speedup`` (``max``: unpaced lockstep). ``flood_frames`` > 0:
+    during the hover a second TCP client pushes that many mixed random / bit-flipped / CRC-valid
+    frames (the safety report's flood); the hover window then lasts until the flood is sent (at
+    least ``hover_s``), and the autopilot's loop figures of that window are reported.
+    """
     from gcs_tools import api
 
     zport, mport = _free_port(), _free_port()
@@ -334,7 +384,8 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
     for item in extra_set or []:
         common += ["--set", item]
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1", PYTHONUNBUFFERED="1")
-    sitl_cmd = [sys.executable, "-m", "sitl", "--lockstep", *common, "--listen", ep, "--log-level", "WARNING"]
+    pace = ["--speedup", "max"] if speedup == "max" else ["--speedup", str(speedup)]
+    sitl_cmd = [sys.executable, "-m", "sitl", *pace, *common, "--listen", ep, "--log-level", "INFO"]
     ap_cmd = [sys.executable, "-m", "autopilot", *common, "--connect", ep, "--mavlink", f"tcpin:127.0.0.1:{mport}",
               "--log-level", "INFO"]
     if estimator:
@@ -345,9 +396,19 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
     procs.append(subprocess.Popen(ap_cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL,
                                   stdout=subprocess.DEVNULL, stderr=logs[1], start_new_session=True))
     res: dict = {"scenario": scenario, "estimator": estimator or "config default", "hover_s": hover_s,
-                 "alt_m": alt_m}
+                 "alt_m": alt_m, "speedup": speedup, "flood_frames": flood_frames}
+    flood_done = threading.Event()
     v = None
     try:
+        deadline = time.monotonic() + 60.0
+        while True:  # the autopilot opens its MAVLink port after its imports: wait for it
+            try:
+                socket.create_connection(("127.0.0.1", mport), timeout=1.0).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
+                    raise
+                time.sleep(0.2)
         v = api.connect(f"tcp:127.0.0.1:{mport}", timeout_s=60.0)
         mav = api.mavlink
 
@@ -383,8 +444,35 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
         v.upload_mission(items)
         res["mission_upload_s"] = time.perf_counter() - t
         res["mission_items"] = mission_items
-        # hover the rest of the window
-        v.wait_for(lambda: sim_s() - s0 >= hover_s, 600.0, f"{hover_s:g} s of simulated hover", )
+        # hover the rest of the window (the measurement window of the loop figures starts here)
+        os.kill(procs[1].pid, signal.SIGUSR1)
+        sw0, ss0 = time.perf_counter(), sim_s()
+        truth: list = []
+
+        def on_msg(m) -> None:  # the plant's truth (SIM_STATE) during the window
+            if m.get_type() == "SIM_STATE":
+                truth.append(api.SimState.from_msg(m))
+
+        v.add_listener(on_msg)
+        if flood_frames:
+            threading.Thread(target=_push_flood, args=(mport, flood_frames, flood_done), daemon=True).start()
+        v.wait_for(lambda: sim_s() - ss0 >= hover_s and (flood_done.is_set() or not flood_frames), 900.0,
+                   f"{hover_s:g} s of simulated hover")
+        os.kill(procs[1].pid, signal.SIGUSR1)
+        v.pump(0.3)
+        v.remove_listener(on_msg)
+        if truth:
+            import math
+
+            t0 = truth[0]
+            k = 111_320.0
+            dev = [math.sqrt(((t.lat_deg - t0.lat_deg) * k) ** 2
+                             + ((t.lon_deg - t0.lon_deg) * k * math.cos(math.radians(t0.lat_deg))) ** 2
+                             + (t.alt_amsl_m - t0.alt_amsl_m) ** 2) for t in truth]
+            res["window_max_deviation_m"] = max(dev)
+            res["window_truth_samples"] = len(truth)
+        res["window_sim_s"] = sim_s() - ss0
+        res["window_wall_s"] = time.perf_counter() - sw0
         w1, s1 = time.perf_counter(), sim_s()
         res["hover_real_time_factor"] = (s1 - s0) / (w1 - w0)
         res["flight_real_time_factor"] = (s1 - s_arm) / (w1 - w_arm)
@@ -396,6 +484,8 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
     finally:
         if v is not None:
             v.close()
+        res["sitl_cpu_s"] = _proc_cpu_s(procs[0].pid)
+        res["autopilot_cpu_s"] = _proc_cpu_s(procs[1].pid)
         for p in reversed(procs):
             if p.poll() is None:
                 p.terminate()
@@ -407,12 +497,43 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
                 p.wait()
         logs[1].seek(0)
         ap_log = logs[1].read()
+        logs[0].seek(0)
+        sitl_log = logs[0].read()
         for fh in logs:
             fh.close()
     res["autopilot_loop"] = _loop_stats(ap_log)
+    res["autopilot_loop_window"] = _loop_stats(ap_log, "loop window:")
+    res["sitl"] = sitl = _sitl_stats(sitl_log)
+    if sitl.get("frames"):
+        res["frames_answered"] = sitl["commands_accepted"]
+        res["frames_published"] = sitl["frames"]
+        if res.get("sitl_cpu_s"):
+            res["sitl_cpu_us_per_frame"] = 1e6 * res["sitl_cpu_s"] / sitl["frames"]
+        if res.get("autopilot_cpu_s"):
+            res["autopilot_process_cpu_us_per_frame"] = 1e6 * res["autopilot_cpu_s"] / sitl["frames"]
     if not res["autopilot_loop"]:
         res["autopilot_log_tail"] = ap_log[-2000:]
     return res
+
+
+def _push_flood(port: int, n: int, done: threading.Event) -> None:
+    """The safety report's flood on a second TCP connection (replies read and dropped)."""
+    from gcs_tools.flood import mixed_flood
+
+    data = mixed_flood(n, seed=7)
+    with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
+        s.setblocking(False)
+        i = 0
+        while i < len(data):
+            try:
+                i += s.send(data[i:i + 16384])
+            except BlockingIOError:
+                pass
+            try:
+                s.recv(65536)
+            except (BlockingIOError, OSError):
+                time.sleep(0.001)
+        done.set()
 
 
 def print_stack(r: dict) -> None:
@@ -430,6 +551,103 @@ def print_stack(r: dict) -> None:
     print(f"  COMMAND_LONG -> COMMAND_ACK: median {c['median_us'] / 1e3:.2f} ms  p99 {c['p99_us'] / 1e3:.2f} ms  "
           f"(n {c['n']})")
     print(f"  mission upload, {r['mission_items']} items: {r['mission_upload_s']:.3f} s")
+
+
+def bench_jit() -> dict:
+    """Cost of the plant's compiled kernel: a cold compile (empty cache) and a warm load, each in
+    a fresh process (seconds of wall time for ``Plant`` construction's ``kernels.warm_up``)."""
+    code = ("import time, json; t=time.perf_counter(); from sitl import kernels; s=kernels.warm_up(); "
+            "print(json.dumps({'available': kernels.AVAILABLE, 'warm_up_s': s, "
+            "'import_and_warm_up_s': time.perf_counter()-t}))")
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for key, env_extra in (("cold_compile", {"NUMBA_CACHE_DIR": cache}), ("warm_load", {"NUMBA_CACHE_DIR": cache})):
+            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", **env_extra)
+            r = subprocess.run([sys.executable, "-c", code], cwd=str(REPO_ROOT), env=env, capture_output=True,
+                               text=True, timeout=300)
+            try:
+                out[key] = json.loads(r.stdout.strip().splitlines()[-1])
+            except (IndexError, ValueError):
+                out[key] = {"error": r.stderr[-500:]}
+    return out
+
+
+def bench_evaluate(estimator: str, duration_s: float = 20.0, scenario: str = "paper-disturbed") -> dict:
+    """``sitl.evaluate`` (in-process closed loop) in a fresh process: real-time factor and figures."""
+    r = subprocess.run([sys.executable, "-m", "sitl.evaluate", "--scenario", scenario, "--estimator", estimator,
+                        "--duration", str(duration_s), "--json", "--timing-clock", "cpu"], cwd=str(REPO_ROOT),
+                       env=dict(os.environ, OPENBLAS_NUM_THREADS="1"), capture_output=True, text=True, timeout=900)
+    try:
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        return {"error": r.stderr[-1000:]}
+    keep = ("real_time_factor", "rms_error_m", "max_error_m", "solver_fallbacks", "constraint_violations",
+            "inner_step_us_p50", "inner_step_us_p99", "outer_step_us_p50", "outer_step_us_p99", "wall_time_s")
+    return {"scenario": scenario, "estimator": estimator, "duration_s": duration_s, **{k: res.get(k) for k in keep}}
+
+
+def bench_helix(speedup: str = "max", instance: int = 9) -> dict:
+    """The main job (``gcs_tools.demo``: sim-vehicle + gcs-helix, the paper's helix as a mission)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "gcs_tools.demo", "--speedup", speedup, "--instance", str(instance),
+                            "--out", tmp], cwd=str(REPO_ROOT), env=dict(os.environ, OPENBLAS_NUM_THREADS="1",
+                                                                          MAVLINK20="1"),
+                           capture_output=True, text=True, timeout=1800)
+        wall = time.perf_counter() - t0
+        summary = {}
+        path = Path(tmp) / "summary.json"
+        if path.exists():
+            summary = json.loads(path.read_text())
+        autopilot_log = Path(tmp) / "stack" / "autopilot.log"
+        loop = _loop_stats(autopilot_log.read_text()) if autopilot_log.exists() else {}
+        sitl_log = Path(tmp) / "stack" / "sitl.log"
+        sitl = _sitl_stats(sitl_log.read_text()) if sitl_log.exists() else {}
+    keep = ("rms_distance_m", "max_distance_m", "real_time_factor", "sim_time_s", "wall_time_flight_s",
+            "wall_time_total_s")
+    out = {"exit_code": r.returncode, "wall_s": wall, **{k: summary.get(k) for k in keep},
+           "autopilot_loop": loop, "sitl": sitl}
+    if r.returncode != 0:
+        out["stderr_tail"] = r.stderr[-1500:]
+    return out
+
+
+def bench_all(seconds: float = 2.0) -> dict:
+    """Every figure of the speed work in one run (see ``--all``)."""
+    res: dict = {"python": sys.version.split()[0], "cpus": os.cpu_count(),
+                 "machine_load_1min": os.getloadavg()[0]}
+    res["plant"] = bench_plant("paper-nominal", seconds)
+    res["codec"] = bench_codec()
+    res["zenoh_ping_pong"] = bench_transport(seconds)
+    res["lockstep_round_trip"] = bench_lockstep(seconds, True, "paper-nominal")
+    res["jit"] = bench_jit()
+    res["stack_hover_max"] = bench_stack(hover_s=30.0, n_commands=100)
+    res["stack_flood_1x"] = bench_stack(hover_s=20.0, n_commands=20, mission_items=10, speedup="1",
+                                        flood_frames=200_000)
+    res["helix_main_job"] = bench_helix()
+    res["evaluate_truth"] = bench_evaluate("truth")
+    res["evaluate_ekf"] = bench_evaluate("ekf")
+    h, f = res["stack_hover_max"], res["stack_flood_1x"]
+    res["summary"] = {
+        "stack_hover_real_time_factor": h.get("hover_real_time_factor"),
+        "helix_real_time_factor": res["helix_main_job"].get("real_time_factor"),
+        "autopilot_loop_cpu_ms_p50_p99": [h["autopilot_loop_window"].get("step_cpu_ms_p50"),
+                                          h["autopilot_loop_window"].get("step_cpu_ms_p99")],
+        "autopilot_process_cpu_us_per_frame": h.get("autopilot_process_cpu_us_per_frame"),
+        "sitl_process_cpu_us_per_frame": h.get("sitl_cpu_us_per_frame"),
+        "sitl_frame_work_us": res["plant"].get("sitl_frame_work_us"),
+        "lockstep_round_trip_median_us": res["lockstep_round_trip"].get("median_us"),
+        "zenoh_round_trip_median_us": res["zenoh_ping_pong"].get("median_us"),
+        "frames_answered_of_published": [h.get("frames_answered"), h.get("frames_published")],
+        "flood_1x_loop_ms_p99": f.get("autopilot_loop_window", {}).get("step_ms_p99"),
+        "flood_1x_max_deviation_m": f.get("window_max_deviation_m"),
+        "flood_1x_frames_answered_of_published": [f.get("frames_answered"), f.get("frames_published")],
+        "evaluate_truth_factor": res["evaluate_truth"].get("real_time_factor"),
+        "evaluate_ekf_factor": res["evaluate_ekf"].get("real_time_factor"),
+        "jit_cold_s": res["jit"].get("cold_compile", {}).get("warm_up_s"),
+        "jit_warm_s": res["jit"].get("warm_load", {}).get("warm_up_s"),
+    }
+    return res
 
 
 def _write_json(result: dict, dest: str) -> None:
@@ -453,11 +671,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--alt", type=float, default=5.0, metavar="M", help="--stack: takeoff altitude")
     p.add_argument("--estimator", choices=["ekf", "truth"], default=None, help="--stack: autopilot state source")
     p.add_argument("--stack-scenario", default="ground-start", help="--stack: scenario (default ground-start)")
+    p.add_argument("--all", action="store_true",
+                   help="every speed figure in one run (plant, link, JIT, stack hover, 200k-frame flood at 1x, "
+                        "helix main job, in-process loop), printed as JSON (about 5 minutes)")
     p.add_argument("--role", choices=["bench", "echo"], default="bench", help=argparse.SUPPRESS)
     p.add_argument("--listen", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.role == "echo":
         run_echo(args.listen)
+        return 0
+    if args.all:
+        r = bench_all(args.seconds if args.seconds != 3.0 else 2.0)
+        _write_json(r, args.json or "-")
+        if args.json and args.json != "-":
+            print(json.dumps(r["summary"], indent=2))
         return 0
     if args.stack:
         r = bench_stack(args.hover, args.alt, args.estimator, args.stack_scenario)

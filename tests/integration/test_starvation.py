@@ -5,7 +5,7 @@ Real ``sim-vehicle`` stacks (``ground-start``) on free ports; a pymavlink ground
 GUIDED, takes off to 2 m and, while the vehicle hovers, either
 
 - sends one legal REQUEST_DATA_STREAM (MAV_DATA_STREAM_ALL, 20,000 Hz, start), or
-- pushes 200,000 mixed random, bit-flipped and CRC-valid frames (``helpers.mavlink_flood``) over
+- pushes 200,000 mixed random, bit-flipped and CRC-valid frames (``gcs_tools.flood``) over
   a second TCP connection as fast as the socket takes them,
 
 and keeps reading telemetry for ``REPRO_S`` seconds. Pass: the plant's truth stays within 0.3 m
@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 
 from gcs_tools.api import ArmingRefused, connect, mavlink
-from helpers.mavlink_flood import mixed_flood
+from gcs_tools.flood import mixed_flood
 from helpers.processes import ProcessManager
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -1,4 +1,4 @@
-"""Hostile-but-legal MAVLink traffic for robustness tests (the safety report's reproductions).
+"""Hostile-but-legal MAVLink traffic for robustness tests and benchmarks (a ground-station flood).
 
 ``mixed_flood(n)`` builds ``n`` frames as one byte string: random bytes, bit-flipped frames and
 CRC-valid frames of harmless kinds (GCS heartbeats, parameter reads, telemetry-type messages a
