@@ -6,7 +6,8 @@
 The reference is the paper's timed helix (Eq. 19). Figures: position error |p - r(t)| over
 t in [5 s, duration]: RMS and max; solver fallbacks; constraint violations; per-step cost of each
 MPC (build plus solve, p50/p99, microseconds); real-time factor (simulated / wall-clock time of
-the whole loop, plant included). ``--log`` writes the plant's truth-log columns plus
+the whole loop, plant included) and the same over this thread's CPU time
+(``cpu_real_time_factor``, robust on a shared machine). ``--log`` writes the plant's truth-log columns plus
 ``ref_x_m, ref_y_m, ref_z_m, u1_n, u2_nm, u3_nm, u4_nm``.
 """
 
@@ -59,6 +60,7 @@ class EvaluationResult:
     outer_step_us_p99: float
     real_time_factor: float
     wall_time_s: float
+    cpu_real_time_factor: float  # simulated / this thread's CPU time of the loop (shared machines)
     finite: bool
     timing_clock: str
 
@@ -118,6 +120,7 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
     frame = plant.initial_frame()
     truth = plant.truth()
     wall0 = time.perf_counter()
+    cpu0 = time.thread_time()
     try:
         for _ in range(n_frames):
             cmd = core.step(frame, truth if fly_on_truth else None)
@@ -148,6 +151,7 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
         if log is not None:
             log.close()
     wall = time.perf_counter() - wall0
+    cpu = time.thread_time() - cpu0
     if batch:
         if not finite:
             err = float("nan")
@@ -179,6 +183,7 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
         inner_fallbacks=c.inner_fallbacks, outer_fallbacks=c.outer_fallbacks,
         mixer_saturations=c.mixer_saturations,
         real_time_factor=sim_s / wall if wall > 0 else float("inf"), wall_time_s=wall,
+        cpu_real_time_factor=sim_s / cpu if cpu > 0 else float("inf"),
         finite=finite, timing_clock=timing_clock, **tstats,
     )
 

@@ -16,6 +16,13 @@ from autopilot.nav_state import NavState
 from autopilot.samples import SensorFrame, TruthState
 
 
+def _copy(v) -> np.ndarray:
+    """A float64 copy (``ndarray.copy`` when it already is one: half the cost of np.array)."""
+    if type(v) is np.ndarray and v.dtype == np.float64:
+        return v.copy()
+    return np.array(v, float)
+
+
 class TruthEstimator:
     """StateEstimator that flies on the true state (the flight core must pass ``truth``)."""
 
@@ -35,10 +42,10 @@ class TruthEstimator:
         d = self.observer.update(truth.t_us, truth.vel_m_s, truth.euler_rad, collective_thrust_n)
         return NavState(
             t_us=truth.t_us,
-            pos_m=np.array(truth.pos_m, float),
-            vel_m_s=np.array(truth.vel_m_s, float),
-            euler_rad=np.array(truth.euler_rad, float),
-            quat_wxyz=np.array(truth.quat_wxyz, float),
-            body_rates_rad_s=np.array(truth.body_rates_rad_s, float),
+            pos_m=_copy(truth.pos_m),
+            vel_m_s=_copy(truth.vel_m_s),
+            euler_rad=_copy(truth.euler_rad),
+            quat_wxyz=_copy(truth.quat_wxyz),
+            body_rates_rad_s=_copy(truth.body_rates_rad_s),
             disturbance_accel_m_s2=d,
         )
