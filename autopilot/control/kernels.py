@@ -10,6 +10,7 @@ per element. These kernels do them in one compiled call each:
 - :func:`attitude_step_data`: the attitude MPC's step data (state, held reference with the
   wrapped yaw, per-rotor bounds at the thrust, the polytope check of u(k-1), the
   relinearization test);
+- :func:`position_step_data`: the same for the outer MPC with the attitude-lag model;
 - :func:`zoh_top`, :func:`condense`: the model rebuild (zero-order hold by a Taylor series of the
   augmented matrix; Psi, Upsilon, Theta, Xi of Eq. 11).
 
@@ -299,6 +300,50 @@ def qp_model(H, G, R, phi, theta, r_diag, p_flat, soft_rows, rows_soft_hi, rows_
     return sigma
 
 
+@_jit
+def position_step_data(pos, vel, att, use_att, psi, u_prev, u1_scale, lin_point, relin_tol,
+                       c0, gd, d, use_d, point, wx, wu, wc):
+    """Step data of the outer MPC with the attitude-lag model (see PositionMpc._step_lag).
+
+    Writes x = (x, vx, y, vy, z, vz, phi, theta) to ``wx`` (phi, theta measured, or u(k-1)'s
+    references without ``use_att``), u(k-1) to ``wu``, the affine term c0 + Gd d (c0 without
+    ``use_d``) to ``wc`` and the linearization point (U1 / m g, phi, theta, psi) to ``point``.
+    Returns True when the model must be rebuilt (no point yet: lin_point[0] NaN, or it moved by
+    more than relin_tol); ``wc`` must then be written again with the new model's c0 and Gd.
+    """
+    if use_att:
+        phi = att[0]
+        theta = att[1]
+    else:
+        phi = u_prev[1]
+        theta = u_prev[2]
+    point[0] = u_prev[0] / u1_scale
+    point[1] = phi
+    point[2] = theta
+    point[3] = psi
+    relin = math.isnan(lin_point[0])
+    if not relin:
+        m = 0.0
+        for k in range(4):
+            e = abs(point[k] - lin_point[k])
+            if e > m:
+                m = e
+        relin = m > relin_tol
+    for k in range(3):
+        wx[2 * k] = pos[k]
+        wx[2 * k + 1] = vel[k]
+        wu[k] = u_prev[k]
+    wx[6] = phi
+    wx[7] = theta
+    for i in range(wc.shape[0]):
+        v = 0.0
+        if use_d:
+            for k in range(d.shape[0]):
+                v += gd[i, k] * d[k]
+        wc[i] = v + c0[i]
+    return relin
+
+
 _warm = False
 
 
@@ -320,6 +365,9 @@ def warm_up() -> None:
                        np.zeros((4, 3)), 0.0, 1.0, 10.0, np.zeros(6), np.zeros(9), z3,
                        np.zeros(4), np.zeros(4))
     zoh_top(np.zeros((4, 4)), 2, 0.1, 6, 1, np.zeros((2, 4)))
+    z8 = np.zeros(8)
+    position_step_data(z3, z3, np.zeros(2), True, 0.0, np.ones(3), 1.0, np.full(4, np.nan), 0.02,
+                       z8, np.zeros((8, 3)), z3, True, np.zeros(4), z8, z3, z8)
     ii = np.zeros(1, dtype=np.int64)
     for soft in (np.zeros(0, dtype=np.int64), ii):
         qp_model(np.eye(1), np.zeros((1, 2)), np.zeros((1, 1)), np.zeros((1, 2)), np.zeros((1, 1)),

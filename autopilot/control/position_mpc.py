@@ -46,18 +46,14 @@ from autopilot.control import kernels as _k
 from autopilot.control.mpc_core import CondensedMpc, MpcResult, prediction_matrices
 
 NX, NU, NY = 6, 3, 3
+_ZERO2, _ZERO3, _ZERO8, _ZERO83 = np.zeros(2), np.zeros(3), np.zeros(8), np.zeros((8, 3))
+
+
+def _f64(v) -> np.ndarray:
+    """v as a float64 array (no copy when it already is one)."""
+    return v if type(v) is np.ndarray and v.dtype == np.float64 else np.asarray(v, float)
 _C = np.zeros((NY, NX))
 _C[0, 0] = _C[1, 2] = _C[2, 4] = 1.0
-
-
-def _max_abs_diff(a: tuple, b: tuple) -> float:
-    """max |a_i - b_i| over two equally long tuples of floats."""
-    m = abs(a[0] - b[0])
-    for i in range(1, len(a)):
-        e = abs(a[i] - b[i])
-        if e > m:
-            m = e
-    return m
 
 
 def accel_and_jacobian(u: np.ndarray, psi: float, mass_kg: float, g: float) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +147,8 @@ class PositionMpc:
         self._u1_scale = self.mass * self.g
         self._lin_point = None
         self._lin = None
+        self._lin_arr = np.full(4, np.nan)  # (U1 / m g, phi, theta, psi) of the model (NaN: none)
+        self._point = np.zeros(4)
         self.relinearizations = 0
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0])
 
@@ -158,6 +156,7 @@ class PositionMpc:
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
         self.mpc.reset()
         self._lin_point = None
+        self._lin_arr[:] = np.nan
 
     def condense(self, jac: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Psi, Upsilon, Theta, Xi for B = G jac (A constant)."""
@@ -221,34 +220,29 @@ class PositionMpc:
 
     def _step_lag(self, pos_m, vel_m_s, psi_rad, ref_pos_m, d, attitude_rad) -> MpcResult:
         u0 = self.u_prev
-        u0l = u0.tolist()
-        if attitude_rad is None:
-            phi, theta = u0l[1], u0l[2]
-        else:
-            phi, theta = float(attitude_rad[0]), float(attitude_rad[1])
-        psi = float(psi_rad)
-        point = (u0l[0] / self._u1_scale, phi, theta, psi)
-        lp = self._lin_point
         mpc = self.mpc
-        if lp is None or _max_abs_diff(point, lp) > self.relin_tol:
-            A, B, c, gd = self.discrete_lag_model(u0l[0], phi, theta, psi)
+        use_att = attitude_rad is not None
+        use_d = d is not None
+        att = _f64(attitude_rad) if use_att else _ZERO2
+        dd = _f64(d) if use_d else _ZERO3
+        c0, gd = self._lin if self._lin is not None else (_ZERO8, _ZERO83)
+        # state, u(k-1), c + Gd d and the relinearization test: one compiled call
+        if _k.position_step_data(_f64(pos_m), _f64(vel_m_s), att, use_att, float(psi_rad), u0,
+                                 self._u1_scale, self._lin_arr, self.relin_tol, c0, gd, dd, use_d,
+                                 self._point, mpc.w_x, mpc.w_u, mpc.w_c):
+            pt = self._point
+            A, B, c, gd = self.discrete_lag_model(float(u0[0]), float(pt[1]), float(pt[2]), float(pt[3]))
             mpc.set_model(A, B, self._C8)
             self._lin = (c, gd)
-            self._lin_point = point
+            self._lin_arr[:] = pt
+            self._lin_point = tuple(pt.tolist())
             self.relinearizations += 1
-        c, gd = self._lin
-        wc = mpc.w_c
-        if d is not None:
-            np.dot(gd, d, out=wc)
-            wc += c
-        else:
-            wc[:] = c
-        wx = mpc.w_x
-        wx[0:6:2] = pos_m
-        wx[1:6:2] = vel_m_s
-        wx[6] = phi
-        wx[7] = theta
-        mpc.w_u[:] = u0l
+            wc = mpc.w_c
+            if use_d:
+                np.dot(gd, dd, out=wc)
+                wc += c
+            else:
+                wc[:] = c
         mpc.w_r[:] = np.asarray(ref_pos_m, float).reshape(-1)  # velocities: the reference map
         res = mpc.solve_prepared()
         self.u_prev = res.u.copy()
