@@ -27,3 +27,18 @@ if [ ! -f "$stamp" ]; then
   rm -f .venv/.installed-*
   touch "$stamp"
 fi
+# MAVProxy for the third-party GCS tests (tests/integration/test_third_party_gcs.py). Its declared
+# dependencies (vtk, opencv-python, quantized-mesh-tile for its 3-D map, ...) are not needed by the
+# console modules the tests use, and pyproject cannot say --no-deps: install it alone (pymavlink, pyserial
+# come with the project and its test extra). Own stamp; reinstalled whenever the project is.
+mavproxy_version=1.8.75
+mp_stamp=.venv/.installed-mavproxy-$mavproxy_version
+if [ ! -f "$mp_stamp" ]; then
+  echo "setup: installing MAVProxy $mavproxy_version (--no-deps) into .venv" >&2
+  .venv/bin/python -m pip install --quiet --disable-pip-version-check --no-deps "MAVProxy==$mavproxy_version" 2>&1 \
+    | grep -v '^WARNING: Location' || true
+  .venv/bin/python -c 'import MAVProxy, serial, pymavlink' \
+    || { echo "setup: MAVProxy import failed" >&2; exit 1; }
+  rm -f .venv/.installed-mavproxy-*
+  touch "$mp_stamp"
+fi
