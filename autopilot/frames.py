@@ -15,6 +15,14 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
+def _floats(v) -> list:
+    """The entries of a small vector as Python floats (``tolist`` for a float array: one call
+    instead of one numpy scalar per entry; same values)."""
+    if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1:
+        return v.tolist()
+    return [float(x) for x in v]
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to (-pi, pi]."""
     a = math.fmod(angle_rad + math.pi, TWO_PI)
@@ -54,7 +62,7 @@ def euler_to_quat(phi: float, theta: float, psi: float) -> np.ndarray:
 
 def quat_to_euler(q_wxyz: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> ZYX Euler angles (phi, theta, psi), psi in (-pi, pi]."""
-    w, x, y, z = (float(v) for v in q_wxyz)
+    w, x, y, z = _floats(q_wxyz)
     phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
     theta = math.asin(s)
@@ -64,7 +72,7 @@ def quat_to_euler(q_wxyz: np.ndarray) -> np.ndarray:
 
 def quat_to_rotation(q_wxyz: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> body -> world rotation matrix."""
-    w, x, y, z = (float(v) for v in q_wxyz)
+    w, x, y, z = _floats(q_wxyz)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],

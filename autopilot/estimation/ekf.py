@@ -61,6 +61,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 from autopilot.configuration.schema import Config
 from autopilot.estimation import jacobians as J
+from autopilot.estimation import kernels as _K
 from autopilot.estimation.alignment import AlignmentResult, GroundAligner, air_start, tilt_from_specific_force
 from autopilot.estimation.health import EkfHealth, SensorStats
 from autopilot.frames import euler_to_quat, quat_to_euler, quat_to_rotation, wrap_pi
@@ -103,10 +104,25 @@ def _finite_vec(v) -> bool:
     """All entries finite (cheap: the sum of finite floats is finite; inf - inf is nan)."""
     if v is None:
         return False
+    if type(v) is np.ndarray and v.dtype.kind == "f":
+        if v.size <= 4:
+            return math.isfinite(sum(v.tolist()))
+        return math.isfinite(float(v.sum()))
     try:
         return math.isfinite(float(np.sum(v)) if len(v) > 4 else sum(float(x) for x in v))
     except (TypeError, ValueError):
         return False
+
+
+def _within(v, limit: float) -> bool:
+    """``_finite_vec(v) and max|v_i| <= limit`` for a finite ``limit`` (far below 1e308).
+
+    For a float 3-vector this is one comparison per entry (NaN compares false; with a finite
+    limit every entry within it is finite and so is their sum)."""
+    if type(v) is np.ndarray and v.shape == (3,) and v.dtype.kind == "f":
+        a, b, c = v.tolist()
+        return abs(a) <= limit and abs(b) <= limit and abs(c) <= limit
+    return _finite_vec(v) and float(np.max(np.abs(v))) <= limit
 
 
 class ErrorStateEkf:
@@ -165,12 +181,26 @@ class ErrorStateEkf:
         self.H_baro = J.H_baro()
         self._H_sf = np.zeros((3, J.N_ERR))
         self._Q_cache: dict[float, np.ndarray] = {}
+        self._Q_last_dt, self._Q_last = math.nan, None
 
         self.kf = ExtendedKalmanFilter(dim_x=J.N_ERR, dim_z=3)
         self.kf.x = np.zeros(J.N_ERR)  # 1-D error state: avoids (19,1)+(19,) broadcasting
         self.kf.B = 0.0
         self._F = np.eye(J.N_ERR)
         self._FP = np.empty((J.N_ERR, J.N_ERR))  # F P scratch of the in-place prediction
+        # compiled fixed-size kernels (autopilot.estimation.kernels), compiled / loaded here,
+        # never mid-flight; False -> the numpy/filterpy path (the reference the tests compare to)
+        self._fast = _K.AVAILABLE
+        self.kernel_load_s = _K.warm_up() if self._fast else 0.0
+        n_err = J.N_ERR
+        self._xt = np.empty(n_err)
+        self._dx = np.empty(n_err)
+        self._L = np.empty((n_err, n_err))
+        self._IKH = np.empty((n_err, n_err))
+        self._T = np.empty((n_err, n_err))
+        self._ubuf = {m: (np.empty((n_err, m)), np.empty((m, m)), np.empty((m, m)), np.empty((n_err, m)))
+                      for m in (1, 3)}
+        self._tdvz = TOUCHDOWN_VZ_ACCEL_PSD
         self.reset_count = 0
         self.last_reset_reason = ""
         #: when a list, every gated measurement appends (sensor, t_us, nis, dof, accepted)
@@ -199,6 +229,7 @@ class ErrorStateEkf:
         self.awaiting_reconvergence = False
         self.stats = {k: SensorStats(k) for k in ("position", "heading", "baro", "specific_force", "zero_velocity")}
         self.imu_nonfinite = 0
+        self._imu_checked = None
         self.imu_gaps = 0
         self.imu_gap_resets = 0
         self.last_imu_gap_s = 0.0
@@ -228,6 +259,7 @@ class ErrorStateEkf:
     def update(self, frame: SensorFrame, collective_thrust_n: float,
                truth: TruthState | None = None) -> NavState:
         """Consume one sensor frame (predict to its IMU time, then apply its fixes)."""
+        self._imu_checked = None  # validity of this frame's IMU sample, computed once
         if not self.aligned:
             if self.start_mode == "air":
                 self._initialize(self.known_pose, frame.t_us)
@@ -366,6 +398,8 @@ class ErrorStateEkf:
     # ---- prediction ------------------------------------------------------------------------
 
     def _Q(self, dt: float) -> np.ndarray:
+        if dt == self._Q_last_dt:  # the nominal IMU period, every sample: skip the rounding
+            return self._Q_last
         key = round(dt, 7)
         Q = self._Q_cache.get(key)
         if Q is None:
@@ -382,6 +416,7 @@ class ErrorStateEkf:
             Q[J.IBB, J.IBB] = self.walk_bb**2 * dt
             if len(self._Q_cache) < 64:
                 self._Q_cache[key] = Q
+        self._Q_last_dt, self._Q_last = dt, Q
         return Q
 
     def _predict(self, frame: SensorFrame) -> None:
@@ -391,14 +426,13 @@ class ErrorStateEkf:
             return
         imu = frame.imu
         gyro, accel = imu.gyro_rad_s, imu.accel_m_s2
-        if not (_finite_vec(gyro) and _finite_vec(accel)
-                and float(np.max(np.abs(gyro))) <= self.gyro_limit
-                and float(np.max(np.abs(accel))) <= self.accel_limit):
+        gyro_ok, accel_ok = self._imu_ok(imu)
+        if not (gyro_ok and accel_ok):
             self.imu_nonfinite += 1
             gyro, accel = self.last_gyro, self.last_accel  # hold the last good sample
         else:
-            self.last_gyro = np.array(gyro, dtype=float)
-            self.last_accel = np.array(accel, dtype=float)
+            gyro = self.last_gyro = np.array(gyro, dtype=float)
+            accel = self.last_accel = np.array(accel, dtype=float)
         self.t_us = frame.t_us
         self._last_imu_dt_s = dt
         if dt > self.cfg.max_imu_gap_s:
@@ -435,7 +469,31 @@ class ErrorStateEkf:
         self._disturbance_hold_until_us = max(self._disturbance_hold_until_us,
                                               self.t_us + int(GAP_DISTURBANCE_HOLD_S * 1e6))
 
+    def _imu_ok(self, imu) -> tuple[bool, bool]:
+        """(gyro valid, accel valid) of ``imu`` (finite, within twice the full scale), once per
+        ``update`` call."""
+        c = self._imu_checked
+        if c is not None and c[0] is imu:
+            return c[1], c[2]
+        g_ok = _within(imu.gyro_rad_s, self.gyro_limit)
+        a_ok = _within(imu.accel_m_s2, self.accel_limit)
+        self._imu_checked = (imu, g_ok, a_ok)
+        return g_ok, a_ok
+
     def _predict_step(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
+        kf = self.kf
+        P = kf.P
+        if self._fast and type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 \
+                and P.flags.c_contiguous and type(kf.x) is np.ndarray and kf.x.shape == self._xt.shape \
+                and kf.x.dtype == np.float64:
+            # the same mechanization, transition matrix and filterpy predict() equations in one
+            # compiled call, in place on p, v, q, kf.F, kf.x and kf.P (autopilot.estimation.kernels)
+            kf.F = self._F
+            Q = kf.Q = self._Q(dt)
+            vz = self._tdvz * dt if (self.touchdown_expected and not self.on_ground) else 0.0
+            _K.predict_step(self.p, self.v, self.q, self.bg, self.ba, gyro, accel, dt, self.g,
+                            kf.x, P, Q, self._F, self._FP, self._xt, vz)
+            return
         w = gyro - self.bg
         f = accel - self.ba
         R = quat_to_rotation(self.q)
@@ -473,11 +531,24 @@ class ErrorStateEkf:
                       R: np.ndarray, gate: float, residual=None) -> bool:
         """Chi-square gate, then filterpy's (Joseph-form) update and the error injection."""
         y = residual(z, hx) if residual is not None else z - hx
-        S = H @ self.kf.P @ H.T + R
-        try:
-            nis = float(y @ np.linalg.solve(S, y))
-        except np.linalg.LinAlgError:
-            nis = math.inf
+        kf = self.kf
+        P = kf.P
+        m = len(y)
+        fast = (self._fast and m in self._ubuf and type(P) is np.ndarray and P.dtype == np.float64
+                and P.flags.c_contiguous and P.shape == self._FP.shape and type(kf.x) is np.ndarray
+                and kf.x.dtype == np.float64 and kf.x.shape == self._xt.shape)
+        if fast:
+            PHT, S, SI, Kb = self._ubuf[m]
+            H = np.ascontiguousarray(H, dtype=np.float64)
+            R = np.ascontiguousarray(R, dtype=np.float64)
+            y = np.ascontiguousarray(y, dtype=np.float64)
+            nis = float(_K.gate(P, H, R, y, PHT, S, SI))
+        else:
+            S = H @ P @ H.T + R
+            try:
+                nis = float(y @ np.linalg.solve(S, y))
+            except np.linalg.LinAlgError:
+                nis = math.inf
         st.nis = nis
         if self.innovation_log is not None:
             self.innovation_log.append((st.name, self.t_us, nis, len(y), nis <= (
@@ -490,9 +561,16 @@ class ErrorStateEkf:
             if st.first_reject_us is None:
                 st.first_reject_us = self.t_us
             return False
-        self.kf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: hx, R=R,
-                       residual=residual if residual is not None else np.subtract)
-        self._inject()
+        if fast:
+            # filterpy's update equations (K, x + K y, Joseph form) with the error injection and
+            # the attitude reset, in one compiled call in place on kf.x / kf.P and the nominal
+            # state; kf.S / kf.K / kf.y / x_post / P_post are not refreshed (nothing reads them)
+            self.bb += _K.joseph_update_inject(P, kf.x, H, R, y, PHT, SI, self.p, self.v, self.q, self.bg,
+                                               self.ba, self.d, Kb, self._IKH, self._T, self._dx)
+        else:
+            kf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: hx, R=R,
+                      residual=residual if residual is not None else np.subtract)
+            self._inject()
         st.accepted += 1
         st.last_accept_us = self.t_us
         st.first_reject_us = None
@@ -521,7 +599,7 @@ class ErrorStateEkf:
     def _update_position(self, frame: SensorFrame) -> None:
         st = self.stats["position"]
         z = frame.position.pos_m
-        if not _finite_vec(z) or float(np.max(np.abs(z))) > self.pos_limit_m:
+        if not _within(z, self.pos_limit_m):
             st.nonfinite += 1
             return
         z = np.asarray(z, dtype=float)
@@ -617,8 +695,7 @@ class ErrorStateEkf:
 
     def _accumulate_specific_force(self, frame: SensorFrame) -> None:
         accel = frame.imu.accel_m_s2
-        if (self.u1_filt is None or not _finite_vec(accel)
-                or float(np.max(np.abs(accel))) > self.accel_limit):
+        if self.u1_filt is None or not self._imu_ok(frame.imu)[1]:
             return
         self._sf_sum += accel
         self._u_sum += self.u1_filt
@@ -670,14 +747,28 @@ class ErrorStateEkf:
 
     def _check_covariance(self) -> None:
         P = self.kf.P
+        if (self._fast and type(P) is np.ndarray and P.dtype == np.float64 and P.shape == self._L.shape
+                and P.flags.c_contiguous):
+            # the same Cholesky factorisation in a compiled loop (no LAPACK call, no factor copy)
+            if not _K.spd_check(P, self._L):
+                self._reset_filter("covariance not positive definite")
+            return
         try:
             np.linalg.cholesky(P)
         except np.linalg.LinAlgError:
             self._reset_filter("covariance not positive definite")
 
     def _check_divergence(self) -> None:
-        finite = (_finite_vec(self.p) and _finite_vec(self.v) and _finite_vec(self.q)
-                  and _finite_vec(self.kf.P) and _finite_vec(self.d))
+        P = self.kf.P
+        if self._fast and type(P) is np.ndarray and P.dtype == np.float64 and P.ndim == 2 and P.flags.c_contiguous:
+            finite = (math.isfinite(sum(self.p.tolist()) + sum(self.v.tolist()) + sum(self.q.tolist())
+                                    + sum(self.d.tolist())) and math.isfinite(_K.matrix_sum(P)))
+            if not finite:  # the exact per-vector test (a sum of finite sums can overflow)
+                finite = (_finite_vec(self.p) and _finite_vec(self.v) and _finite_vec(self.q)
+                          and _finite_vec(P) and _finite_vec(self.d))
+        else:
+            finite = (_finite_vec(self.p) and _finite_vec(self.v) and _finite_vec(self.q)
+                      and _finite_vec(P) and _finite_vec(self.d))
         if not finite:
             self._reset_filter("non-finite state or covariance")
             return
@@ -751,10 +842,11 @@ class ErrorStateEkf:
         self._update_converged(stds)
         ps, vs, _ = stds
         gyro = frame.imu.gyro_rad_s
-        if not (_finite_vec(gyro) and float(np.max(np.abs(gyro))) <= self.gyro_limit):
+        if not self._imu_ok(frame.imu)[0]:
             gyro = self.last_gyro
         d = self.d
-        dn = math.sqrt(float(d @ d))
+        d0, d1, d2 = d.tolist()
+        dn = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         lim = self.cfg.disturbance_limit_m_s2
         d_out = d * (lim / dn) if dn > lim else d.copy()
         self._nav = NavState(

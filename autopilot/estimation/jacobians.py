@@ -274,10 +274,13 @@ def H_heading_from_R(R: np.ndarray) -> np.ndarray:
 
     d(R e1)/d(dtheta) = -R [e1]x, and d psi = (R00 dR10 - R10 dR00) / (R00^2 + R10^2).
     """
-    r00, r10 = R[0, 0], R[1, 0]
-    dcol = -R @ skew(E1)
+    (r00, r01, r02), (r10, r11, r12) = R[0].tolist(), R[1].tolist()
+    # dcol = -R [e1]x: rows (0, -R[i, 2], R[i, 1]) (the products with 0 and +-1 are exact)
+    den = r00 * r00 + r10 * r10
     H = np.zeros((1, N_ERR))
-    H[0, 6:9] = (r00 * dcol[1] - r10 * dcol[0]) / (r00 * r00 + r10 * r10)
+    H[0, 6] = (r00 * -0.0 - r10 * -0.0) / den
+    H[0, 7] = (r00 * -r12 - r10 * -r02) / den
+    H[0, 8] = (r00 * r11 - r10 * r01) / den
     return H
 
 
