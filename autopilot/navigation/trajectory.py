@@ -582,10 +582,29 @@ def _vehicle_at(pos: np.ndarray | None, point: np.ndarray, radius: float) -> boo
     return pos is None or float(np.linalg.norm(pos - point)) <= radius
 
 
+def _progress_key(tl: _Timeline) -> tuple:
+    """Everything of the progress state that :meth:`_Timeline.evaluate` / :meth:`_Timeline.yaw`
+    read (through :meth:`_Timeline.starts`): the active leg, its start, the number of legs, and
+    ``last_update_s`` only where ``starts`` uses it (an overdue arrive-gated active leg), as
+    the value it uses there."""
+    k = tl.active
+    legs = tl.legs
+    leg = legs[k]
+    eff = None
+    if (k < len(legs) - 1 and leg.gate == GATE_ARRIVE and math.isfinite(leg.duration_s)):
+        eff = max(tl.active_start_s + leg.duration_s, getattr(tl, "last_update_s", -math.inf))
+    return (k, tl.active_start_s, len(legs), eff)
+
+
 def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
              reached: list[int], on_touchdown=None) -> None:
-    """Report markers and activate following legs; appends reached seqs to ``reached``."""
-    tl.version += 1  # the progress state may change (cached evaluations are stale)
+    """Report markers and activate following legs; appends reached seqs to ``reached``.
+
+    ``tl.version`` (the key of the sources' evaluation caches) changes only when the progress
+    state that the evaluation reads changed (:func:`_progress_key`) or the legs were replaced
+    (touchdown), so a reference evaluated before this update at the same time is still valid.
+    """
+    key0 = _progress_key(tl)
     p = None if pos is None else np.asarray(pos, float).reshape(3)
     last_t = getattr(tl, "last_update_s", -math.inf)
     lead = getattr(tl, "land_lead_m", math.inf)
@@ -616,6 +635,7 @@ def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
             break
         if leg.gate == GATE_TOUCHDOWN and on_touchdown is not None:
             tl.last_t_touch = t
+            tl.version += 1  # legs may be replaced: cached evaluations are stale
             on_touchdown(tl, p)  # may append the continuation legs
         if tl.active >= len(tl.legs) - 1:
             break
@@ -629,7 +649,8 @@ def _advance(tl: _Timeline, t: float, pos: Sequence[float] | None, landed: bool,
         tl.active += 1
         tl.active_start_s = min(new_start, t)
     tl.last_update_s = t
-    tl.version += 1
+    if _progress_key(tl) != key0:
+        tl.version += 1
 
 
 def _gate_open(leg: _Leg, tau: float, p: np.ndarray | None, landed: bool) -> bool:

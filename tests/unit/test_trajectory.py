@@ -511,3 +511,42 @@ def test_random_missions_are_continuous_and_complete(points, speed, on_ground) -
     assert np.linalg.norm(np.diff(vs, axis=0), axis=1).max() <= a_bound * dt + 1e-6
     assert np.linalg.norm(vs, axis=1).max() <= vmax + 1e-6
     np.testing.assert_allclose(ps[-1], points[-1], atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["landing_mid_mission", "stop_waits"])
+def test_cached_evaluation_equals_fresh_evaluation_across_updates(case: str) -> None:
+    """The sources' one-entry caches (kept across an update that does not change what the
+    evaluation reads) give exactly what a fresh timeline evaluation gives, at every step."""
+    if case == "landing_mid_mission":
+        steps = [PlanStep(0, StepKind.TAKEOFF, (math.nan, math.nan, 2.0)), PlanStep(1, StepKind.LAND),
+                 wp((3.0, 0.0, 2.0), 2)]
+        traj = MissionTrajectory(steps, CFG, 0.0, [0.0, 0.0, 0.0], on_ground=True)
+    else:
+        steps = [wp((3.0, 0.0, 2.0), 0, hold_s=1.0), wp((3.0, 3.0, 2.0), 1)]
+        traj = MissionTrajectory(steps, CFG, 0.0, [0.0, 0.0, 2.0])
+    t_arrive = traj._tl.legs[0].duration_s
+    changes = 0
+    for k, t in enumerate(np.arange(0.0, 40.0, 0.04)):
+        t = float(t)
+        before = traj.preview(t, 0.0, 1)
+        if case == "stop_waits":
+            pos = [1.0, 0.0, 2.0] if t < t_arrive + 2.0 else traj.position(t)
+        else:
+            pos = traj.position(t)
+        v0 = traj._tl.version
+        traj.update(t, pos, landed=pos[2] < 1e-3 and t > 1.0)
+        changes += traj._tl.version != v0
+        for tt in (t,) if k % 5 else (t, t + 0.02):
+            fresh_p, fresh_v, fresh_a = traj._tl.evaluate(np.array([tt]) if tt == t else tt + 0.02 * np.arange(10))
+            if tt == t:
+                np.testing.assert_array_equal(traj.preview(tt, 0.0, 1), fresh_p)
+                np.testing.assert_array_equal(traj.state(tt).pos_enu_m, fresh_p[0])
+                np.testing.assert_array_equal(traj.velocity(tt), fresh_v[0])
+            else:
+                p, v, a = traj.preview_states(tt, 0.02, 10)
+                np.testing.assert_array_equal(p, fresh_p)
+                np.testing.assert_array_equal(v, fresh_v)
+                np.testing.assert_array_equal(a, fresh_a)
+            assert traj.yaw_rad(tt) == traj._tl.yaw(tt)
+        del before
+    assert 0 < changes < k / 2  # progress changes were seen, and most updates kept the caches
