@@ -233,7 +233,9 @@ class PositionMpc:
             pt = self._point
             A, B, c, gd = self.discrete_lag_model(float(u0[0]), float(pt[1]), float(pt[2]), float(pt[3]))
             mpc.set_model(A, B, self._C8)
-            self._lin = (c, gd)
+            # contiguous copies: the compiled step takes C-contiguous arrays only (a strided
+            # slice would be a new signature, i.e. a JIT compile in flight)
+            self._lin = (np.ascontiguousarray(c), np.ascontiguousarray(gd))
             self._lin_arr[:] = pt
             self._lin_point = tuple(pt.tolist())
             self.relinearizations += 1
