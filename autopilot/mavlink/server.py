@@ -21,6 +21,7 @@ GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` an
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import time
@@ -62,6 +63,10 @@ from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  #
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
+
+log = logging.getLogger("autopilot.mavlink")
+
+_SEVERITY_NAMES = {v: k[len("MAV_SEVERITY_"):] for k, v in vars(mavlink).items() if k.startswith("MAV_SEVERITY_")}
 
 FORCE_MAGIC = 21196
 CAPABILITIES = (
@@ -205,6 +210,9 @@ class MavlinkServer:
         return self.budget.dropped.get(link_id, 0)
 
     def statustext(self, severity: int, text: str) -> None:
+        # the same text in the process log (WARNING and worse as warnings), for post-mortems
+        log.log(logging.WARNING if int(severity) <= mavlink.MAV_SEVERITY_WARNING else logging.INFO,
+                "STATUSTEXT %s: %s", _SEVERITY_NAMES.get(int(severity), str(severity)), text)
         self._text_id = (self._text_id + 1) & 0xFFFF
         for m in statustext_messages(self.mav, int(severity), text, self._text_id):
             self._send(m, None)

@@ -15,7 +15,10 @@ deadline case, where a late loop could lose control) for the repeated runs, and 
 (the default, where a late loop only slows simulated time) once each.
 
 Repetitions: ``STARVATION_REPEAT`` (environment, default 10; the report asked for ten runs of
-each reproduction).
+each reproduction), ``STARVATION_CONCURRENCY`` stacks at a time (default 2: two stacks and their ground stations
+sharing two cores is harsher than one alone; three at once overload this kind of machine so much
+that a free-running plant at 1x is not real time any more, and the overrun failsafe lands the
+vehicle before the reproduction starts).
 """
 
 from __future__ import annotations
@@ -40,12 +43,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_e2e_helix import SimVehicle, Truth  # noqa: E402
 
 REPEAT = int(os.environ.get("STARVATION_REPEAT", "10"))
+CONCURRENCY = max(1, int(os.environ.get("STARVATION_CONCURRENCY", "2")))
 HOVER_ALT_M = 2.0
 REPRO_S = 20.0
 TOLERANCE_M = 0.3
 FLOOD_FRAMES = 200_000
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240 + 120 * ((REPEAT + CONCURRENCY - 1) // CONCURRENCY))]
 
 _FLOOD: bytes | None = None
 
@@ -85,7 +89,8 @@ def _arm_when_ready(v, timeout_s: float = 30.0) -> None:
             v.pump(0.5)
 
 
-def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> None:
+def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> str:
+    """One run; returns its one-line report, raises AssertionError if it failed."""
     extra = ("--free-running",) if free_running else ()
     with ProcessManager(tmp_path / "proc-logs") as manager:
         stack = SimVehicle(manager, tmp_path / "stack", "ground-start", speedup="1", extra_args=extra)
@@ -120,11 +125,12 @@ def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> None:
     dev = np.linalg.norm(truth.pos_m[i0:] - hover, axis=1)
     mode = "free-running" if free_running else "lockstep"
     sim_s = truth.t_s[-1] - truth.t_s[i0]
-    print(f"\n[starvation] {repro} {mode}: max deviation {dev.max():.3f} m over {sim_s:.1f} s simulated; "
-          f"overrun texts: {[t for t in texts if 'overrun' in t.lower()][:3]}"
-          + (f"; flood sent: {flood_done.is_set()}" if repro == "flood" else ""))
+    overruns = [t for t in texts if "overrun" in t.lower()]
+    report = (f"[starvation] {repro} {mode}: max deviation {dev.max():.3f} m over {sim_s:.1f} s simulated; "
+              f"{len(overruns)} overrun texts {overruns[:2]}"
+              + (f"; flood fully sent: {flood_done.is_set()}" if repro == "flood" else ""))
     if dev.max() <= TOLERANCE_M:
-        return
+        return report
     # otherwise only a reported failsafe that landed where the vehicle was is acceptable
     failsafe = [t for t in texts if "Failsafe: control loop overrun" in t]
     assert failsafe, (f"hover lost ({dev.max():.2f} m) without a control-loop failsafe; texts: {texts[-20:]}\n"
@@ -132,14 +138,30 @@ def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> None:
     assert truth.pos_m[-1, 2] < 0.2, f"failsafe reported but the vehicle did not land: z {truth.pos_m[-1, 2]:.2f} m"
     assert np.linalg.norm(truth.pos_m[-1, :2] - hover[:2]) < TOLERANCE_M
     assert np.max(truth.pos_m[i0:, 2]) < hover[2] + TOLERANCE_M  # it never climbed away
+    return report + " -> reported failsafe, landed"
 
 
-@pytest.mark.parametrize("run", range(REPEAT))
 @pytest.mark.parametrize("repro", ["stream", "flood"])
-def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro, run) -> None:
-    _hover_under(tmp_path, repro, free_running=True)
+def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro) -> None:
+    """``REPEAT`` independent runs, ``CONCURRENCY`` at a time; every one must pass."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if repro == "flood":
+        _flood_bytes()  # build once, before the threads
+    with ThreadPoolExecutor(max_workers=CONCURRENCY) as pool:
+        futures = [pool.submit(_hover_under, tmp_path / f"run{k}", repro, True) for k in range(REPEAT)]
+        outcomes = []
+        for k, f in enumerate(futures):
+            try:
+                outcomes.append((True, f.result()))
+            except BaseException as exc:  # noqa: BLE001 - collect every run before failing
+                outcomes.append((False, f"run {k}: {type(exc).__name__}: {str(exc)[:3000]}"))
+    for ok, text in outcomes:
+        print(("\n" if ok else "\nFAILED ") + text)
+    failed = [text for ok, text in outcomes if not ok]
+    assert not failed, f"{len(failed)} of {REPEAT} runs failed:\n" + "\n".join(failed)
 
 
 @pytest.mark.parametrize("repro", ["stream", "flood"])
 def test_hover_holds_under_gcs_traffic_lockstep(tmp_path, repro) -> None:
-    _hover_under(tmp_path, repro, free_running=False)
+    print("\n" + _hover_under(tmp_path, repro, free_running=False))
