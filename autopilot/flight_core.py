@@ -302,7 +302,8 @@ class FlightCore:
         else:
             self.attitude_ref_rad = np.array([res.u[1], res.u[2], self.reference.yaw_rad(t_s)])
         tol = 1e-6
-        if np.any(res.u < o.u_min - tol) or np.any(res.u > o.u_max + tol):
+        if any(u < lo - tol or u > hi + tol for u, lo, hi in zip(np.asarray(res.u, float).tolist(), np.asarray(o.u_min, float).tolist(),
+                                                  np.asarray(o.u_max, float).tolist())):
             self.counters.input_violations += 1
 
     def _run_inner(self, nav: NavState) -> None:
@@ -324,7 +325,8 @@ class FlightCore:
         if saturated:
             self.counters.mixer_saturations += 1
         self.omega_rad_s = omega
-        if np.any(np.abs(cmd.torques_nm) > self.inner.u_max + 1e-6):
+        # |torque| beyond its limit (plain floats: NaN compares false, as with numpy)
+        if any(abs(a) > b + 1e-6 for a, b in zip(np.asarray(cmd.torques_nm, float).tolist(), np.asarray(self.inner.u_max, float).tolist())):
             self.counters.input_violations += 1
         if abs(float(e[0])) > self._angle_limit or abs(float(e[1])) > self._angle_limit:
             self.counters.attitude_violations += 1
