@@ -201,6 +201,7 @@ class ErrorStateEkf:
         self._ubuf = {m: (np.empty((n_err, m)), np.empty((m, m)), np.empty((m, m)), np.empty((n_err, m)))
                       for m in (1, 3)}
         self._tdvz = TOUCHDOWN_VZ_ACCEL_PSD
+        self._g_f = float(self.g)  # the kernels' argument types are fixed at warm-up (no mid-flight JIT)
         self.reset_count = 0
         self.last_reset_reason = ""
         #: when a list, every gated measurement appends (sensor, t_us, nis, dof, accepted)
@@ -491,7 +492,7 @@ class ErrorStateEkf:
             kf.F = self._F
             Q = kf.Q = self._Q(dt)
             vz = self._tdvz * dt if (self.touchdown_expected and not self.on_ground) else 0.0
-            _K.predict_step(self.p, self.v, self.q, self.bg, self.ba, gyro, accel, dt, self.g,
+            _K.predict_step(self.p, self.v, self.q, self.bg, self.ba, gyro, accel, dt, self._g_f,
                             kf.x, P, Q, self._F, self._FP, self._xt, vz)
             return
         w = gyro - self.bg
