@@ -526,29 +526,36 @@ def plant_endpoint(host: str = "127.0.0.1", base_port: int = 7447, instance: int
 
 
 def _zenoh_config_dict(listen: Sequence[str], connect: Sequence[str],
-                       connect_timeout_s: float | None) -> dict:
+                       connect_timeout_s: float | None, low_latency: bool = True) -> dict:
     cfg: dict = {
         "mode": "peer",
         "listen": {"endpoints": list(listen)},
         "connect": {"endpoints": list(connect)},
         "scouting": {"multicast": {"enabled": False}},
     }
+    if low_latency:
+        # zenoh's low-latency unicast transport (no batching, no QoS lanes): lockstep round trips
+        # median ~180 us instead of ~260 us, p99 halved, on this machine (docs/plant-link.md).
+        # Both ends (and any router between them) must use the same setting.
+        cfg["transport"] = {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}
     if connect and connect_timeout_s is not None:
         cfg["connect"]["timeout_ms"] = max(1, int(round(connect_timeout_s * 1000)))
         cfg["connect"]["exit_on_failure"] = True
     return cfg
 
 
-def plant_zenoh_config(listen: Sequence[str] = ("tcp/127.0.0.1:7447",), connect: Sequence[str] = ()):
+def plant_zenoh_config(listen: Sequence[str] = ("tcp/127.0.0.1:7447",), connect: Sequence[str] = (),
+                       low_latency: bool = True):
     """zenoh config of the plant: a peer listening on ``listen`` (loopback by default), optionally
-    also connecting to ``connect`` (e.g. a router), multicast scouting off."""
+    also connecting to ``connect`` (e.g. a router), multicast scouting off, the low-latency
+    transport unless ``low_latency`` is false (``link.low_latency``)."""
     import zenoh
 
-    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, None)))
+    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, None, low_latency)))
 
 
 def autopilot_zenoh_config(connect: Sequence[str] = ("tcp/127.0.0.1:7447",), listen: Sequence[str] = (),
-                           connect_timeout_s: float | None = None):
+                           connect_timeout_s: float | None = None, low_latency: bool = True):
     """zenoh config of the autopilot side: a peer that connects to the plant (or a router) and,
     by default, listens nowhere; multicast scouting off.
 
@@ -558,7 +565,7 @@ def autopilot_zenoh_config(connect: Sequence[str] = ("tcp/127.0.0.1:7447",), lis
     """
     import zenoh
 
-    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, connect_timeout_s)))
+    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, connect_timeout_s, low_latency)))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -604,6 +611,7 @@ class PlantLinkClient:
         on_clock: Callable[[ClockMessage], None] | None = None,
         queue_size: int = 1024,
         epoch: int | None = None,
+        low_latency: bool = True,
     ) -> None:
         self.instance = int(instance)
         self.keys = link_keys(key_prefix, instance)
@@ -611,6 +619,7 @@ class PlantLinkClient:
         self._connect = list(connect)
         self._listen = list(listen)
         self._connect_timeout_s = connect_timeout_s
+        self._low_latency = bool(low_latency)
         self._on_sensors = on_sensors
         self._on_truth = on_truth
         self._on_truth_raw = on_truth_raw
@@ -632,7 +641,8 @@ class PlantLinkClient:
     def open(self) -> "PlantLinkClient":
         import zenoh
 
-        self._session = zenoh.open(autopilot_zenoh_config(self._connect, self._listen, self._connect_timeout_s))
+        self._session = zenoh.open(autopilot_zenoh_config(self._connect, self._listen, self._connect_timeout_s,
+                                                          self._low_latency))
         self._publisher = self._session.declare_publisher(
             self.keys.command, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self._subs.append(self._session.declare_subscriber(self.keys.sensors, self._sensor_cb))

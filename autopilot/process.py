@@ -217,7 +217,7 @@ class AutopilotProcess:
 
         link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
                                listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw,
-                               on_clock=on_clock)
+                               on_clock=on_clock, low_latency=self.config.link.low_latency)
         self._link = link
         frames = link.sensors
         self._open_log()

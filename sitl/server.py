@@ -234,7 +234,7 @@ class PlantServer:
         import zenoh
 
         log.info("zenoh peer: listen %s, connect %s, multicast scouting off", self.listen, self.connect or "[]")
-        self._session = zenoh.open(pl.plant_zenoh_config(self.listen, self.connect))
+        self._session = zenoh.open(pl.plant_zenoh_config(self.listen, self.connect, self.link.low_latency))
         # Lockstep waits for answers anyway, so never drop; free-running must not stall on a slow peer.
         cc = zenoh.CongestionControl.BLOCK if self.lockstep else zenoh.CongestionControl.DROP
         for name in ("sensors", "truth", "clock"):

@@ -252,6 +252,7 @@ class LinkConfig:
     command_timeout_s: float = param(0.25, unit="s", lo=0.001, hi=60.0, doc="paced mode: cut motors after no command for this long")
     lockstep_resend_s: float = param(0.2, unit="s", lo=0.001, hi=60.0, doc="lockstep: resend the sensor frame if unanswered this long")
     publish_truth: bool = param(True, doc="publish ground truth on <prefix>/<i>/truth")
+    low_latency: bool = param(True, doc="zenoh low-latency unicast transport (both ends and any router must agree)")
 
 
 # --------------------------------------------------------------------------------------------
