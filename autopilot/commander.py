@@ -724,8 +724,10 @@ class Commander:
                     self._emergency = self.flying
                     self.say(f"Plant link lost for {silence:.1f} s: motors cut", Severity.CRITICAL)
                     self._do_disarm("plant link lost")
-                else:
+                elif math.isfinite(silence):
                     self.say(f"Plant link lost (no sensor data for {silence:.1f} s)", Severity.WARNING)
+                else:
+                    self.say("Plant link: no sensor data yet (is the plant running?)", Severity.WARNING)
         elif self._latch.plant_triggered and self.nav is not None:
             self._latch.plant_triggered = False
             self._emergency = False

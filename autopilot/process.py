@@ -317,8 +317,12 @@ class AutopilotProcess:
         if not fresh:
             return
         plan = plan_backlog(fresh)
-        if plan.skipped:
-            self.stats.skipped += plan.skipped
+        last = self._last_answer
+        # frames that never reached this loop (queue overflow, a lossy link) are overruns too
+        lost = (fresh[0].frame.frame - last[1] - 1) if last is not None and last[0] == fresh[0].epoch else 0
+        skipped = plan.skipped + max(0, lost)
+        if skipped:
+            self.stats.skipped += skipped
             self.stats.estimate_only += len(plan.estimate_only)
             for msg in plan.estimate_only:
                 self._note_sensors(msg.frame)
@@ -328,7 +332,7 @@ class AutopilotProcess:
                     self.core.observe(msg.frame, truth)
                 except ValueError as exc:  # truth estimator without truth for that frame
                     log.debug("estimate-only frame skipped: %s", exc)
-        self._frame_step(link, plan.control, plan.skipped, wall, pass_t0)
+        self._frame_step(link, plan.control, skipped, wall, pass_t0)
 
     def _note_sensors(self, frame: Any) -> None:
         if frame.position is not None:

@@ -42,3 +42,12 @@ if [ ! -f "$mp_stamp" ]; then
   rm -f .venv/.installed-mavproxy-*
   touch "$mp_stamp"
 fi
+# Compiled kernels (numba, cache=True): compile them once here, so that no stack process or test
+# pays the first compile (tens of seconds on this kind of machine) and concurrent first starts do
+# not all compile at once. A no-op load (~1 s) when the cache is current.
+.venv/bin/python -c '
+from sitl import kernels as plant_kernels
+from autopilot.control import kernels as control_kernels
+from autopilot.estimation import kernels as ekf_kernels
+plant_kernels.warm_up(); control_kernels.warm_up(); ekf_kernels.warm_up()
+' || { echo "setup: compiling the numba kernels failed" >&2; exit 1; }
