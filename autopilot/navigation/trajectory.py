@@ -922,11 +922,19 @@ class MissionTrajectory(_SourceBase):
             self._speed = speeds
         last_step, _ = entries[-1]
         radius = last_step.acceptance_radius_m or cfg.acceptance_radius_m
-        if len(pts) == 1:  # every waypoint is where we are
-            leg = _hold_leg(pos, 0.0, yaw, GATE_ARRIVE)
-            leg.radius_m = radius
-            for st, _ in entries:
-                leg.markers.append(_Marker(st.seq, "start"))
+        if len(pts) == 1:  # every waypoint is where we are (within the merge distance)
+            target = np.array(last_step.pos_enu_m) if last_step.pos_enu_m is not None else pos
+            if np.linalg.norm(target - pos) > _EPS_M:
+                # a few millimetres off: a short straight leg, so the flight ends on the waypoint
+                path = HermitePath.line(pos, target)
+                leg = _path_leg(path, [self._speed[SpeedKind.CRUISE]], cfg, yaw, gate=GATE_ARRIVE, radius=radius)
+                for n_e, (st, _) in enumerate(entries):
+                    leg.markers.append(_Marker(st.seq, "end" if n_e == len(entries) - 1 else "start"))
+            else:
+                leg = _hold_leg(pos, 0.0, yaw, GATE_ARRIVE)
+                leg.radius_m = radius
+                for st, _ in entries:
+                    leg.markers.append(_Marker(st.seq, "start"))
             push(leg)
             return j
         path = HermitePath.catmull_rom(np.stack(pts))

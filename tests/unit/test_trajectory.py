@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import example, given, HealthCheck, settings
 from hypothesis import strategies as st
 
 from autopilot.navigation.config import NavigationConfig
@@ -498,6 +498,7 @@ def test_config_defaults_are_consistent() -> None:
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.floats(-8, 8), st.floats(-8, 8), st.floats(1, 5)), min_size=1, max_size=6),
        st.floats(0.3, 3.0), st.booleans())
+@example(points=[(0.0, 0.0078125, 1.0)], speed=1.0, on_ground=True)  # within the 1 cm merge of the climb
 def test_random_missions_are_continuous_and_complete(points, speed, on_ground) -> None:
     steps = [PlanStep(0, StepKind.CHANGE_SPEED, speed_m_s=speed)] + [wp(p, i + 1) for i, p in enumerate(points)]
     traj = MissionTrajectory(steps, CFG, 0.0, [0.0, 0.0, 0.0 if on_ground else 2.0], on_ground=on_ground)
