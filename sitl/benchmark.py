@@ -444,6 +444,8 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
         v.upload_mission(items)
         res["mission_upload_s"] = time.perf_counter() - t
         res["mission_items"] = mission_items
+        # settle: the takeoff counts as done 0.3 m below the target, let the climb finish first
+        v.wait_for(lambda: sim_s() - s0 >= 5.0, 120.0, "5 s of simulated settling after the takeoff")
         # hover the rest of the window (the measurement window of the loop figures starts here)
         os.kill(procs[1].pid, signal.SIGUSR1)
         sw0, ss0 = time.perf_counter(), sim_s()
@@ -636,6 +638,7 @@ def bench_all(seconds: float = 2.0) -> dict:
         "autopilot_process_cpu_us_per_frame": h.get("autopilot_process_cpu_us_per_frame"),
         "sitl_process_cpu_us_per_frame": h.get("sitl_cpu_us_per_frame"),
         "sitl_frame_work_us": res["plant"].get("sitl_frame_work_us"),
+        "sitl_frame_us_plant_only": res["plant"].get("frame_us"),
         "lockstep_round_trip_median_us": res["lockstep_round_trip"].get("median_us"),
         "zenoh_round_trip_median_us": res["zenoh_ping_pong"].get("median_us"),
         "frames_answered_of_published": [h.get("frames_answered"), h.get("frames_published")],
