@@ -398,6 +398,9 @@ class Commander:
             return "position sensor unhealthy"
         if not self.sensors.heading_ok:
             return "heading sensor unhealthy"
+        if not self.loop_ok:  # as PX4's CPU-load pre-arm check: do not take off on a loop that is late
+            frac = self.loop_status.window_fraction if self.loop_status is not None else 0.0
+            return f"control loop overrunning ({100.0 * frac:.0f} % of frames skipped)"
         if mode not in SUPPORTED_MODES:
             return f"mode {mode.name} cannot be armed"
         if mode == FlightMode.AUTO and not self._mission_valid():

@@ -8,7 +8,7 @@ Typical use::
     from gcs_tools.api import connect, MissionItem
     with connect("tcp:127.0.0.1:5760") as v:          # waits for a vehicle HEARTBEAT
         v.upload_mission(items)                        # mission protocol, with the spec's retries
-        v.set_mode("GUIDED"); v.arm(); v.takeoff(1.0, wait_s=30)
+        v.set_mode("GUIDED"); v.arm_when_ready(); v.takeoff(1.0, wait_s=30)
         v.mission_start()
         v.wait_for(lambda: v.landed_state() == 1, 120, "the vehicle to land")
 
@@ -718,6 +718,20 @@ class Vehicle:
             self.wait_for(lambda: self.armed, timeout_s, "the HEARTBEAT to show armed")
         except WaitTimeout as e:
             raise ArmingRefused(f"ACK accepted but {e}", ack.result) from None
+
+    def arm_when_ready(self, timeout_s: float = 30.0, retry_s: float = 0.5) -> None:
+        """Arm as soon as the vehicle's pre-arm checks pass (what QGroundControl's "Ready to fly"
+        waits for): retry :meth:`arm` every ``retry_s`` while it is refused, for up to
+        ``timeout_s``; then raise the last :class:`ArmingRefused` (its reason names the check)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.arm()
+                return
+            except ArmingRefused:
+                if time.monotonic() + retry_s > deadline:
+                    raise
+                self.pump(retry_s)
 
     def disarm(self, force: bool = False, timeout_s: float = 5.0) -> None:
         """Disarm and wait for the HEARTBEAT to show it (``force``: 21196, even in the air)."""

@@ -346,7 +346,7 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
     try:
         if vehicle.autopilot != mavlink.MAV_AUTOPILOT_PX4:
             vehicle.set_mode("GUIDED")
-        vehicle.arm()
+        vehicle.arm_when_ready(timeout_s=min(60.0, left()))  # the estimator may still be aligning
     except ArmingRefused as e:
         raise ExitError(3, str(e)) from None
     except CommandFailed as e:

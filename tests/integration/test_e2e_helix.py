@@ -356,7 +356,7 @@ def fly_waypoints_file(root: Path, name: str, waypoints: Path, scenario: str = "
             try:
                 n = wp_load(v, waypoints)
                 v.set_mode("AUTO")
-                v.arm()
+                v.arm_when_ready()
                 state = {"landed_since": None, "disarm_sent": False}
 
                 def done() -> bool:

@@ -35,7 +35,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 
-from gcs_tools.api import ArmingRefused, connect, mavlink
+from gcs_tools.api import ArmingRefused, WaitTimeout, connect, mavlink
 from gcs_tools.flood import mixed_flood
 from helpers.processes import ProcessManager
 
@@ -76,21 +76,29 @@ def _push_flood(port: int, data: bytes, done: threading.Event) -> None:
                 pass
 
 
-def _arm_when_ready(v, timeout_s: float = 30.0) -> None:
-    """Arm as soon as the estimator has converged after the ground alignment."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            v.arm()
-            return
-        except ArmingRefused:
-            if time.monotonic() > deadline:
-                raise
-            v.pump(0.5)
+class _EarlyFailsafe(Exception):
+    """The overrun failsafe brought the vehicle down before the reproduction started."""
+
+    def __init__(self, t_s: float, texts: list[str]) -> None:
+        super().__init__("overrun failsafe before the hover")
+        self.t_s, self.texts = t_s, texts
 
 
 def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> str:
     """One run; returns its one-line report, raises AssertionError if it failed."""
+    try:
+        return _hover_once(tmp_path, repro, free_running)
+    except _EarlyFailsafe as early:
+        truth = Truth.read(tmp_path / "stack" / "truth.csv")
+        start = truth.pos_m[0]
+        assert truth.pos_m[-1, 2] < 0.2, f"overrun failsafe reported but the vehicle did not land: {early.texts[-10:]}"
+        assert np.linalg.norm(truth.pos_m[-1, :2] - start[:2]) < TOLERANCE_M
+        assert np.max(truth.pos_m[:, 2]) < HOVER_ALT_M + TOLERANCE_M
+        return (f"[starvation] {repro}: overrun failsafe during the climb (max {np.max(truth.pos_m[:, 2]):.2f} m), "
+                f"landed {np.linalg.norm(truth.pos_m[-1, :2] - start[:2]):.2f} m from the start")
+
+
+def _hover_once(tmp_path: Path, repro: str, free_running: bool) -> str:
     extra = ("--free-running",) if free_running else ()
     with ProcessManager(tmp_path / "proc-logs") as manager:
         stack = SimVehicle(manager, tmp_path / "stack", "ground-start", speedup="1", extra_args=extra)
@@ -98,12 +106,31 @@ def _hover_under(tmp_path: Path, repro: str, free_running: bool) -> str:
             v = connect(stack.connect_string, timeout_s=30)
             try:
                 v.set_mode("GUIDED")
-                _arm_when_ready(v)
-                v.takeoff(HOVER_ALT_M, wait_s=40, tol_m=0.05)
+                try:
+                    v.arm_when_ready(timeout_s=40.0)
+                except ArmingRefused as exc:
+                    if "control loop overrunning" not in exc.reason:
+                        raise
+                    # the machine cannot run a real-time loop: refusing to take off is the safe outcome
+                    return f"[starvation] {repro}: arming refused, the loop overruns before any flight ({exc.reason})"
+                try:
+                    v.takeoff(HOVER_ALT_M, wait_s=40, tol_m=0.05)
+                except WaitTimeout:
+                    texts = [t.text for t in v.statustexts]
+                    if not any("Failsafe: control loop overrun" in t for t in texts):
+                        raise
+                    # overloaded already during the climb: the failsafe must bring it down where it is
+                    v.wait_for(lambda: not v.armed, 60.0, "the overrun failsafe to land and disarm")
+                    early_failsafe = True
+                else:
+                    early_failsafe = False
                 v.pump(3.0)  # settle
                 lp = v.wait_message("LOCAL_POSITION_NED", 5.0)
                 t_start_s = lp.time_boot_ms * 1e-3
                 flood_done = threading.Event()
+                if early_failsafe:
+                    texts = [t.text for t in v.statustexts]
+                    raise _EarlyFailsafe(t_start_s, texts)
                 if repro == "stream":
                     v.conn.mav.request_data_stream_send(v.target_system, v.target_component,
                                                         mavlink.MAV_DATA_STREAM_ALL, 20000, 1)

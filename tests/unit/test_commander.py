@@ -392,3 +392,17 @@ def test_overrun_action_report_only_and_land() -> None:
     s = _hovering(FailsafeConfig(overrun_action=OVERRUN_ACTION_LAND, overrun_timeout_s=0.5))
     s.skip_per_step = 3
     assert s.run_until(lambda: s.c.mode == FlightMode.LAND, 3.0)
+
+
+def test_arming_refused_while_the_control_loop_overruns() -> None:
+    from autopilot.loop_timing import OverrunMonitor
+
+    s = Sim().boot()
+    s.monitor = OverrunMonitor()
+    s.skip_per_step = 1
+    s.step()
+    d = s.c.arm()
+    assert not d.ok and "control loop overrunning" in d.reason and not s.c.armed
+    s.skip_per_step = 0
+    s.step(int(1.2e6 / DT_US))  # a clean second
+    assert s.c.arm().ok
