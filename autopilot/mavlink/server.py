@@ -54,6 +54,7 @@ from autopilot.mavlink.telemetry import (  # noqa: E402
     STREAM_MSGS_PER_CALL,
     SendBudget,
     StreamScheduler,
+    WALL_CLOCK_MESSAGES,
     TelemetryBuilder,
     VehicleSnapshot,
     frame_bytes,
@@ -85,6 +86,13 @@ FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 official (FI
 MAX_MESSAGES_PER_SERVICE = 20
 #: Streams never skipped for the send budget (link liveness; 1 Hz on the wall clock).
 BUDGET_EXEMPT = frozenset({"HEARTBEAT"})
+#: The other wall-clock status messages (SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME,
+#: MISSION_CURRENT) are never refused once per ``STATUS_FLOOR_S`` per link (charged, like a
+#: reply), at whatever rate they were requested: a 1 Hz message due while fast sim-time streams
+#: keep the budget empty was otherwise dropped at every due time, and MAVSDK's health
+#: (SYS_STATUS) or a ground station's landed state went stale for a minute at --speedup 10.
+STATUS_FLOOR = frozenset(WALL_CLOCK_MESSAGES) - BUDGET_EXEMPT
+STATUS_FLOOR_S = 1.0
 
 def _int(v: float, default: int = -1) -> int:
     """A command parameter as an int; ``default`` for NaN, infinities and absurd sizes."""
@@ -182,6 +190,7 @@ class MavlinkServer:
         self._snapshot_fn: Callable[[], VehicleSnapshot] | None = None
         self._after_ack: list[tuple[Any, int | None]] = []
         self._known_links: set[int] = set()
+        self._status_sent: dict[tuple[int, str], float] = {}  # (link, status message) -> wall s
         self._last_refusal_wall = -math.inf
         self._last_error_wall = -math.inf
 
@@ -281,6 +290,8 @@ class MavlinkServer:
         if len(links) != len(self._known_links) or not self._known_links.issuperset(links):
             gone = self._known_links - set(links)
             for link in gone:
+                for key in [k for k in self._status_sent if k[0] == link]:
+                    del self._status_sent[key]
                 self.scheduler.forget(link)
                 self.params.forget(link)
                 self.budget.forget(link)
@@ -302,7 +313,10 @@ class MavlinkServer:
             n = STREAM_FRAME_BYTES[name]
             targets = due[name]
             if name not in BUDGET_EXEMPT:
-                fits = [link for link in targets if budget.allows(link, n, wall)]
+                floor = name in STATUS_FLOOR
+                last = self._status_sent
+                fits = [link for link in targets if budget.allows(link, n, wall)
+                        or (floor and wall - last.get((link, name), -math.inf) >= STATUS_FLOOR_S)]
                 if len(fits) < len(targets):
                     for link in targets:
                         if link not in fits:
@@ -322,6 +336,8 @@ class MavlinkServer:
             for link in targets:
                 budget.charge(link, n, wall)
                 self.endpoint.send(msg, link)
+                if name in STATUS_FLOOR:
+                    self._status_sent[(link, name)] = wall
 
     # ---- message dispatch -------------------------------------------------------------------
     def _handle(self, msg: Any, link_id: int, wall: float) -> None:

@@ -338,3 +338,22 @@ def test_inbound_bytes_per_socket_are_budgeted() -> None:
         s.close()
     finally:
         ep.close()
+
+
+def test_status_messages_keep_one_hertz_when_fast_streams_spend_the_budget() -> None:
+    """SYS_STATUS (MAVSDK's health), EXTENDED_SYS_STATE, SYSTEM_TIME and MISSION_CURRENT reach every
+    link at least once a second of wall time even when sim-time streams at 20x keep the budget
+    spent (they were dropped at every due time before), and never more than requested."""
+    server, ep, clock = make_server(links=(0, 1))
+    server.budget = SendBudget(bytes_per_s=4000, burst_s=0.25)
+    for link in (0, 1):
+        ep.inject(GCS.request_data_stream_encode(1, 1, mavlink.MAV_DATA_STREAM_ALL, 50, 1), link_id=link)
+    wall0 = clock.t
+    for k in range(1, 50_001):  # 10 s of wall, simulated time 20x faster
+        clock.t = wall0 + k * 0.0002
+        step(server, k * 4000, clock.t)
+    for link in (0, 1):
+        assert server.telemetry_dropped(link) > 0  # the budget really was spent
+        types = ep.types(link)
+        for name in ("SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME", "MISSION_CURRENT"):
+            assert types.count(name) >= 9, (link, name, types.count(name))
