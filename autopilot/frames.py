@@ -1,6 +1,6 @@
 """Frame and attitude conversions: the one module that owns them.
 
-Conventions (DESIGN.md): world ENU (z up), body FLU (x forward, y left, z up), Euler angles
+Conventions (README "Conventions"): world ENU (z up), body FLU (x forward, y left, z up), Euler angles
 (phi, theta, psi) in the ZYX order of the paper's Eq. 2, R = Rz(psi) Ry(theta) Rx(phi) mapping
 body vectors to world vectors, quaternions scalar-first (w, x, y, z) representing the same R.
 MAVLink uses NED/FRD; :func:`enu_to_ned` and friends convert at the MAVLink boundary only.

@@ -4,7 +4,7 @@ These are the autopilot's hardware-interface types. ``autopilot.plant_link`` enc
 the wire; ``sitl`` produces sensor frames and truth and consumes rotor commands; the
 flight-controller core consumes sensor frames and produces rotor commands.
 
-Frames and units (DESIGN.md conventions):
+Frames and units (README "Conventions"):
 - world frame: ENU, z up (the paper's frame); body frame: x forward, y left, z up (FLU);
 - Euler angles (phi, theta, psi) in the ZYX convention of the paper's Eq. 2: R = Rz(psi) Ry(theta) Rx(phi)
   maps body vectors into the world frame;

@@ -35,7 +35,7 @@ MAVLINK_PORT_STEP = 10
 
 
 def default_mavlink_endpoints(instance: int) -> list[str]:
-    """The autopilot's default MAVLink endpoints for ``instance`` (DESIGN.md "MAVLink surface")."""
+    """The autopilot's default MAVLink endpoints for ``instance`` (docs/mavlink.md "Connecting")."""
     k = MAVLINK_PORT_STEP * instance
     return [f"udpout:127.0.0.1:{14550 + k}", f"udpout:127.0.0.1:{14540 + k}", f"tcpin:127.0.0.1:{5760 + k}"]
 

@@ -1,6 +1,6 @@
 """Fixed-home geodesy: WGS-84 geodetic coordinates <-> the project's local ENU frame.
 
-The local frame (DESIGN.md) is ENU with its origin at the configured home (``[home]`` lat_deg,
+The local frame (README "Conventions") is ENU with its origin at the configured home (``[home]`` lat_deg,
 lon_deg, alt_m AMSL) and its ground plane z = 0 at home altitude. The simulator's world is flat,
 so the map is chosen to keep altitudes meaningful everywhere:
 

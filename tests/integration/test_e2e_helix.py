@@ -315,7 +315,7 @@ def wp_load(vehicle: Vehicle, path: Path, timeout_s: float = 30.0) -> int:
 
     ``mavwp.MAVWPLoader`` reads every row (the home row 0 included, sent as item 0), MISSION_COUNT
     goes out, each MISSION_REQUEST(_INT) is answered with the loader's item ``seq``, until
-    MISSION_ACK. The vehicle must drop the home row (DESIGN: mission store home-row rule).
+    MISSION_ACK. The vehicle must drop the home row (docs/missions.md: the home-row rule).
     """
     loader = mavwp.MAVWPLoader(target_system=vehicle.target_system, target_component=vehicle.target_component)
     n = loader.load(str(path))

@@ -1,4 +1,4 @@
-"""End-to-end telemetry rates (issue 6): every DESIGN.md telemetry message at its configured rate.
+"""End-to-end telemetry rates (issue 6): every telemetry message of docs/mavlink.md at its configured rate.
 
 A real ``sim-vehicle`` (``ground-start``, on the ground, disarmed) paced at ``--speedup 1``
 (lockstep at real time: the stack runs faster than that, so simulated and wall-clock time agree),
@@ -40,7 +40,7 @@ from test_e2e_helix import SimVehicle  # noqa: E402  (one stack helper for the e
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
-#: The list in DESIGN.md "MAVLink surface" (STATUSTEXT is event-driven, not a stream) plus
+#: The telemetry list of docs/mavlink.md (STATUSTEXT is event-driven, not a stream) plus
 #: HEARTBEAT and MISSION_CURRENT at 1 Hz.
 DESIGN_TELEMETRY = (
     "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "GPS_RAW_INT",
