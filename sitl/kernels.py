@@ -19,18 +19,12 @@ mid-flight. Set ``SITL_NO_NUMBA=1`` (or uninstall numba) to run the pure-Python 
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-AVAILABLE = False
-if os.environ.get("SITL_NO_NUMBA", "") not in ("1", "true", "yes"):
-    try:
-        import numba
+from autopilot.jit import jit, numba_enabled
 
-        AVAILABLE = True
-    except ImportError:  # pragma: no cover - numba is a dependency
-        AVAILABLE = False
+AVAILABLE = numba_enabled("SITL_NO_NUMBA")
 
 # Parameter vector layout (float64).
 P_M, P_G, P_B, P_BL, P_D, P_IXX, P_IYY, P_IZZ, P_J, P_TAU, P_EHALF, P_EFULL, P_DT = range(13)
@@ -44,10 +38,7 @@ P_SIZE = 24
 G_COLS = 7
 
 
-def _jit(fn):
-    if not AVAILABLE:
-        return fn
-    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+_jit = jit(AVAILABLE)
 
 
 def _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, out):
@@ -73,6 +64,16 @@ def _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, out):
 
 
 _deriv = _jit(_deriv)
+
+
+def _inputs(o1, o2, o3, o4, b, bl, dd):
+    """Rotor speeds (rad/s) -> U1 (N), U2, U3, U4 (N m) and the gyroscopic sum o1 - o2 + o3 - o4
+    (the paper's Eq. 4 mixer, as ``RigidBodyModel.inputs``)."""
+    s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
+    return b * (s1 + s2 + s3 + s4), bl * (s2 - s4), bl * (s3 - s1), dd * (s1 - s2 + s3 - s4), o1 - o2 + o3 - o4
+
+
+_inputs = _jit(_inputs)
 
 
 def _aero(x, t_s, turb, P, G, wind, aero):
@@ -164,41 +165,18 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
             o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
             if tau_s <= 0.0 or (o1 == c1 and o2 == c2 and o3 == c3 and o4 == c4):
                 e1, e2, e3, e4 = c1, c2, c3, c4
-                s1, s2, s3, s4 = e1 * e1, e2 * e2, e3 * e3, e4 * e4
-                U1 = b * (s1 + s2 + s3 + s4)
-                U2 = bl * (s2 - s4)
-                U3 = bl * (s3 - s1)
-                U4 = dd * (s1 - s2 + s3 - s4)
-                Or = e1 - e2 + e3 - e4
+                U1, U2, U3, U4, Or = _inputs(e1, e2, e3, e4, b, bl, dd)
                 V1, V2, V3, V4, Vr = U1, U2, U3, U4, Or
                 W1, W2, W3, W4, Wr = U1, U2, U3, U4, Or
-            else:
-                s1, s2, s3, s4 = o1 * o1, o2 * o2, o3 * o3, o4 * o4
-                U1 = b * (s1 + s2 + s3 + s4)
-                U2 = bl * (s2 - s4)
-                U3 = bl * (s3 - s1)
-                U4 = dd * (s1 - s2 + s3 - s4)
-                Or = o1 - o2 + o3 - o4
-                h1 = c1 + (o1 - c1) * e_half
-                h2_ = c2 + (o2 - c2) * e_half
-                h3 = c3 + (o3 - c3) * e_half
-                h4 = c4 + (o4 - c4) * e_half
-                s1, s2, s3, s4 = h1 * h1, h2_ * h2_, h3 * h3, h4 * h4
-                V1 = b * (s1 + s2 + s3 + s4)
-                V2 = bl * (s2 - s4)
-                V3 = bl * (s3 - s1)
-                V4 = dd * (s1 - s2 + s3 - s4)
-                Vr = h1 - h2_ + h3 - h4
+            else:  # motor lag: inputs at the step's start, middle and end
+                U1, U2, U3, U4, Or = _inputs(o1, o2, o3, o4, b, bl, dd)
+                V1, V2, V3, V4, Vr = _inputs(c1 + (o1 - c1) * e_half, c2 + (o2 - c2) * e_half,
+                                             c3 + (o3 - c3) * e_half, c4 + (o4 - c4) * e_half, b, bl, dd)
                 e1 = c1 + (o1 - c1) * e_full
                 e2 = c2 + (o2 - c2) * e_full
                 e3 = c3 + (o3 - c3) * e_full
                 e4 = c4 + (o4 - c4) * e_full
-                s1, s2, s3, s4 = e1 * e1, e2 * e2, e3 * e3, e4 * e4
-                W1 = b * (s1 + s2 + s3 + s4)
-                W2 = bl * (s2 - s4)
-                W3 = bl * (s3 - s1)
-                W4 = dd * (s1 - s2 + s3 - s4)
-                Wr = e1 - e2 + e3 - e4
+                W1, W2, W3, W4, Wr = _inputs(e1, e2, e3, e4, b, bl, dd)
             h = dt
             h2 = 0.5 * h
             _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, k1)

@@ -29,22 +29,14 @@ import os
 
 import numpy as np
 
-AVAILABLE = False
-if os.environ.get("AUTOPILOT_NO_NUMBA", "") not in ("1", "true", "yes"):
-    try:
-        import numba
+from autopilot.jit import jit, numba_enabled
 
-        AVAILABLE = True
-    except ImportError:  # pragma: no cover - numba is a dependency
-        AVAILABLE = False
+AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
 
 _TWO_PI = 2.0 * math.pi
 
 
-def _jit(fn):
-    if not AVAILABLE:
-        return fn
-    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+_jit = jit(AVAILABLE)
 
 
 @_jit

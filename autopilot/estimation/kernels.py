@@ -31,26 +31,39 @@ when an :class:`~autopilot.estimation.ekf.ErrorStateEkf` is built, never mid-fli
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
-AVAILABLE = False
-if os.environ.get("AUTOPILOT_NO_NUMBA", "") not in ("1", "true", "yes"):
-    try:
-        import numba
+from autopilot.jit import jit, numba_enabled
 
-        AVAILABLE = True
-    except ImportError:  # pragma: no cover - numba is a dependency
-        AVAILABLE = False
+AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
 
 N = 19
 
 
-def _jit(fn):
-    if not AVAILABLE:
-        return fn
-    return numba.njit(cache=True, fastmath=False, nogil=True)(fn)
+_jit = jit(AVAILABLE)
+
+
+@_jit
+def _times_exp(q, tx, ty, tz):
+    """q <- q (x) Exp((tx, ty, tz)), normalised, in place (jacobians.quat_exp, quat_multiply_fast)."""
+    an = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if an < 1e-8:
+        k = 0.5 - an * an / 48.0
+        bw, bx, by, bz = 1.0 - an * an / 8.0, k * tx, k * ty, k * tz
+    else:
+        k = math.sin(0.5 * an) / an
+        bw, bx, by, bz = math.cos(0.5 * an), k * tx, k * ty, k * tz
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    nw = qw * bw - qx * bx - qy * by - qz * bz
+    nx = qw * bx + qx * bw + qy * bz - qz * by
+    ny = qw * by - qx * bz + qy * bw + qz * bx
+    nz = qw * bz + qx * by - qy * bx + qz * bw
+    nn = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    q[0] = nw / nn
+    q[1] = nx / nn
+    q[2] = ny / nn
+    q[3] = nz / nn
 
 
 @_jit
@@ -86,22 +99,7 @@ def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd
     v[2] += a2 * dt
     # q <- q (x) Exp(w dt), normalised (jacobians.quat_exp, quat_multiply_fast)
     px, py, pz = w0 * dt, w1 * dt, w2 * dt
-    an = math.sqrt(px * px + py * py + pz * pz)
-    if an < 1e-8:
-        k = 0.5 - an * an / 48.0
-        bw, bx, by, bz = 1.0 - an * an / 8.0, k * px, k * py, k * pz
-    else:
-        k = math.sin(0.5 * an) / an
-        bw, bx, by, bz = math.cos(0.5 * an), k * px, k * py, k * pz
-    nw = qw * bw - qx * bx - qy * by - qz * bz
-    nx = qw * bx + qx * bw + qy * bz - qz * by
-    ny = qw * by - qx * bz + qy * bw + qz * bx
-    nz = qw * bz + qx * by - qy * bx + qz * bw
-    nn = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    q[0] = nw / nn
-    q[1] = nx / nn
-    q[2] = ny / nn
-    q[3] = nz / nn
+    _times_exp(q, px, py, pz)
     # transition matrix blocks (jacobians.transition_matrix / _exp_and_jr)
     a2s = px * px + py * py + pz * pz
     if a2s < 1e-8:
@@ -309,23 +307,7 @@ def joseph_update_inject(P, x, H, R, y, PHT, SI, p, v, q, bg, ba, d, K, IKH, T, 
         ba[i] += dx[12 + i]
         d[i] += dx[15 + i]
     tx, ty, tz = dx[6], dx[7], dx[8]
-    an = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if an < 1e-8:
-        k = 0.5 - an * an / 48.0
-        bw, bx, by, bz = 1.0 - an * an / 8.0, k * tx, k * ty, k * tz
-    else:
-        k = math.sin(0.5 * an) / an
-        bw, bx, by, bz = math.cos(0.5 * an), k * tx, k * ty, k * tz
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    nw = qw * bw - qx * bx - qy * by - qz * bz
-    nx = qw * bx + qx * bw + qy * bz - qz * by
-    ny = qw * by - qx * bz + qy * bw + qz * bx
-    nz = qw * bz + qx * by - qy * bx + qz * bw
-    nn = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    q[0] = nw / nn
-    q[1] = nx / nn
-    q[2] = ny / nn
-    q[3] = nz / nn
+    _times_exp(q, tx, ty, tz)
     # attitude reset G = I - [dth/2]x: P[6:9, :] = G P[6:9, :]; P[:, 6:9] = P[:, 6:9] G^T
     G = np.empty((3, 3))
     G[0, 0], G[0, 1], G[0, 2] = 1.0, 0.5 * tz, -0.5 * ty
