@@ -206,9 +206,7 @@ class FlightCore:
 
     def _hold(self, frame: SensorFrame, truth: TruthState | None) -> RotorCommand:
         """On the ground / motors off: zero rotors, controllers reset (no Delta-u memory)."""
-        self._ground_contact(self._on_ground, self._on_ground)
-        nav = self.estimator.update(frame, 0.0, truth)
-        self.nav = nav
+        nav = self._estimate(frame, truth, held=True)
         t_s = frame.t_us * 1e-6
         self._set_reference_time(t_s)
         self.inner.reset()
@@ -233,14 +231,19 @@ class FlightCore:
         already waiting, see ``autopilot.loop_timing``): the estimator integrates its IMU sample
         over the sample's true interval and applies its fixes with the thrust that was actually
         commanded meanwhile; controllers, command and scheduling are untouched."""
-        if self._on_ground or not self._motors_enabled:
+        return self._estimate(frame, truth, held=self._on_ground or not self._motors_enabled)
+
+    def _estimate(self, frame: SensorFrame, truth: TruthState | None, held: bool) -> NavState:
+        """The estimator update with the ground-contact flags and the collective thrust actually
+        commanded (zero while ``held`` on the ground or with the motors off); sets ``nav``."""
+        if held:
             self._ground_contact(self._on_ground, self._on_ground)
             u1 = 0.0
         else:
             self._ground_contact(False, self.spooling)
             u1 = float(self.u[0])
-        self.nav = self.estimator.update(frame, u1, truth)
-        return self.nav
+        self.nav = nav = self.estimator.update(frame, u1, truth)
+        return nav
 
     def step(self, frame: SensorFrame, truth: TruthState | None = None) -> RotorCommand:
         t_us = frame.t_us
@@ -252,9 +255,7 @@ class FlightCore:
             self.outer.reset()
             self.inner.reset()
             self.u[0] = self._hover_u1
-        self._ground_contact(False, self.spooling)
-        nav = self.estimator.update(frame, float(self.u[0]), truth)
-        self.nav = nav
+        nav = self._estimate(frame, truth, held=False)
         if self.spooling and (float(nav.pos_m[2]) > self._ground_z + LIFTOFF_HEIGHT_M
                               or float(nav.vel_m_s[2]) > LIFTOFF_SPEED_M_S
                               or (t_us - self._spool_start_us) * 1e-6 > SPOOL_MAX_S):
