@@ -93,7 +93,8 @@ class OverrunMonitor:
         self.reset()
 
     def reset(self) -> None:
-        self._events: deque[tuple[int, int, int, float]] = deque()  # (t_us, controlled, skipped, step_s)
+        self._events: deque[tuple[int, int]] = deque()  # (t_us, skipped) per controlled pass
+        self._worst: deque[tuple[int, float]] = deque()  # (t_us, step_s), step_s decreasing: window max
         self._controlled = 0
         self._skipped = 0
         self.skipped_total = 0
@@ -103,23 +104,36 @@ class OverrunMonitor:
 
     def record(self, t_us: int, skipped: int, step_s: float = 0.0) -> OverrunStatus:
         """One loop pass that controlled the frame at ``t_us`` after skipping ``skipped`` older
-        ones; ``step_s`` is how long the pass took (wall seconds, for the report only)."""
+        ones; ``step_s`` is how long the pass took (wall seconds, for the report only).
+
+        O(1) amortised per pass (it runs every frame): window sums are kept incrementally and the
+        window's longest pass by a monotonic deque; the status object is reused while unchanged.
+        """
         skipped = max(0, int(skipped))
-        if self._events and t_us < self._events[-1][0]:  # the clock went back (plant restart)
-            self._events.clear()
+        t_us = int(t_us)
+        step_s = float(step_s)
+        events = self._events
+        if events and t_us < events[-1][0]:  # the clock went back (plant restart)
+            events.clear()
+            self._worst.clear()
             self._controlled = self._skipped = 0
             self._failing_since_us = None
-        ev = (int(t_us), 1, skipped, float(step_s))
-        self._events.append(ev)
+        events.append((t_us, skipped))
+        worst = self._worst
+        while worst and worst[-1][1] <= step_s:
+            worst.pop()
+        worst.append((t_us, step_s))
         self._controlled += 1
         self._skipped += skipped
         self.controlled_total += 1
         self.skipped_total += skipped
         horizon = t_us - self.window_us
-        while self._events and self._events[0][0] <= horizon:
-            old = self._events.popleft()
-            self._controlled -= old[1]
-            self._skipped -= old[2]
+        while events[0][0] <= horizon:
+            old = events.popleft()
+            self._controlled -= 1
+            self._skipped -= old[1]
+        while worst[0][0] <= horizon:
+            worst.popleft()
         total = self._controlled + self._skipped
         frac = self._skipped / total if total else 0.0
         failing = frac > self.max_fraction
@@ -134,9 +148,12 @@ class OverrunMonitor:
             level = OverrunLevel.OVERRUN
         else:
             level = OverrunLevel.OK
-        worst = max((e[3] for e in self._events), default=0.0)
-        self.status = OverrunStatus(level, self.skipped_total, self._skipped, frac, worst)
-        return self.status
+        st = self.status
+        w = worst[0][1]
+        if (st.level is not level or st.skipped_total != self.skipped_total or st.skipped_window != self._skipped
+                or st.window_fraction != frac or st.worst_step_s != w):
+            self.status = st = OverrunStatus(level, self.skipped_total, self._skipped, frac, w)
+        return st
 
 
 

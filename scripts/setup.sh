@@ -49,5 +49,6 @@ fi
 from sitl import kernels as plant_kernels
 from autopilot.control import kernels as control_kernels
 from autopilot.estimation import kernels as ekf_kernels
-plant_kernels.warm_up(); control_kernels.warm_up(); ekf_kernels.warm_up()
+from autopilot.navigation import kernels as trajectory_kernels
+plant_kernels.warm_up(); control_kernels.warm_up(); ekf_kernels.warm_up(); trajectory_kernels.warm_up()
 ' || { echo "setup: compiling the numba kernels failed" >&2; exit 1; }

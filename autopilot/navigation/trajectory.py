@@ -54,6 +54,7 @@ reached when they take effect. ``update`` returns the items reached, in mission 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -61,6 +62,7 @@ from typing import Sequence
 import numpy as np
 
 from autopilot.frames import wrap_pi
+from autopilot.navigation import kernels as _kernels
 from autopilot.navigation.config import NavigationConfig
 from autopilot.navigation.mission import PlanStep, SpeedKind, StepKind
 
@@ -73,6 +75,7 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
 _GL_X = 0.5 * (_GL_X + 1.0)
 _GL_W = 0.5 * _GL_W
 _ARC_SUBDIV = 16
+_kernels.warm_up()  # compiled or loaded at import, never mid-flight
 
 
 # ---- reference state ---------------------------------------------------------------------------
@@ -149,7 +152,7 @@ class SpeedProfile:
             add(vp, vp, max(L - d1 - d2, 0.0))
             add(vp, v1, d2)
         arr = np.array(phases, float).reshape(-1, 5)
-        self._t0, self._s0, self._v0, self._v1, self._T = (arr[:, i] for i in range(5))
+        self._t0, self._s0, self._v0, self._v1, self._T = (np.ascontiguousarray(arr[:, i]) for i in range(5))
         self.duration_s = float(t0)
         # Rounding: scale so the profile ends exactly at length_m.
         self._s_scale = self.length_m / s0 if s0 > 0.0 else 1.0
@@ -344,6 +347,8 @@ class _Leg:
             n = tau.size
             pos = np.tile(self.hold_pos if self.hold_pos is not None else self.end_pos, (n, 1))
             return pos, np.zeros((n, 3)), np.zeros((n, 3))
+        if _kernels.AVAILABLE:
+            return _leg_states_compiled(self.profile, self.path, tau)
         s, v, a = self.profile.evaluate(tau)
         return self.path.evaluate(s, v, a)
 
@@ -359,6 +364,18 @@ class _Leg:
     @property
     def yaw_end(self) -> float:
         return self.yaw_keys[-1][2] if self.yaw_keys else self.yaw0
+
+
+def _leg_states_compiled(profile: "SpeedProfile", path: "HermitePath",
+                         tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``path.evaluate(*profile.evaluate(tau))`` in one compiled call (``navigation.kernels``)."""
+    tau = np.ascontiguousarray(tau, dtype=float).reshape(-1)
+    n = tau.size
+    pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    _kernels.leg_states(tau, profile._t0, profile._s0, profile._v0, profile._v1, profile._T,
+                        profile.duration_s, profile._s_scale, path._c, path._node_s, path._node_seg,
+                        path._node_u, path.length_m, _GL_X, _GL_W, pos, vel, acc)
+    return pos, vel, acc
 
 
 def _yaw_key(t_rel: float, y_from: float, y_target: float, rate_rad_s: float) -> tuple[float, float, float, float]:
@@ -414,9 +431,28 @@ class _Timeline:
     def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         times = np.asarray(times, float)
         n = times.size
-        pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
         starts = self.starts(float(times.max()) if n else self.active_start_s)
+        if len(starts) == 1:  # one leg (the common case): no per-leg split
+            k, t0 = starts[0]
+            return self.legs[k].evaluate(times - t0)
+        if n == 1:  # one time (the flight core's reference point): the last leg started by then
+            t = float(times.flat[0])
+            j = max(0, min(bisect.bisect_right([s for _, s in starts], t) - 1, len(starts) - 1))
+            k, t0 = starts[j]
+            return self.legs[k].evaluate(times.reshape(1) - t0)
+        pos, vel, acc = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
         bounds = np.array([s for _, s in starts])
+        flat = times.reshape(-1)
+        if times.ndim == 1 and bool(np.all(flat[1:] >= flat[:-1])):
+            # ascending times (a preview): leg j takes the slice bounds[j] <= t < bounds[j + 1]
+            # (before the first start: leg 0), the same split as below without masks
+            cuts = [0, *np.searchsorted(flat, bounds[1:], side="left").tolist(), n]
+            for j in range(len(starts)):
+                a0, a1 = cuts[j], cuts[j + 1]
+                if a1 > a0:
+                    k, t0 = starts[j]
+                    pos[a0:a1], vel[a0:a1], acc[a0:a1] = self.legs[k].evaluate(flat[a0:a1] - t0)
+            return pos, vel, acc
         idx = np.clip(np.searchsorted(bounds, times, side="right") - 1, 0, len(starts) - 1)
         for j in np.unique(idx):
             k, t0 = starts[j]
