@@ -143,3 +143,118 @@ def test_autopilot_flies_the_conformance_plant(processes, tmp_path) -> None:
     assert "malformed=0" in summary and "stopped at frame" in summary, plant.stderr()[-4000:]
     print(f"hover on the conformance plant: max {dist:.3f} m from the hover point, max tilt "
           f"{math.degrees(tilt):.2f} deg; {summary}")
+
+
+# ---- the other direction: the real sitl, probed with the page's byte layouts ------------------
+
+
+def _load_page_codec():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("conformance_plant", PLANT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.timeout(120)
+def test_sitl_speaks_the_page(processes) -> None:
+    """Lockstep rules of the page on the real ``sitl``, with a peer that packs bytes from the
+    page's tables (the conformance plant's structs) and uses zenoh directly: re-sends repeat the
+    SENSORS bytes without TRUTH, HELLO brings SENSORS and CLOCK, an answer advances exactly one
+    frame (TRUTH follows, same frame and t_us), duplicate / future / wrong-epoch answers and a
+    malformed command change nothing and are counted in CLOCK, 50 Hz fixes come in every 5th
+    frame stamped with the frame time, RESET starts frame 0 with a new epoch."""
+    import json
+    import queue as _queue
+
+    import zenoh
+
+    pc = _load_page_codec()
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "ground-start", "--set", "link.lockstep_resend_s=0.2")
+    sitl.wait_for_log("plant epoch", timeout=30)
+    got: _queue.Queue = _queue.Queue()
+    cfg = {"mode": "peer", "connect": {"endpoints": [ep]}, "scouting": {"multicast": {"enabled": False}},
+           "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}}
+    session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
+    try:
+        for key in ("sensors", "truth", "clock"):
+            session.declare_subscriber(f"quad/0/{key}", lambda s, k=key: got.put((k, s.payload.to_bytes())))
+        pub = session.declare_publisher("quad/0/command", express=True)
+        my_epoch = 0x1234ABCD
+
+        def next_msg(kind: str, timeout: float = 5.0, skip=()):
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                try:
+                    k, data = got.get(timeout=0.05)
+                except _queue.Empty:
+                    continue
+                if k == kind:
+                    return data
+                assert k in skip, f"unexpected {k} message while waiting for {kind}"
+            raise AssertionError(f"no {kind} within {timeout} s")
+
+        def command(plant_epoch: int, frame: int, omega=(0.0,) * 4, flags: int = 0, version: int = 2) -> None:
+            pub.put(pc.COMMAND.pack(pc.MAGIC, version, pc.T_COMMAND, 0, 72, 0, my_epoch, plant_epoch, flags, frame,
+                                    frame * 4000, *omega))
+
+        def sensors(data: bytes):
+            v = pc.SENSORS.unpack(data)
+            assert v[:6] == (pc.MAGIC, 2, pc.T_SENSORS, 0, 160, 0) and len(data) == 160
+            return v  # v[6] epoch, v[7] frame, v[8] t_us, v[9] present, v[11] imu t_us, v[18] position t_us
+
+        # frame 0 re-sent every 0.2 s, the same bytes each time, never with a TRUTH
+        first = next_msg("sensors", 10, skip=("clock",))
+        again = next_msg("sensors", 1.0, skip=("clock",))
+        assert again == first
+        s0 = sensors(first)
+        epoch, frame, t_us, present = s0[6], s0[7], s0[8], s0[9]
+        assert epoch != 0 and frame == 0 and t_us == 0 and s0[11] == 0
+        assert present == pc.HAS_POSITION | pc.HAS_HEADING and s0[18] == 0 and s0[22] == 0
+        assert abs(s0[17] - 9.81) < 0.5, "at rest the accelerometer reads (0, 0, +g)"
+        # HELLO: the same frame again at once, and a CLOCK
+        while not got.empty():
+            got.get_nowait()
+        command(0, 0, flags=pc.HELLO)
+        assert next_msg("sensors", 0.15, skip=("clock",)) == first
+        c = pc.CLOCK.unpack(next_msg("clock", 2, skip=("sensors",)))
+        assert c[6] == epoch and c[7] == 0 and c[9] == 4000 and c[10] == pc.MODE_LOCKSTEP
+        assert c[11] == pc.STATE_STARTING and c[13] == 0.0 and c[14] == my_epoch
+        # answer frame 0: exactly frame 1, then its TRUTH
+        while not got.empty():
+            got.get_nowait()
+        command(epoch, 0)
+        s1 = sensors(next_msg("sensors", 2, skip=("clock",)))
+        assert (s1[6], s1[7], s1[8], s1[11], s1[9]) == (epoch, 1, 4000, 4000, 0)
+        t1 = pc.TRUTH.unpack(next_msg("truth", 2, skip=("clock",)))
+        assert (t1[6], t1[7], t1[8], t1[9] & 1) == (epoch, 1, 4000, 1)  # resting on the ground
+        # duplicate, future, wrong epoch and a malformed (version 1) answer: nothing advances
+        command(epoch, 0)
+        command(epoch, 7)
+        command(epoch ^ 0xFFFF, 1)
+        command(epoch, 1, version=1)
+        with pytest.raises(AssertionError):
+            next_msg("truth", 0.5, skip=("sensors", "clock"))  # only re-sends of frame 1 come
+        # frames 2..5: the 50 Hz fixes in frame 5, stamped with its time
+        for k in range(1, 5):
+            command(epoch, k)
+            s = sensors(next_msg("sensors", 2, skip=("clock", "truth")))
+            assert s[7] == k + 1
+        assert s[9] == pc.HAS_POSITION | pc.HAS_HEADING and s[18] == s[22] == s[8] == 20000
+        # the counters, asked for with a HELLO
+        command(epoch, 0, flags=pc.HELLO)
+        c = pc.CLOCK.unpack(next_msg("clock", 2, skip=("sensors", "truth")))
+        assert c[7] == 5 and c[11] == pc.STATE_RUNNING
+        assert c[16] == 5, c           # commands_accepted
+        assert c[17] == 3, c           # duplicate + future + wrong epoch
+        assert c[18] == 1, c           # malformed
+        # RESET: frame 0 of a new session
+        while not got.empty():
+            got.get_nowait()
+        command(epoch, 0, flags=pc.RESET)
+        r0 = sensors(next_msg("sensors", 2, skip=("clock", "truth")))
+        assert r0[7] == 0 and r0[8] == 0 and r0[6] not in (0, epoch)
+    finally:
+        session.close()
+    assert sitl.stop(timeout=10) == 0, sitl.output()
