@@ -26,9 +26,16 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from sitl.sim_vehicle import child_env
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def child_env() -> dict[str, str]:
+    """The environment of the processes the main job starts by their commands (it imports none
+    of them): single-threaded BLAS (threaded BLAS on tiny matrices slows MPC steps), MAVLink 2,
+    unbuffered output."""
+    defaults = {"OPENBLAS_NUM_THREADS": "1", "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
+    return {**defaults, **os.environ}
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:

@@ -1,6 +1,6 @@
 """Inbound-flood benchmark of ``MavlinkServer.service`` (not a test; run it by hand).
 
-    OPENBLAS_NUM_THREADS=1 MAVLINK20=1 .venv/bin/python tests/unit/mavlink_flood_bench.py [--frames 200000]
+    OPENBLAS_NUM_THREADS=1 MAVLINK20=1 .venv/bin/python -m benchmarks.mavlink_flood [--frames 200000]
 
 A real server (commander, mission store, parameter registry, ``tcpin`` endpoint on a free port)
 is serviced every 4 ms (the 250 Hz control frame) while a separate process pushes ``--frames``
@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402

@@ -1,4 +1,4 @@
-"""EKF timing benchmark (not a timed test): ``python -m autopilot.estimation.bench``.
+"""EKF timing benchmark (not a timed test): ``python -m benchmarks.ekf``.
 
 Flies the plant with the cascade MPC on the EKF (or, with ``--no-core``, replays the plant's
 sensors of a hover) and prints p50/p99 of the EKF prediction (one IMU sample), of one gated
@@ -42,7 +42,7 @@ def _pct(v: list[float]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m autopilot.estimation.bench", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.ekf", description=__doc__.split("\n\n")[0])
     add_config_arguments(parser, scenario_default="paper-nominal")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds")
     parser.add_argument("--seed", type=int, default=0)

@@ -1,4 +1,4 @@
-"""``python -m sitl.benchmark``: plant physics speed and lockstep round trips over zenoh.
+"""``python -m benchmarks``: plant physics speed and lockstep round trips over zenoh.
 
 Measures, on this machine:
 
@@ -26,7 +26,7 @@ hover ``--hover`` simulated seconds, then report
   them) while hovering: median and p99;
 - the time to upload a 100-item mission (MISSION_COUNT .. MISSION_ACK) while hovering.
 
-    python -m sitl.benchmark --stack [--hover 40] [--estimator ekf|truth] [--json FILE]
+    python -m benchmarks --stack [--hover 40] [--estimator ekf|truth] [--json FILE]
 
 ``--all`` runs every figure the speed work is judged by, in one sitting, and prints one JSON
 object (``summary`` first-level figures plus the detail of each part): plant and codec cost, zenoh
@@ -35,7 +35,7 @@ at ``--speedup max`` with per-process CPU per frame and frames answered, a 200,0
 flood while hovering at 1x (loop p50/p99 of that window, truth deviation from SIM_STATE), the
 helix main job, and ``sitl.evaluate`` on truth and on the EKF::
 
-    python -m sitl.benchmark --all --json bench.json
+    python -m benchmarks --all --json bench.json
 """
 
 from __future__ import annotations
@@ -186,7 +186,7 @@ def bench_transport(seconds: float) -> dict:
 
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    child = subprocess.Popen([sys.executable, "-m", "sitl.benchmark", "--role", "echo", "--listen", ep],
+    child = subprocess.Popen([sys.executable, "-m", "benchmarks.speed", "--role", "echo", "--listen", ep],
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, cwd=str(REPO_ROOT), text=True)
     try:
         if child.stdout.readline().strip() != "ready":
@@ -663,7 +663,7 @@ def _write_json(result: dict, dest: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sitl.benchmark", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per figure (default 3 s)")
     p.add_argument("--scenario", default="paper-nominal")
     p.add_argument("--json", default=None, metavar="FILE", help="also write the results as JSON ('-': stdout)")
