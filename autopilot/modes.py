@@ -52,19 +52,30 @@ class FlightMode(enum.IntEnum):
     BRAKE = 17
 
 
+class ModeAction(enum.Enum):
+    """What the commander flies on entering a mode armed (``MODE_ACTION``)."""
+
+    MISSION = "mission"  # the stored mission from its current item (re-entry while flying it: no change)
+    HOLD_SMOOTH = "hold_smooth"  # come to rest smoothly (braking within the limits), hold there
+    HOLD_HERE = "hold_here"  # hold the point of entry (stop as hard as the limits allow)
+    LAND = "land"  # descend where the vehicle is until touchdown
+    RTL = "rtl"  # climb to the RTL altitude, return above home, land (on the ground: land)
+
+
+#: Every mode the commander can fly, and how it flies it (see the table in the module docstring).
+MODE_ACTION: dict[FlightMode, ModeAction] = {
+    FlightMode.ALT_HOLD: ModeAction.HOLD_HERE,
+    FlightMode.AUTO: ModeAction.MISSION,
+    FlightMode.GUIDED: ModeAction.HOLD_SMOOTH,  # until a position target or takeoff arrives
+    FlightMode.LOITER: ModeAction.HOLD_SMOOTH,
+    FlightMode.RTL: ModeAction.RTL,
+    FlightMode.LAND: ModeAction.LAND,
+    FlightMode.POSHOLD: ModeAction.HOLD_SMOOTH,
+    FlightMode.BRAKE: ModeAction.HOLD_HERE,
+}
+
 #: Modes the commander can actually fly.
-SUPPORTED_MODES: frozenset[FlightMode] = frozenset(
-    {
-        FlightMode.ALT_HOLD,
-        FlightMode.AUTO,
-        FlightMode.GUIDED,
-        FlightMode.LOITER,
-        FlightMode.RTL,
-        FlightMode.LAND,
-        FlightMode.POSHOLD,
-        FlightMode.BRAKE,
-    }
-)
+SUPPORTED_MODES: frozenset[FlightMode] = frozenset(MODE_ACTION)
 
 #: Why a known-but-unsupported mode is refused (sent as STATUSTEXT).
 REFUSAL_REASON: dict[FlightMode, str] = {
@@ -92,18 +103,25 @@ PX4_SUB_AUTO_FOLLOW = 8
 PX4_SUB_AUTO_PRECLAND = 9
 
 
+class ModeEncoding(enum.StrEnum):
+    """Which DO_SET_MODE encoding a request used (``StrEnum``: compares equal to its value)."""
+
+    ARDUCOPTER = "arducopter"
+    PX4 = "px4"
+
+
 @dataclass(frozen=True, slots=True)
 class ModeRequest:
     """A decoded mode change request.
 
     ``mode`` is None when the request names no mode this vehicle knows (``reason`` says why).
     ``takeoff`` is True for PX4 AUTO/TAKEOFF, which this vehicle flies as a takeoff in GUIDED.
-    ``custom_mode`` is the raw number received (ArduCopter reading) for messages.
+    ``source`` is the encoding the request was read in.
     """
 
     mode: FlightMode | None
     takeoff: bool = False
-    source: str = "arducopter"  # "arducopter" or "px4"
+    source: ModeEncoding = ModeEncoding.ARDUCOPTER
     reason: str = ""
 
 
@@ -161,8 +179,8 @@ def decode_px4(main_mode: int, sub_mode: int) -> ModeRequest:
     """A PX4 (main, sub) mode pair as MAVSDK sends it to a generic autopilot."""
     if main_mode == PX4_MAIN_AUTO and sub_mode in _PX4_AUTO_SUB:
         mode, takeoff = _PX4_AUTO_SUB[sub_mode]
-        return ModeRequest(mode, takeoff=takeoff, source="px4")
-    return ModeRequest(None, source="px4", reason=f"PX4 mode {main_mode}/{sub_mode} not supported")
+        return ModeRequest(mode, takeoff=takeoff, source=ModeEncoding.PX4)
+    return ModeRequest(None, source=ModeEncoding.PX4, reason=f"PX4 mode {main_mode}/{sub_mode} not supported")
 
 
 def decode_do_set_mode(param1: float, param2: float, param3: float) -> ModeRequest:
@@ -180,9 +198,23 @@ def decode_do_set_mode(param1: float, param2: float, param3: float) -> ModeReque
     if sub != 0:
         main = _finite_int(param2)
         if main is None:
-            return ModeRequest(None, source="px4", reason=f"main mode {param2!r} is not a whole number")
+            return ModeRequest(None, source=ModeEncoding.PX4, reason=f"main mode {param2!r} is not a whole number")
         return decode_px4(main, sub)
     return decode_arducopter(param2)
+
+
+#: The PX4 (main, sub) mode pair that means each mode.
+_PX4_MODE: dict[FlightMode, tuple[int, int]] = {
+    FlightMode.AUTO: (PX4_MAIN_AUTO, PX4_SUB_AUTO_MISSION),
+    FlightMode.LOITER: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
+    FlightMode.POSHOLD: (PX4_MAIN_POSCTL, 0),
+    FlightMode.RTL: (PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL),
+    FlightMode.LAND: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND),
+    FlightMode.GUIDED: (PX4_MAIN_OFFBOARD, 0),
+    FlightMode.ALT_HOLD: (PX4_MAIN_ALTCTL, 0),
+    FlightMode.BRAKE: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
+    FlightMode.STABILIZE: (PX4_MAIN_STABILIZED, 0),
+}
 
 
 def px4_custom_mode(mode: FlightMode) -> int:
@@ -191,16 +223,5 @@ def px4_custom_mode(mode: FlightMode) -> int:
     Not sent in the HEARTBEAT (that carries the ArduCopter number); documented so that tools can
     translate.
     """
-    table = {
-        FlightMode.AUTO: (PX4_MAIN_AUTO, PX4_SUB_AUTO_MISSION),
-        FlightMode.LOITER: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
-        FlightMode.POSHOLD: (PX4_MAIN_POSCTL, 0),
-        FlightMode.RTL: (PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL),
-        FlightMode.LAND: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND),
-        FlightMode.GUIDED: (PX4_MAIN_OFFBOARD, 0),
-        FlightMode.ALT_HOLD: (PX4_MAIN_ALTCTL, 0),
-        FlightMode.BRAKE: (PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER),
-        FlightMode.STABILIZE: (PX4_MAIN_STABILIZED, 0),
-    }
-    main, sub = table[mode]
+    main, sub = _PX4_MODE[mode]
     return (main << 16) | (sub << 24)

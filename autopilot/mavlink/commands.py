@@ -188,7 +188,8 @@ class CommandDispatcher:
             return
         try:
             outcome = self.target.execute(cmd, now_s)
-        except Exception as exc:  # a handler bug must not kill the link
+        except Exception as exc:  # the MAVLink boundary: a handler bug fails the command (ACK FAILED,
+            # STATUSTEXT, stats.errors) instead of killing the link and the autopilot
             self.stats.errors += 1
             outcome = Outcome(FAILED, f"command {cmd.command} failed: {exc}"[:150], mavlink.MAV_SEVERITY_ERROR)
         self.stats.executed += 1
@@ -206,7 +207,9 @@ class CommandDispatcher:
         for cid, run in list(self._running.items()):
             try:
                 done, result, progress = run.running.poll(now_s)
-            except Exception:
+            except Exception as exc:  # as in dispatch: the command fails, reported, the link lives
+                self.stats.errors += 1
+                self.statustext(mavlink.MAV_SEVERITY_ERROR, f"command {run.cmd.command} failed: {exc}"[:150])
                 done, result, progress = True, FAILED, 0
             run.progress = int(max(0, min(100, progress)))
             if done:

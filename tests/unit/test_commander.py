@@ -6,9 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.commander import Commander, LandedState, LinkStatus, NavigationPlanner, Result, SensorHealth
+from autopilot.commander import (
+    Commander,
+    EventKind,
+    LandedState,
+    LinkStatus,
+    NavigationPlanner,
+    Result,
+    SensorHealth,
+    TrajectoryKind,
+)
 from autopilot.failsafe_config import GCS_ACTION_RTL, FailsafeConfig
-from autopilot.modes import FlightMode, decode_do_set_mode
+from autopilot.modes import MODE_ACTION, FlightMode, ModeAction, decode_do_set_mode
 from autopilot.nav_state import NavState
 from autopilot.navigation.config import NavigationConfig
 from autopilot.navigation.geodesy import LocalFrame
@@ -239,7 +248,7 @@ def test_estimator_unhealthy_during_a_mission_landing_keeps_auto_and_completes()
     s.store.replace(_items((0, 0, 2)) + [MissionItem(1, 6, 21)])
     s.c.set_mode(FlightMode.AUTO)
     s.c.arm()
-    assert s.run_until(lambda: s.c._reference_z_now() <= 0.0 and s.pos[2] < 0.3, 40)
+    assert s.run_until(lambda: s.c.reference_z_now() <= 0.0 and s.pos[2] < 0.3, 40)
     s.healthy = False  # e.g. the EKF upset by the touchdown
     assert s.run_until(lambda: not s.c.armed, 20)
     assert s.c.mode == FlightMode.AUTO
@@ -406,3 +415,41 @@ def test_arming_refused_while_the_control_loop_overruns() -> None:
     s.skip_per_step = 0
     s.step(int(1.2e6 / DT_US))  # a clean second
     assert s.c.arm().ok
+
+
+# ---- mode entry table ---------------------------------------------------------------------------
+
+#: The trajectory each mode action flies when entered in flight (AUTO needs a mission: below).
+ACTION_KIND = {ModeAction.HOLD_SMOOTH: TrajectoryKind.HOLD, ModeAction.HOLD_HERE: TrajectoryKind.HOLD,
+               ModeAction.LAND: TrajectoryKind.LAND, ModeAction.RTL: TrajectoryKind.RTL}
+
+
+@pytest.mark.parametrize("mode", [m for m, a in MODE_ACTION.items() if a is not ModeAction.MISSION])
+def test_entering_a_mode_in_flight_flies_its_action(mode: FlightMode) -> None:
+    s = Sim().boot()
+    assert s.c.arm().ok and s.c.takeoff(3.0).ok
+    assert s.run_until(lambda: s.c.landed_state == LandedState.IN_AIR, 10.0)
+    assert s.c.guided_target([3.0, 0.0, 3.0]).ok
+    s.step(25)  # moving at cruise speed
+    if mode == FlightMode.GUIDED:  # GUIDED again would change nothing: come from LOITER's braking
+        assert s.c.set_mode(FlightMode.LOITER).ok
+    assert s.c.set_mode(mode).ok and s.c.mode == mode
+    assert s.c.reference.kind == ACTION_KIND[MODE_ACTION[mode]]
+    moving = float(np.linalg.norm(s.c.reference.state(s.t_us * 1e-6).vel_enu_m_s))
+    if MODE_ACTION[mode] is ModeAction.HOLD_HERE:
+        assert moving == 0.0  # held where entered
+    elif MODE_ACTION[mode] is ModeAction.HOLD_SMOOTH:
+        assert moving > 0.5  # brakes from the current speed
+    s.events += s.c.drain_events()
+    mode_events = [e for e in s.events if e.kind == EventKind.MODE]
+    assert mode_events[-1].text == mode.name and mode_events[-1].kind == "mode"  # StrEnum: the wire name
+
+
+def test_rtl_on_the_ground_lands_and_auto_entry_starts_the_mission() -> None:
+    s = Sim().boot()
+    s.store.replace(_items((0, 0, 2), (2, 0, 2)))
+    assert s.c.arm().ok
+    assert s.c.set_mode(FlightMode.RTL).ok and s.c.reference.kind == TrajectoryKind.LAND
+    assert s.c.set_mode(FlightMode.AUTO).ok and s.c.reference.kind == TrajectoryKind.MISSION
+    ref = s.c.reference
+    assert s.c.set_mode(FlightMode.AUTO).ok and s.c.reference is ref  # re-entry keeps flying it

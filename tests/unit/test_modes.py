@@ -12,7 +12,12 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.telemetry import heartbeat_base_mode
 from autopilot.modes import (
+    MODE_ACTION,
+    REFUSAL_REASON,
+    SUPPORTED_MODES,
     FlightMode,
+    ModeAction,
+    ModeEncoding,
     decode_arducopter,
     decode_do_set_mode,
     mode_from_name,
@@ -81,3 +86,16 @@ def test_names_and_px4_words() -> None:
     assert mode_name(42) == "Mode(42)"
     hb_auto = px4_custom_mode(FlightMode.AUTO)
     assert (hb_auto >> 16) & 0xFF == 4 and (hb_auto >> 24) & 0xFF == 4
+
+
+def test_every_mode_is_flown_by_an_action_or_refused_with_a_reason() -> None:
+    assert SUPPORTED_MODES == frozenset(MODE_ACTION)
+    for mode in FlightMode:
+        assert (mode in MODE_ACTION) != (mode in REFUSAL_REASON), mode
+    assert set(MODE_ACTION.values()) == set(ModeAction)
+    assert MODE_ACTION[FlightMode.BRAKE] is ModeAction.HOLD_HERE and MODE_ACTION[FlightMode.AUTO] is ModeAction.MISSION
+
+
+def test_mode_encoding_compares_as_its_wire_name() -> None:
+    assert decode_do_set_mode(1, 4, 4).source is ModeEncoding.PX4 == "px4"
+    assert decode_arducopter(5).source is ModeEncoding.ARDUCOPTER == "arducopter"

@@ -1,0 +1,59 @@
+"""Commander: flight modes, arming, takeoff/land, missions, GUIDED targets and failsafes.
+
+Pure logic (no I/O, no clock reads), one concept per module:
+
+* ``types``: MAVLink-mirroring enums (Result, Severity, LandedState, SystemState,
+  MissionState), decisions, events, link facts, and the Trajectory / Planner / MissionSource
+  interfaces.
+* ``arming``: the arming checks.
+* ``land_detector``: the land detector (:class:`LandDetector`).
+* ``failsafes``: plant link, estimator, fence, GCS and control-loop overrun failsafes.
+* ``planner``: the navigation package behind the Planner interface (:class:`NavigationPlanner`).
+* ``state_machine``: the :class:`Commander` that runs them (behaviour in its docstring).
+"""
+
+from autopilot.commander.arming import ArmingCheck, ArmingFailure, first_failed_check
+from autopilot.commander.failsafes import (
+    LANDING_MODES,
+    OVERRUN_REPORT_INTERVAL_S,
+    Disarm,
+    EnterMode,
+    FailsafeAction,
+    FailsafeLatch,
+    Failsafes,
+    Say,
+    fence_breached,
+)
+from autopilot.commander.land_detector import LandDetector, LandInputs, LandUpdate
+from autopilot.commander.planner import NavigationPlanner, NavTrajectory
+from autopilot.commander.state_machine import Commander
+from autopilot.commander.types import (
+    ACCEPT,
+    FLYING_STATES,
+    Decision,
+    DisarmReason,
+    Event,
+    EventKind,
+    LandedState,
+    LinkStatus,
+    MissionSource,
+    MissionState,
+    Planner,
+    Result,
+    SensorHealth,
+    Severity,
+    SystemState,
+    Trajectory,
+    TrajectoryEvent,
+    TrajectoryEventKind,
+    TrajectoryKind,
+)
+
+__all__ = [
+    "ACCEPT", "FLYING_STATES", "LANDING_MODES", "OVERRUN_REPORT_INTERVAL_S",
+    "ArmingCheck", "ArmingFailure", "Commander", "Decision", "Disarm", "DisarmReason", "EnterMode", "Event",
+    "EventKind", "FailsafeAction", "FailsafeLatch", "Failsafes", "LandDetector", "LandInputs", "LandUpdate",
+    "LandedState", "LinkStatus", "MissionSource", "MissionState", "NavTrajectory", "NavigationPlanner", "Planner",
+    "Result", "Say", "SensorHealth", "Severity", "SystemState", "Trajectory", "TrajectoryEvent",
+    "TrajectoryEventKind", "TrajectoryKind", "fence_breached", "first_failed_check",
+]
