@@ -38,6 +38,19 @@ def _speed_at(c, seg, u):
 
 
 @_jit
+def _last_at_or_before(table, x):
+    """``searchsorted(table, x, side="right") - 1`` clipped to [0, len - 1] (ascending table)."""
+    lo, hi = 0, table.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if table[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return min(max(lo - 1, 0), table.shape[0] - 1)
+
+
+@_jit
 def leg_states(tau_s, t0, s0, v0, v1, ramp_T, duration_s, s_scale, c, node_s, node_seg, node_u,
                length_m, gl_x, gl_w, pos, vel, acc):
     """Position, velocity, acceleration (ENU, m, m/s, m/s^2) of a path leg at leg times ``tau_s``.
@@ -48,7 +61,6 @@ def leg_states(tau_s, t0, s0, v0, v1, ramp_T, duration_s, s_scale, c, node_s, no
     of ``pos``, ``vel``, ``acc`` (each (n, 3)).
     """
     n_ph = t0.shape[0]
-    n_nodes = node_s.shape[0]
     n_gl = gl_x.shape[0]
     for r in range(tau_s.shape[0]):
         # -- speed profile: (s, v, a) at tau --
@@ -56,15 +68,7 @@ def leg_states(tau_s, t0, s0, v0, v1, ramp_T, duration_s, s_scale, c, node_s, no
         if n_ph == 0:
             s = v = a = 0.0
         else:
-            # searchsorted(t0, tau, side="right") - 1, clipped to [0, n_ph - 1]
-            lo, hi = 0, n_ph
-            while lo < hi:
-                mid = (lo + hi) // 2
-                if t0[mid] <= tau:
-                    lo = mid + 1
-                else:
-                    hi = mid
-            i = min(max(lo - 1, 0), n_ph - 1)
+            i = _last_at_or_before(t0, tau)
             T = ramp_T[i]
             x = min(max((tau - t0[i]) / T, 0.0), 1.0)
             va, dv = v0[i], v1[i] - v0[i]
@@ -79,14 +83,7 @@ def leg_states(tau_s, t0, s0, v0, v1, ramp_T, duration_s, s_scale, c, node_s, no
             s = s * s_scale
         # -- arc length -> (segment, u), Newton on the quadrature arc length --
         s = min(max(s, 0.0), length_m)
-        lo, hi = 0, n_nodes
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if node_s[mid] <= s:
-                lo = mid + 1
-            else:
-                hi = mid
-        j = min(max(lo - 1, 0), n_nodes - 1)
+        j = _last_at_or_before(node_s, s)
         seg = node_seg[j]
         u_j = node_u[j]
         s_j = node_s[j]

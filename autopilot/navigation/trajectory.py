@@ -57,7 +57,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -483,17 +483,21 @@ class _SourceBase:
     _eval_cache: tuple | None = None  # (timeline, version, times bytes, (pos, vel, acc))
     _yaw_cache: tuple | None = None  # (timeline, version, t_s.hex(), yaw)
 
-    def _evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``self._tl.evaluate(times)`` through the one-entry cache; the caller must copy."""
+    def _cached(self, slot: str, key: Any, compute: Callable[[], Any]) -> Any:
+        """``compute()`` through the one-entry cache in attribute ``slot``, valid while the
+        timeline and its progress version are the same and ``key`` matches."""
         tl = self._tl
-        times = np.asarray(times, float)  # what _Timeline.evaluate does first
-        key = times.tobytes()
-        c = self._eval_cache
+        c = getattr(self, slot)
         if c is not None and c[0] is tl and c[1] == tl.version and c[2] == key:
             return c[3]
-        out = tl.evaluate(times)
-        self._eval_cache = (tl, tl.version, key, out)
+        out = compute()
+        setattr(self, slot, (tl, tl.version, key, out))
         return out
+
+    def _evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``self._tl.evaluate(times)`` through the one-entry cache; the caller must copy."""
+        times = np.asarray(times, float)  # what _Timeline.evaluate does first
+        return self._cached("_eval_cache", times.tobytes(), lambda: self._tl.evaluate(times))
 
     def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
         """Positions at t_s + i dt_s, i = 0..n-1, shape (n, 3), ENU (m)."""
@@ -509,13 +513,8 @@ class _SourceBase:
         tl = self._tl
         if type(t_s) is not float:
             return tl.yaw(t_s)
-        key = t_s.hex()  # bit for bit (0.0 and -0.0 differ)
-        c = self._yaw_cache
-        if c is not None and c[0] is tl and c[1] == tl.version and c[2] == key:
-            return c[3]
-        y = tl.yaw(t_s)
-        self._yaw_cache = (tl, tl.version, key, y)
-        return y
+        # keyed bit for bit (0.0 and -0.0 differ)
+        return self._cached("_yaw_cache", t_s.hex(), lambda: tl.yaw(t_s))
 
     def state(self, t_s: float) -> RefState:
         p, v, a = self._evaluate(np.array([t_s]))
