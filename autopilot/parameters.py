@@ -1,23 +1,27 @@
-"""The parameter registry: every controller, estimator, navigation and failsafe setting as a
-MAVLink REAL32 parameter.
+"""The parameter registry: every controller, estimator, navigation, failsafe, vehicle-model and
+home setting as a MAVLink REAL32 parameter.
 
-Ids (at most 16 characters, MAVLink's limit) are generated from the dotted configuration keys by
-one rule, checked for collisions at import time of the registry, with an explicit override table
-for keys whose generated id would be ambiguous or too long:
+Names
+-----
+Ids are a public interface (ground-station parameter files, scripts): at most 16 characters
+(MAVLink's limit), unique (checked when the registry is built), and reading like PX4's or
+ArduPilot's (``EKF_ALGN_ACC_DEV``, ``MPC_IN_OMEGA_MIN``). They come from the dotted
+configuration keys by one rule, with the explicit names of ``PARAM_ID_OVERRIDES`` where the rule
+would have to cut words:
 
 1. The first segment becomes a prefix: ``controller`` -> ``MPC``, ``estimator`` -> ``EKF``,
    ``navigation`` -> ``NAV``, ``failsafe`` -> ``FS``, ``vehicle`` -> ``VEH``, ``home`` ->
    ``HOME``.
-2. Each inner section segment is shortened to its first three letters (``outer`` -> ``OUT``),
-   or to ``SECTION_ABBREV`` where listed.
-3. The leaf name loses its trailing unit words (``rate_hz`` -> ``rate``, ``mass_kg`` -> ``mass``,
-   ``gyro_bias_walk_rad_s_sqrt_s`` -> ``gyro_bias_walk``); its words are written in full joined by
-   ``_`` if that fits, else each word cut to 4, then 3, then 2 letters (still joined by ``_``),
-   then the same cuts run together, then the initials (``accel_bias_walk`` -> ``ACC_BIA_WAL``),
-   whichever first fits in 16 characters with the prefix.
+2. Each inner section segment is shortened to its first three letters, or to ``SECTION_ABBREV``
+   where listed (``inner`` -> ``IN``, ``outer`` -> ``OUT``).
+3. The leaf name loses its trailing unit words (``rate_hz`` -> ``rate``, ``mass_kg`` -> ``mass``)
+   and its words are written in full joined by ``_`` (``VEH_ARM_LENGTH``). When that does not fit,
+   the generator (:func:`generated_id`, the reference shown by ``python -m autopilot.parameters``
+   for a new key) cuts each word to 4, 3, 2 letters, then runs them together, then takes the
+   initials -- ids like ``EKF_AL_MA_AC_DE`` that nobody can read, so such a key must be named in
+   ``PARAM_ID_OVERRIDES`` instead (the tests enforce it: every other id is the full-word form).
 4. A tuple element gets its index appended (``_0``, ``_1``, ...; joined without ``_`` when that is
-   needed to fit).
-5. ``PARAM_ID_OVERRIDES`` (dotted key -> id) wins over the rule.
+   needed to fit): ``MPC_OUT_POS_W_2``.
 
 Values are REAL32 on the wire: booleans are 0/1, integers must be whole, a string with choices is
 the index of the choice (``estimator.kind``: 0 ekf, 1 truth). Free strings are not parameters.
@@ -27,24 +31,36 @@ controller or estimator (rates, horizons, model choice), the nominal vehicle mod
 refused while flying (``UNSAFE_IN_FLIGHT_PATTERNS``); everything else (weights, limits, speeds,
 failsafe settings) may be changed in flight.
 
-:meth:`ParameterRegistry.set` returns a new frozen :class:`Config` built with
-``dataclasses.replace`` along the key path and re-validated, so consumers re-read their section.
+Ownership
+---------
+:meth:`ParameterRegistry.set` builds a new frozen :class:`Config` with ``dataclasses.replace``
+along the key path, re-validated. The registry does not know what a section means: each consumer
+owns its section and subscribes to it (:meth:`ParameterRegistry.subscribe`, as PX4 modules own
+their parameters). A subscriber may refuse a proposed section (``check``; e.g. the home while
+armed, a navigation limit the stored mission breaks, an estimator kind the loop cannot feed) --
+then nothing changes and the ground station gets the unchanged value back with a STATUSTEXT
+(:mod:`autopilot.mavlink.params`) -- and applies the committed one (``apply``). So a parameter
+either takes effect everywhere it matters or is refused. The subscribers of the autopilot
+process are listed in :mod:`autopilot.process`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import fnmatch
+import logging
 import math
 import re
 import struct
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 from autopilot.configuration.loader import ConfigError, iter_leaves
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig
+
+log = logging.getLogger("autopilot.parameters")
 
 PARAM_ID_MAX_LEN = 16
 
@@ -64,7 +80,9 @@ EXTRA_SECTIONS: dict[str, Any] = {"failsafe": FailsafeConfig(), "navigation": Na
 
 SECTION_ABBREV: dict[str, str] = {
     "outer": "OUT",
-    "inner": "INN",
+    "inner": "IN",
+    "observer": "OBS",
+    "solver": "SOL",
     "weights": "W",
     "limits": "LIM",
     "process_noise": "PN",
@@ -72,20 +90,100 @@ SECTION_ABBREV: dict[str, str] = {
     "initial": "INI",
 }
 
-#: Explicit ids for keys whose generated id is unclear or collides.
+#: The explicit names: every key whose full-word id (rule 3's first form) does not fit in 16
+#: characters, or reads badly, is named here by hand, PX4/ArduPilot style (``_W`` weight,
+#: ``_TAU`` time constant, ``_B_`` bias, ``P0`` initial sigma, ``HP``/``HC`` horizons, ``DU``
+#: the paper's Delta-u). A tuple key's name gets ``_<i>`` appended per element. The test suite
+#: requires every other id to be the full-word form, so a new key whose name the rule would cut
+#: to letters (``EKF_AL_MA_AC_DE``) fails until it is named here. Renaming an id breaks ground
+#: station files and scripts: these are a public interface.
 PARAM_ID_OVERRIDES: dict[str, str] = {
+    # -- controller (PX4's MPC_ prefix; IN inner attitude MPC, OUT outer position MPC) --
     "controller.disturbance_compensation": "MPC_DIST_COMP",
-    "controller.inner_rate_hz": "MPC_INN_RATE",
-    "controller.outer_rate_hz": "MPC_OUT_RATE",
+    "controller.inner_rate_hz": "MPC_IN_RATE_HZ",
+    "controller.outer_rate_hz": "MPC_OUT_RATE_HZ",
+    "controller.inner.prediction_horizon": "MPC_IN_HP",
+    "controller.inner.control_horizon": "MPC_IN_HC",
+    "controller.inner.angle_limit_rad": "MPC_IN_TILT_MAX",
+    "controller.inner.angle_weight": "MPC_IN_ANG_W",
+    "controller.inner.rate_weight": "MPC_IN_RATE_W",
+    "controller.inner.du_weight": "MPC_IN_DU_W",
+    "controller.inner.du_max_nm": "MPC_IN_DU_TRQ",
+    "controller.inner.min_rotor_speed_rad_s": "MPC_IN_OMEGA_MIN",
+    "controller.inner.motor_time_constant_s": "MPC_IN_MOT_TAU",
+    "controller.inner.relinearize_tolerance": "MPC_IN_LIN_TOL",
+    "controller.inner.slack_weight_linear": "MPC_IN_SLACK_L1",
+    "controller.inner.slack_weight_quadratic": "MPC_IN_SLACK_L2",
+    "controller.inner.soft_limit_stride": "MPC_IN_SOFT_STEP",
     "controller.outer.prediction_horizon": "MPC_OUT_HP",
     "controller.outer.control_horizon": "MPC_OUT_HC",
-    "controller.inner.prediction_horizon": "MPC_INN_HP",
-    "controller.inner.control_horizon": "MPC_INN_HC",
+    "controller.outer.angle_limit_rad": "MPC_OUT_TILT_MAX",
+    "controller.outer.position_weight": "MPC_OUT_POS_W",
+    "controller.outer.velocity_weight": "MPC_OUT_VEL_W",
+    "controller.outer.du_weight": "MPC_OUT_DU_W",
+    "controller.outer.du_max_thrust_n": "MPC_OUT_DU_THR",
+    "controller.outer.du_max_angle_rad": "MPC_OUT_DU_ANG",
+    "controller.outer.attitude_time_constant_s": "MPC_OUT_ATT_TAU",
+    "controller.outer.relinearize_tolerance": "MPC_OUT_LIN_TOL",
+    "controller.outer.thrust_min_n": "MPC_OUT_THR_MIN",
+    "controller.observer.bandwidth_rad_s": "MPC_OBS_BW",
+    "controller.observer.max_accel_m_s2": "MPC_OBS_ACC_MAX",
+    "controller.solver.adaptive_rho": "MPC_SOL_RHO_AUTO",
+    "controller.solver.adaptive_rho_interval": "MPC_SOL_RHO_ITER",
+    "controller.solver.check_termination": "MPC_SOL_TERM_CHK",
+    "controller.solver.polishing": "MPC_SOL_POLISH",
+    "controller.solver.warm_starting": "MPC_SOL_WARM",
+    # -- estimator (PX4 EKF2_ style: _NOISE sigma, _B_WALK bias random walk, _GATE chi-square) --
+    "estimator.accel_bias_walk_m_s2_sqrt_s": "EKF_ACCEL_B_WALK",
+    "estimator.gyro_bias_walk_rad_s_sqrt_s": "EKF_GYRO_B_WALK",
+    "estimator.baro_bias_walk_m_sqrt_s": "EKF_BARO_B_WALK",
+    "estimator.position_noise_m": "EKF_POS_NOISE",
+    "estimator.heading_noise_rad": "EKF_HEAD_NOISE",
+    "estimator.position_gate_chi2": "EKF_POS_GATE",
+    "estimator.heading_gate_chi2": "EKF_HDG_GATE",
+    "estimator.baro_gate_chi2": "EKF_BARO_GATE",
+    "estimator.disturbance_gate_chi2": "EKF_DIST_GATE",
+    "estimator.disturbance_meas_noise_m_s2": "EKF_DIST_NOISE",
+    "estimator.disturbance_limit_m_s2": "EKF_DIST_LIMIT",
+    "estimator.disturbance_update_every_n_imu": "EKF_DIST_N_IMU",
+    "estimator.disturbance_min_thrust_fraction": "EKF_DIST_MIN_THR",
+    "estimator.disturbance_reset_after_rejections": "EKF_DIST_RST_REJ",
+    "estimator.thrust_lag_time_constant_s": "EKF_THR_LAG_TAU",
+    "estimator.disturbance_walk_m_s2_sqrt_s": "EKF_DIST_WALK",
+    "estimator.converged_pos_std_m": "EKF_CONV_POS_STD",
+    "estimator.converged_vel_std_m_s": "EKF_CONV_VEL_STD",
+    "estimator.converged_att_std_rad": "EKF_CONV_ATT_STD",
+    "estimator.init_pos_std_m": "EKF_P0_POS",
+    "estimator.init_vel_std_m_s": "EKF_P0_VEL",
+    "estimator.init_tilt_std_rad": "EKF_P0_TILT",
+    "estimator.init_yaw_std_rad": "EKF_P0_YAW",
+    "estimator.init_gyro_bias_std_rad_s": "EKF_P0_GYR_BIAS",
+    "estimator.init_accel_bias_std_m_s2": "EKF_P0_ACC_BIAS",
+    "estimator.init_disturbance_std_m_s2": "EKF_P0_DIST",
+    "estimator.init_baro_bias_std_m": "EKF_P0_BARO_BIAS",
+    "estimator.init_gate_scale": "EKF_GATE_INIT_SC",
+    "estimator.align_duration_s": "EKF_ALGN_TIME",
+    "estimator.align_max_gyro_rad_s": "EKF_ALGN_GYR_MAX",
+    "estimator.align_max_accel_dev_m_s2": "EKF_ALGN_ACC_DEV",
+    "estimator.converged_min_time_s": "EKF_CONV_TIME",
+    "estimator.divergence_reject_time_s": "EKF_DIVERGE_TIME",
+    "estimator.sensor_timeout_s": "EKF_SENS_TIMEOUT",
+    # -- navigation (PX4 NAV_ACC_RAD) --
+    "navigation.acceptance_radius_m": "NAV_ACC_RAD",
+    "navigation.corner_stop_angle_deg": "NAV_CORNER_ANGLE",
+    "navigation.home_row_detect": "NAV_HOMEROW_EN",
+    "navigation.home_row_radius_m": "NAV_HOMEROW_RAD",
+    "navigation.home_row_alt_tol_m": "NAV_HOMEROW_ALT",
+    "navigation.lateral_accel_m_s2": "NAV_LATERAL_ACC",
+    "navigation.mission_capacity": "NAV_MAX_ITEMS",
+    "navigation.takeoff_min_alt_m": "NAV_TKOFF_MIN",
+    # -- vehicle (U1..U4 are the paper's inputs) --
     "vehicle.max_total_thrust_n": "VEH_U1_MAX",
     "vehicle.max_roll_torque_nm": "VEH_U2_MAX",
     "vehicle.max_pitch_torque_nm": "VEH_U3_MAX",
     "vehicle.max_yaw_torque_nm": "VEH_U4_MAX",
     "vehicle.rotor_inertia_kg_m2": "VEH_ROTOR_J",
+    # -- failsafe (ArduPilot FS_ style) --
     "failsafe.estimator_timeout_s": "FS_EKF_TIMEOUT",
     "failsafe.plant_timeout_s": "FS_PLANT_TIMEOUT",
     "failsafe.gcs_action": "FS_GCS_ACT",
@@ -193,6 +291,22 @@ def generated_id(key: str) -> str:
     return f"{head}_{''.join(w[0] for w in words)}{suffixes[-1]}".upper()[:PARAM_ID_MAX_LEN]
 
 
+def full_word_id(key: str) -> str | None:
+    """The id of rule 3's first form (every leaf word in full), or None when it does not fit.
+
+    Every id that is not in ``PARAM_ID_OVERRIDES`` must be of this form (tested): the cut forms
+    the rule falls back to are the reference for naming a key by hand, never a public name.
+    """
+    m = re.fullmatch(r"(.*?)(?:\[(\d+)\])?", key)
+    assert m is not None
+    base, index = m.group(1), m.group(2)
+    parts = base.split(".")
+    prefix = SECTION_PREFIX.get(parts[0], parts[0][:4].upper())
+    head = "_".join([prefix, *(_segment(p) for p in parts[1:-1])])
+    candidate = f"{head}_{'_'.join(_words(parts[-1]))}{'' if index is None else '_' + index}".upper()
+    return candidate if len(candidate) <= PARAM_ID_MAX_LEN else None
+
+
 def param_id_for(key: str) -> str:
     """The parameter id of a dotted key (``[i]`` suffix for tuple elements)."""
     if key in PARAM_ID_OVERRIDES:
@@ -285,6 +399,13 @@ def _replace_path(obj: Any, path: tuple[str, ...], value: Any) -> Any:
     return new
 
 
+@dataclass(frozen=True, slots=True)
+class _Subscriber:
+    apply: Callable[[Any], None]
+    check: Callable[[Any], str | None] | None
+    owner: str
+
+
 class ParameterRegistry:
     """Current parameter values over a frozen Config.
 
@@ -301,6 +422,8 @@ class ParameterRegistry:
         self._by_id = {s.param_id: s for s in self._specs}
         self._index = {s.param_id: i for i, s in enumerate(self._specs)}
         self.version = 0
+        self._section_versions: dict[str, int] = {}
+        self._subscribers: dict[str, list[_Subscriber]] = {}
 
     # ---- reading ------------------------------------------------------------------------
     @property
@@ -396,12 +519,42 @@ class ParameterRegistry:
             return float(current)
         return value
 
+    def subscribe(self, section: str, apply: Callable[[Any], None], *,
+                  check: Callable[[Any], str | None] | None = None, owner: str = "") -> None:
+        """Register a consumer of one top-level section (PX4-style: the module owns its settings).
+
+        On every :meth:`set` that changes ``section``, first every subscriber's ``check(new)``
+        runs (before anything is committed): a returned string refuses the set (ParameterError
+        reason ``refused``, the text says why, e.g. "armed"). Then the new value is committed and
+        every ``apply(new)`` runs, in subscription order, with the new section object. ``apply``
+        must not fail; if one raises, the old value is restored, the subscribers already applied
+        are given the old section again, and the set is refused (reason ``failed``).
+
+        Args:
+            section: top-level section name (``SECTION_PREFIX`` key).
+            apply: takes the new (frozen) section.
+            check: takes the proposed section; returns None to accept or a refusal text.
+            owner: a name for log messages.
+        """
+        if section not in SECTION_PREFIX:
+            raise ValueError(f"unknown parameter section {section!r}")
+        self._subscribers.setdefault(section, []).append(_Subscriber(apply, check, owner or getattr(apply, "__qualname__", "?")))
+
+    def section_version(self, name: str) -> int:
+        """How many committed changes section ``name`` has had (for consumers that poll)."""
+        return self._section_versions.get(name, 0)
+
     def set(self, param_id: str, value: float, *, flying: bool = False) -> Config:
         """Set one parameter; returns the new Config (also kept as :attr:`config`).
 
+        A value equal to the one in force is accepted without notifying anyone (ground stations
+        re-send values they read). Otherwise the section's subscribers check and then apply the
+        change (:meth:`subscribe`).
+
         Raises:
-            ParameterError: unknown id, out of range, wrong type, unsafe while flying, or the
-                new configuration fails cross-field validation (reason ``invalid``).
+            ParameterError: unknown id, out of range, wrong type, unsafe while flying, the new
+                configuration fails cross-field validation (reason ``invalid``), a subscriber
+                refused it (``refused``) or failed to apply it (``failed``).
         """
         spec = self.spec(param_id)
         leaf = self.check(param_id, value, flying=flying)
@@ -410,27 +563,79 @@ class ParameterRegistry:
             old[spec.element] = leaf
             leaf = tuple(old)
         root_name = spec.path[0]
+        old_config, old_extras = self._config, self._extras
+        old_section = self.section(root_name)
         try:
             if root_name in self._extras:
                 new_section = _replace_path(self._extras[root_name], spec.path[1:], leaf) if len(spec.path) > 1 else leaf
-                self._extras = {**self._extras, root_name: new_section}
+                new_config, new_extras = old_config, {**old_extras, root_name: new_section}
             else:
-                self._config = _replace_path(self._config, spec.path, leaf)
+                new_config, new_extras = _replace_path(old_config, spec.path, leaf), old_extras
+                new_section = getattr(new_config, root_name)
         except (ConfigError, ValueError) as exc:
             raise ParameterError(f"{param_id}: {exc}", "invalid") from None
-        self.version += 1
+        if new_section == old_section:
+            return self._config
+        subscribers = self._subscribers.get(root_name, [])
+        for sub in subscribers:
+            if sub.check is None:
+                continue
+            try:
+                refusal = sub.check(new_section)
+            except Exception as exc:  # a consumer's check must not break the protocol
+                log.exception("parameter check of %s failed", sub.owner)
+                refusal = f"check failed ({type(exc).__name__}: {exc})"
+            if refusal:
+                raise ParameterError(f"{param_id} refused: {refusal}", "refused")
+        self._commit(root_name, new_config, new_extras)
+        applied: list[_Subscriber] = []
+        for sub in subscribers:
+            applied.append(sub)
+            try:
+                sub.apply(new_section)
+            except Exception as exc:
+                log.exception("parameter %s: %s could not apply it; restoring the old value", param_id, sub.owner)
+                self._commit(root_name, old_config, old_extras)
+                for done in applied:
+                    try:
+                        done.apply(old_section)
+                    except Exception:  # pragma: no cover - nothing better to do than log
+                        log.exception("parameter %s: %s could not restore the old value", param_id, done.owner)
+                raise ParameterError(f"{param_id}: could not be applied ({type(exc).__name__}: {exc})",
+                                     "failed") from None
         return self._config
 
+    def _commit(self, section: str, config: Config, extras: dict[str, Any]) -> None:
+        self._config, self._extras = config, extras
+        self.version += 1
+        self._section_versions[section] = self._section_versions.get(section, 0) + 1
+
     def describe(self) -> str:
-        """A human-readable table of every parameter (docs/parameters.md is generated from it)."""
+        """A human-readable table of every parameter (``python -m autopilot.parameters``)."""
         return "\n".join(s.describe() for s in self._specs)
 
 
-def main() -> None:  # pragma: no cover - documentation helper
-    """Print the parameter table: ``python -m autopilot.parameters``."""
+def naming_table(specs: list[ParamSpec]) -> str:
+    """key, id and where the id comes from (the rule, or an explicit name and what the rule gives)."""
+    rows = []
+    for s in specs:
+        auto = generated_id(s.key)
+        how = "rule" if auto == s.param_id else f"explicit (rule: {auto})"
+        rows.append(f"{s.param_id:<16} {s.key:<48} {how}")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> None:  # pragma: no cover - documentation helper
+    """Print the parameter table: ``python -m autopilot.parameters [--names]``."""
+    import argparse
+
     from autopilot.configuration import load_config
 
-    print(ParameterRegistry(load_config()).describe())
+    p = argparse.ArgumentParser(prog="python -m autopilot.parameters", description=main.__doc__)
+    p.add_argument("--names", action="store_true", help="how each id is formed (rule or explicit name)")
+    args = p.parse_args(argv)
+    registry = ParameterRegistry(load_config())
+    print(naming_table(registry.specs) if args.names else registry.describe())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -19,14 +19,30 @@ plant-link failsafe fires (motors cut while flying, STATUSTEXT, SYS_STATUS healt
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
 
-Parameter changes (PARAM_SET): failsafe and navigation settings apply at once; controller,
-estimator and vehicle-model settings rebuild the estimator and controllers at once when
-disarmed, and at the next disarm when set in flight (a STATUSTEXT says so).
+Parameters (PARAM_SET, :mod:`autopilot.parameters`): each consumer owns its section and
+subscribes to it in the registry; the registry does not dispatch by section name. A consumer may
+refuse a change (the ground station gets the unchanged value back and a STATUSTEXT), so a
+parameter takes effect everywhere it matters or nowhere:
+
+- ``failsafe``: the commander (``commander.fs``, assigned) and the overrun monitor (thresholds)
+  -- at once, also in flight;
+- ``navigation``: the trajectory planner (at once) and the mission store (re-validates the stored
+  mission: a limit it breaks is refused; subscribed by the MAVLink server);
+- ``home``: refused while armed; otherwise the MAVLink server (HOME_POSITION, GLOBAL_POSITION_INT,
+  global targets and commands) and the mission store re-home together. Mission items keep their
+  lat/lon (PX4/ArduPilot), their local positions move; local-frame items keep their offset;
+  a home under which the stored mission is invalid is refused. The plant's world and the
+  estimator are local ENU and unaffected: the vehicle stays where it is, its lat/lon changes;
+- ``controller``, ``estimator``, ``vehicle``: the flight core (estimator, outer/inner MPC,
+  mixer). The new core is built when the change is proposed, so a value that cannot work is
+  refused at once (also ``estimator.kind = truth`` while the plant publishes no truth); it is
+  installed at once when disarmed, else at the next disarm (a STATUSTEXT says so).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import os
@@ -61,14 +77,12 @@ LOOP_IDLE_S = 0.02
 SENSOR_STALE_S = 0.5  # a slow sensor silent this long (simulated time) is unhealthy
 
 
-def build_estimator(config: Config, kind: str) -> Any:
-    if kind == "truth":
-        from autopilot.control.truth_estimator import TruthEstimator
-
-        return TruthEstimator(config)
+def build_estimator(config: Config, kind: str | None = None) -> Any:
+    """The state estimator of ``kind`` (default ``config.estimator.kind``): every kind the schema
+    allows ("ekf", "truth") is built by ``autopilot.estimation.make_estimator``."""
     from autopilot.estimation import make_estimator
 
-    return make_estimator(config)
+    return make_estimator(config, kind or config.estimator.kind)
 
 
 @dataclass
@@ -101,31 +115,39 @@ class AutopilotProcess:
 
     def __init__(self, config: Config, *, instance: int = 0, mavlink_urls: list[str] | None = None,
                  estimator: str | None = None, connect: list[str] | None = None, listen: list[str] | None = None,
-                 log_dir: Path | None = None) -> None:
+                 log_dir: Path | None = None, endpoint: Any | None = None) -> None:
+        """``estimator`` overrides ``config.estimator.kind`` (so the EKF_KIND parameter shows the
+        kind in use); ``endpoint`` replaces the MAVLink endpoint built from ``mavlink_urls``
+        (tests pass a fake one)."""
         from autopilot.plant_link import plant_endpoint
 
         self.instance = int(instance)
-        self.estimator_kind = estimator or config.estimator.kind
+        if estimator is not None and estimator != config.estimator.kind:
+            config = dataclasses.replace(config, estimator=dataclasses.replace(config.estimator, kind=estimator))
         self.registry = ParameterRegistry(config)
-        self.config = self.registry.config
-        self.frame_geo = LocalFrame.from_config(config.home)
         nav_cfg = self.registry.section("navigation")
-        self.store = MissionStore(self.frame_geo, nav_cfg)
+        self.store = MissionStore(LocalFrame.from_config(config.home), nav_cfg)
         self.planner = NavigationPlanner(nav_cfg)
         ini = config.scenario.initial
         self.commander = Commander(self.registry.section("failsafe"), self.planner, self.store,
                                    initial_pos_m=ini.position_m, initial_yaw_rad=ini.euler_rad[2])
-        self._build_core()
-        urls = list(mavlink_urls) if mavlink_urls else default_endpoints(self.instance)
-        self.endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1)
-        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.frame_geo,
-                                    on_param_changed=self._param_changed, on_calibrate=self._calibrate)
+        self._latest_truth_raw: bytes | None = None  # the plant's last truth payload (zenoh thread)
+        self._install_core(self._new_core(config))
+        if endpoint is None:
+            urls = list(mavlink_urls) if mavlink_urls else default_endpoints(self.instance)
+            endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1)
+        self.endpoint = endpoint
+        # the server subscribes itself and the mission store (home, navigation) to the registry
+        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.frame,
+                                    on_calibrate=self._calibrate)
         link = config.link
         self.connect = connect or [plant_endpoint(link.listen_host, link.base_port, self.instance)]
         self.listen = listen or []
         self.log_dir = Path(log_dir) if log_dir else None
         self.stats = LoopStats()
         self.overruns = self._new_overrun_monitor()
+        self._last_core_error_s = -math.inf
+        self._subscribe_parameters()
         self._last_pass_s = 0.0
         self._last_gap_text_s = -math.inf
         self.speedup = SpeedupMonitor()
@@ -135,7 +157,7 @@ class AutopilotProcess:
         self._stop = threading.Event()
         self._mark_requested = False
         self._window_start = 0  # index into stats.step_s of the current measurement window
-        self._rebuild_pending = False
+        self._candidate: tuple[Config, Any] | None = None  # a flight core checked for a parameter change
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
         self._plant_epoch: int | None = None
         self._last_frame_wall: float | None = None
@@ -144,48 +166,98 @@ class AutopilotProcess:
         self._last_head_t_us: int | None = None
         self._last_pos_fix: np.ndarray | None = None
         self._truth_raw: dict[int, bytes] = {}  # frame -> undecoded truth payload (zenoh thread)
-        self._latest_truth_raw: bytes | None = None
         self._decoded: tuple[bytes | None, Any] = (None, None)  # (payload, TruthState) last decoded
         self._link: Any = None
         self._was_armed = False
         self._csv = None
 
     # ---- components -----------------------------------------------------------------------
-    def _build_core(self) -> None:
+    @property
+    def config(self) -> Config:
+        """The configuration with every parameter change so far (the flight core may still run
+        on an older one until the next disarm: :attr:`core_config`)."""
+        return self.registry.config
+
+    @property
+    def frame_geo(self) -> LocalFrame:
+        """The home geodesy in force (shared by the MAVLink server and the mission store)."""
+        return self.server.frame
+
+    def _new_core(self, config: Config) -> Any:
+        """A flight core (estimator, MPCs, mixer) for ``config``; raises if it cannot be built."""
         from autopilot.flight_core import FlightCore
 
-        self.estimator = build_estimator(self.config, self.estimator_kind)
+        return FlightCore(config, build_estimator(config), self.commander.reference)
+
+    def _install_core(self, core: Any) -> None:
+        self._rebuild_pending = False
+        self.core = core
+        self.core_config: Config = core.config
+        self.estimator = core.estimator
+        # the kind the running estimator was built for: truth is decoded for it (not the kind a
+        # later, deferred parameter change asks for)
+        self.estimator_kind: str = core.config.estimator.kind
         self._ekf_gaps_reported = self._ekf_gap_resets_reported = 0
-        self.core = FlightCore(self.config, self.estimator, self.commander.reference)
         self.core.u[0] = 0.0  # motors off until armed (the estimator sees the real thrust)
+
+    def _build_core(self) -> None:
+        """A fresh flight core on the current configuration (plant restart, deferred change)."""
+        self._install_core(self._new_core(self.config))
 
     def _new_overrun_monitor(self) -> OverrunMonitor:
         fs = self.registry.section("failsafe")
         return OverrunMonitor(window_s=1.0, max_fraction=fs.overrun_max_frac, sustain_s=fs.overrun_timeout_s)
 
-    def _param_changed(self, spec: Any) -> None:
-        section = spec.path[0]
-        self.config = self.registry.config
-        if section == "failsafe":
-            self.commander.fs = self.registry.section("failsafe")
-            fs = self.commander.fs
-            self.overruns.max_fraction = float(fs.overrun_max_frac)
-            self.overruns.sustain_us = int(round(fs.overrun_timeout_s * 1e6))
-        elif section == "navigation":
-            nav_cfg = self.registry.section("navigation")
-            self.planner.cfg = nav_cfg
-            self.store.cfg = nav_cfg
-        elif section in ("controller", "estimator", "vehicle", "home"):
-            if self.commander.armed:
-                self._rebuild_pending = True
-                self.server.statustext(Severity.NOTICE, f"{spec.param_id} applies at the next disarm")
-            else:
-                self._rebuild()
+    # ---- parameter ownership ----------------------------------------------------------------
+    def _subscribe_parameters(self) -> None:
+        """Every consumer of a parameter section this process owns registers for it here (the
+        MAVLink server has registered itself and the mission store for home and navigation)."""
+        reg = self.registry
+        # commander.py is being split into a package: its subscription stays a one-line assignment
+        reg.subscribe("failsafe", lambda fs: setattr(self.commander, "fs", fs), owner="commander")
+        reg.subscribe("failsafe", self._apply_overrun_settings, owner="overrun monitor")
+        reg.subscribe("navigation", lambda nav: setattr(self.planner, "cfg", nav), owner="navigation planner")
+        for section in ("controller", "estimator", "vehicle"):
+            reg.subscribe(section, self._apply_core_settings,
+                          check=lambda new, section=section: self._check_core_settings(section, new),
+                          owner="flight core")
 
-    def _rebuild(self) -> None:
-        self._rebuild_pending = False
-        self.frame_geo = LocalFrame.from_config(self.config.home)
-        self._build_core()
+    def _apply_overrun_settings(self, fs: Any) -> None:
+        """Failsafe section -> the overrun monitor's thresholds (its window is kept)."""
+        self.overruns.max_fraction = float(fs.overrun_max_frac)
+        self.overruns.sustain_us = int(round(fs.overrun_timeout_s * 1e6))
+
+    def _check_core_settings(self, section: str, new: Any) -> str | None:
+        """Refusal text if the flight core cannot work with ``section`` = ``new``.
+
+        The core is built with the proposed configuration (about 5 ms), so anything its
+        constructors reject is refused now rather than failing at the next disarm; the
+        candidate is kept for :meth:`_apply_core_settings`.
+        """
+        self._candidate = None
+        config = dataclasses.replace(self.registry.config, **{section: new})
+        if config.estimator.kind == "truth" and self._latest_truth_raw is None:
+            return ("the plant publishes no ground truth (link.publish_truth) to fly on; "
+                    "EKF_KIND stays ekf")
+        try:
+            self._candidate = (config, self._new_core(config))
+        except Exception as exc:  # any constructor error: refuse, never crash the loop
+            log.warning("flight core rejects %s: %s", section, exc)
+            return f"the flight core cannot be built with it ({type(exc).__name__}: {exc})"[:150]
+        return None
+
+    def _apply_core_settings(self, _new: Any) -> None:
+        """Install the checked core now when disarmed; else at the next disarm."""
+        candidate, self._candidate = getattr(self, "_candidate", None), None
+        if self.commander.armed:
+            if not self._rebuild_pending:
+                self.server.statustext(Severity.NOTICE, "Controller/estimator change applies at the next disarm")
+            self._rebuild_pending = True
+            return
+        if candidate is not None and candidate[0] == self.registry.config:
+            self._install_core(candidate[1])
+        else:
+            self._build_core()
 
     def _calibrate(self) -> None:
         self.estimator.reset()
@@ -334,6 +406,18 @@ class AutopilotProcess:
                     log.debug("estimate-only frame skipped: %s", exc)
         self._frame_step(link, plan.control, skipped, wall, pass_t0)
 
+    def _report_core_error(self, t_us: int, exc: Exception) -> None:
+        """A flight-core step that could not run (the estimator had no input): logged and a
+        STATUSTEXT at most every 5 s of simulated time (the vehicle cannot arm meanwhile: no
+        estimate converges)."""
+        t_s = t_us * 1e-6
+        if t_s - self._last_core_error_s < 5.0 and self._last_core_error_s <= t_s:
+            return
+        self._last_core_error_s = t_s
+        text = f"Flight core step skipped: {exc}"
+        log.warning(text)
+        self.commander.say(text[:200], Severity.WARNING)
+
     def _note_sensors(self, frame: Any) -> None:
         if frame.position is not None:
             self._last_pos_t_us = frame.t_us
@@ -375,8 +459,8 @@ class AutopilotProcess:
         self.core.note_skipped_frames(skipped)
         try:
             self.core.step(frame, truth)
-        except ValueError as exc:  # e.g. truth estimator without truth yet
-            log.debug("core step skipped: %s", exc)
+        except ValueError as exc:  # e.g. flying on truth and no truth for this frame
+            self._report_core_error(frame.t_us, exc)
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
         c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
@@ -385,9 +469,11 @@ class AutopilotProcess:
         if c.armed and not self._was_armed:
             self.core.inner.reset()
             self.core.outer.reset()
-            self.core.u[0] = self.config.vehicle.mass_kg * self.config.vehicle.gravity_m_s2 * 0.5
+            v = self.core_config.vehicle
+            self.core.u[0] = v.mass_kg * v.gravity_m_s2 * 0.5
         if not c.armed and self._was_armed and self._rebuild_pending:
-            self._rebuild()
+            self._build_core()
+            self.commander.say("Controller/estimator parameters applied", Severity.INFO)
         self._was_armed = c.armed
         if c.motors_enabled:
             omega = np.asarray(self.core.omega_rad_s, float)
@@ -448,7 +534,7 @@ class AutopilotProcess:
                                         np.asarray(self.core.attitude_ref_rad, float), float(self.core.u[0]))
         except Exception:  # a reference without state(): position only
             target = TargetSnapshot(np.asarray(ref.preview(t, 0.0, 1)[0]), yaw_rad=ref.yaw_rad(t))
-        v = self.config.vehicle
+        v = self.core_config.vehicle
         if truth is None:
             truth = self._decode_truth(self._latest_truth_raw)
         return make_snapshot(c, t_us, truth=truth, target=target,

@@ -141,9 +141,11 @@ class MavlinkServer:
         endpoint: started or not; :meth:`start` starts it.
         commander: the vehicle state machine.
         mission_store: the navigation mission store (shared with the commander).
-        registry: parameters.
-        local_frame: home geodesy.
-        on_param_changed: ``callback(spec)`` after a PARAM_SET took effect.
+        registry: parameters. The server subscribes itself (``home``) and ``mission_store``
+            (``navigation``, ``home``) to it; other consumers subscribe themselves.
+        local_frame: home geodesy (replaced when the home parameters change).
+        on_param_changed: ``callback(spec)`` after a PARAM_SET took effect (every subscriber has
+            applied it by then).
         on_calibrate: starts an estimator re-alignment (None: calibration unsupported).
         wall_clock / unix_clock: injectable clocks (MAVLink timeouts use the wall clock).
     """
@@ -179,6 +181,11 @@ class MavlinkServer:
         )
         self.params = ParamProtocol(registry, self._send, sysid, compid, flying=lambda: commander.flying,
                                     on_changed=on_param_changed, statustext=self.statustext)
+        # the server and the mission store it serves own their parameter sections (home,
+        # navigation): a change re-homes / re-validates both or is refused
+        mission_store.subscribe(registry, mission_flying=lambda: commander.mission_flying,
+                                on_plan_changed=commander.mission_changed)
+        self.subscribe_parameters(registry)
         self.commands = CommandDispatcher(self, self._send, sysid, compid, statustext=self.statustext)
         self.counters = ServerCounters()
         # cheap rejection in the I/O thread: only the types some handler takes are queued
@@ -193,6 +200,36 @@ class MavlinkServer:
         self._status_sent: dict[tuple[int, str], float] = {}  # (link, status message) -> wall s
         self._last_refusal_wall = -math.inf
         self._last_error_wall = -math.inf
+
+    # ---- home ---------------------------------------------------------------------------
+    def set_local_frame(self, frame: LocalFrame) -> None:
+        """Re-home the MAVLink boundary: global position targets and commands are converted, and
+        GLOBAL_POSITION_INT, HOME_POSITION, SIM_STATE etc. are reported, around ``frame`` from now
+        on (the telemetry builder shares it). HOME_POSITION is sent at once on every link, as
+        ArduPilot does when home changes, so ground stations move their home marker."""
+        self.frame = frame
+        self.builder.frame = frame
+        snapshot = self.current_snapshot()
+        if snapshot is not None:
+            msg = self.builder.build("HOME_POSITION", snapshot, self.unix_clock())
+            if msg is not None:
+                self._send(msg, None)
+
+    def check_home(self, home: Any) -> str | None:
+        """None if the ``home`` section (lat_deg, lon_deg, alt_m) may be applied now, else why not:
+        home is the origin of the local frame the vehicle flies in, so it never moves while armed."""
+        if self.commander.armed:
+            return "home cannot change while armed"
+        try:
+            LocalFrame.from_config(home)
+        except ValueError as exc:
+            return str(exc)
+        return None
+
+    def subscribe_parameters(self, registry: ParameterRegistry) -> None:
+        """Own the ``home`` section: refused while armed (:meth:`check_home`), else re-homed."""
+        registry.subscribe("home", lambda home: self.set_local_frame(LocalFrame.from_config(home)),
+                           check=self.check_home, owner="MAVLink server")
 
     # ---- lifecycle ----------------------------------------------------------------------
     def start(self) -> "MavlinkServer":
@@ -529,7 +566,9 @@ class MavlinkServer:
                 self._post(m, cmd.link_id)
             return Outcome(ACCEPTED)
         if n == mavlink.MAV_CMD_DO_SET_HOME:
-            return Outcome(DENIED, "Home is fixed (config [home])", mavlink.MAV_SEVERITY_WARNING)
+            # home is the origin of the local frame: it moves only by parameter, disarmed
+            return Outcome(DENIED, "DO_SET_HOME not supported: set HOME_LAT, HOME_LON, HOME_ALT (disarmed)",
+                           mavlink.MAV_SEVERITY_WARNING)
         if n == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             if self.on_calibrate is None:
                 return Outcome(UNSUPPORTED)

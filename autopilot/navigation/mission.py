@@ -69,6 +69,14 @@ unchanged. Only ``mission_type`` MISSION is stored; FENCE and RALLY are answered
 MAV_MISSION_UNSUPPORTED; clearing MAV_MISSION_TYPE_ALL clears the mission. A count above
 ``mission_capacity`` is MAV_MISSION_NO_SPACE. ``generation`` increments on every change so the
 commander can tell that the mission it flies was replaced (docs/missions.md).
+
+Home and navigation settings may change (parameters HOME_*, NAV_*; :mod:`autopilot.parameters`):
+the store keeps the items as uploaded and re-derives the flown steps
+(:meth:`MissionStore.apply_settings`), so a global-frame item stays at its lat/lon when home
+moves (PX4/ArduPilot semantics; a download returns the same lat/lon) while its local position
+changes; local-frame items stay at their offset from home. A change under which the stored
+mission would be invalid (an item now beyond ``max_distance_m`` of the new home, a lowered
+capacity) is refused (:meth:`MissionStore.check_settings`) -- clear or replace the mission first.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ import enum
 import math
 import zlib
 from dataclasses import dataclass, field, replace
+from typing import Any, Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -513,6 +522,11 @@ def validate_mission(
 # ---- store -------------------------------------------------------------------------------------
 
 
+def _steps_key(plan: MissionPlan) -> str:
+    """The plan's flown steps as text: equal iff the steps are (NaN-safe, exact for floats)."""
+    return repr((plan.steps, plan.home_row_dropped))
+
+
 @dataclass(frozen=True)
 class UploadResult:
     """Outcome of :meth:`MissionStore.replace`: ``result`` is the MISSION_ACK type."""
@@ -634,6 +648,90 @@ class MissionStore:
         if self.plan.home_row_dropped and seq == 0 and self.count > 1:
             return 1
         return seq
+
+    # -- settings (home, navigation limits) --
+    def revalidated(self, frame: LocalFrame | None = None,
+                    cfg: NavigationConfig | None = None) -> tuple[MissionPlan | None, list[MissionError]]:
+        """The stored items validated again against another home ``frame`` and/or navigation
+        ``cfg`` (default: the current ones): what such a change would make of the stored mission.
+
+        The items are kept exactly as uploaded, so a global-frame item stays at its lat/lon (its
+        local ENU position moves with home, as on PX4/ArduPilot), and a local-frame item stays at
+        its offset from home.
+        """
+        frame = self.frame if frame is None else frame
+        cfg = self.cfg if cfg is None else cfg
+        if not self.plan.items:
+            return MissionPlan(), []
+        return validate_mission(self.plan.items, frame, cfg)
+
+    def check_settings(self, frame: LocalFrame | None = None, cfg: NavigationConfig | None = None, *,
+                       allow_plan_change: bool = True) -> str | None:
+        """None when the stored mission stays valid under ``frame`` / ``cfg``; else why not
+        (a refusal text for the parameter protocol).
+
+        ``allow_plan_change`` False (a mission is being flown) also refuses a change that
+        would alter the flown steps (the home-row rule, home).
+        """
+        plan, errors = self.revalidated(frame, cfg)
+        if plan is None:
+            return f"the stored mission would be invalid ({errors[0]}); clear or replace it first"
+        if not allow_plan_change and _steps_key(plan) != _steps_key(self.plan):
+            return "it would change the mission being flown"
+        return None
+
+    def apply_settings(self, frame: LocalFrame | None = None, cfg: NavigationConfig | None = None) -> bool:
+        """Switch to a new home ``frame`` and/or navigation ``cfg``, re-deriving the flown steps
+        from the stored items (see :meth:`revalidated`).
+
+        Returns True when the steps changed; then ``generation`` increments (the mission is, for
+        the commander, a new one). Raises ValueError (nothing changed) if the stored mission is
+        invalid under the new settings: call :meth:`check_settings` first.
+        """
+        frame = self.frame if frame is None else frame
+        cfg = self.cfg if cfg is None else cfg
+        plan, errors = self.revalidated(frame, cfg)
+        if plan is None:
+            raise ValueError(f"stored mission invalid under the new settings: {errors[0]}")
+        self.frame, self.cfg = frame, cfg
+        if _steps_key(plan) == _steps_key(self.plan):
+            return False
+        self.plan = plan
+        self.current_seq = self._normalise_seq(self.current_seq)
+        self.generation += 1
+        return True
+
+    def subscribe(self, registry: Any, *, mission_flying: Callable[[], bool] = lambda: False,
+                  on_plan_changed: Callable[[], None] = lambda: None) -> None:
+        """Own the ``navigation`` and ``home`` sections of a parameter registry (anything with
+        ``subscribe(section, apply, check=, owner=)``, i.e. :class:`~autopilot.parameters.ParameterRegistry`).
+
+        A change is refused when the stored mission would become invalid, or, while
+        ``mission_flying()``, when it would change the steps being flown; once committed the
+        steps are re-derived and ``on_plan_changed()`` is called if they changed.
+        """
+        flying_ok = lambda: not mission_flying()  # noqa: E731
+
+        def check_navigation(nav: NavigationConfig) -> str | None:
+            return self.check_settings(cfg=nav, allow_plan_change=flying_ok())
+
+        def apply_navigation(nav: NavigationConfig) -> None:
+            if self.apply_settings(cfg=nav):
+                on_plan_changed()
+
+        def check_home(home: Any) -> str | None:
+            try:
+                frame = LocalFrame.from_config(home)
+            except ValueError as exc:
+                return str(exc)
+            return self.check_settings(frame=frame, allow_plan_change=flying_ok())
+
+        def apply_home(home: Any) -> None:
+            if self.apply_settings(frame=LocalFrame.from_config(home)):
+                on_plan_changed()
+
+        registry.subscribe("navigation", apply_navigation, check=check_navigation, owner="mission store")
+        registry.subscribe("home", apply_home, check=check_home, owner="mission store")
 
     def remaining_steps(self) -> tuple[PlanStep, ...]:
         """The plan's steps from the current item on."""

@@ -377,3 +377,75 @@ def test_px4_style_mission_keeps_seq0() -> None:
     assert store.replace(items).accepted
     assert not store.plan.home_row_dropped and [s.seq for s in store.plan.steps] == [0, 1]
     assert store.current_seq == 0
+
+
+# ---- home and navigation settings change under a stored mission ---------------------------------
+
+
+def _home_row_item() -> MissionItem:
+    lat, lon, alt = FRAME.enu_to_global_int(np.array([0.0, 0.0, 0.0]), relative_alt=False)
+    return MissionItem(0, FRAME_GLOBAL_INT, CMD_NAV_WAYPOINT, current=1, x=lat, y=lon, z=alt)
+
+
+def test_rehoming_keeps_global_items_at_their_lat_lon_and_local_items_at_their_offset() -> None:
+    store = MissionStore(FRAME, CFG)
+    local = MissionItem(1, FRAME_LOCAL_ENU, CMD_NAV_WAYPOINT, x=int(5 * 1e4), y=int(7 * 1e4), z=3.0)
+    assert store.replace([gint(30.0, 40.0, 10.0), local]).accepted
+    items, gen = store.items, store.generation
+    new_frame = LocalFrame(HOME[0] + 0.0005, HOME[1] - 0.0005, HOME[2] + 20.0)
+    assert store.check_settings(frame=new_frame) is None
+    assert store.apply_settings(frame=new_frame) is True
+    assert store.frame is new_frame and store.items == items and store.generation == gen + 1
+    # the global item is where its lat/lon is, seen from the new home
+    lat, lon = items[0].xy_float()
+    expect = new_frame.global_rel_to_enu(lat, lon, 10.0)
+    assert store.plan.steps[0].pos_enu_m == pytest.approx(tuple(expect), abs=1e-6)
+    assert store.plan.steps[0].pos_enu_m[2] == pytest.approx(10.0)  # relative altitude: above the new home
+    assert store.plan.steps[1].pos_enu_m == pytest.approx((5.0, 7.0, 3.0))
+
+
+def test_settings_under_which_the_mission_is_invalid_are_refused_and_change_nothing() -> None:
+    store = MissionStore(FRAME, CFG)
+    assert store.replace([gint(0.0, 900.0, 10.0)]).accepted
+    plan = store.plan
+    tight = dataclasses.replace(CFG, max_distance_m=500.0)
+    why = store.check_settings(cfg=tight)
+    assert why is not None and "max_distance_m" in why
+    with pytest.raises(ValueError):
+        store.apply_settings(cfg=tight)
+    assert store.cfg is CFG and store.plan is plan
+    far_home = LocalFrame(HOME[0] + 0.01, HOME[1], HOME[2])  # ~1.1 km north: the item is 210 m away
+    assert store.check_settings(frame=far_home, cfg=tight) is None
+
+
+def test_home_row_rule_change_re_derives_the_plan() -> None:
+    store = MissionStore(FRAME, CFG)
+    assert store.replace([_home_row_item(), gint(0.0, 10.0, 5.0, seq=1)]).accepted
+    assert store.plan.home_row_dropped and len(store.plan.steps) == 1
+    gen = store.generation
+    off = dataclasses.replace(CFG, home_row_detect=False)
+    assert store.check_settings(cfg=off, allow_plan_change=False) is not None  # a mission is being flown
+    assert store.apply_settings(cfg=off) is True
+    assert not store.plan.home_row_dropped and len(store.plan.steps) == 2 and store.generation == gen + 1
+    # a setting that does not touch the steps is not a new mission
+    assert store.apply_settings(cfg=dataclasses.replace(off, cruise_speed_m_s=2.0)) is False
+    assert store.generation == gen + 1
+
+
+def test_the_store_owns_its_registry_sections() -> None:
+    from autopilot.configuration import load_config
+    from autopilot.parameters import ParameterError, ParameterRegistry
+
+    cfg = load_config()
+    reg = ParameterRegistry(cfg)
+    store = MissionStore(LocalFrame.from_config(cfg.home), reg.section("navigation"))
+    changed = []
+    store.subscribe(reg, on_plan_changed=lambda: changed.append(store.generation))
+    assert store.replace([gint(0.0, 300.0, 10.0)]).accepted
+    reg.set("NAV_CRUISE_SPEED", 2.0)
+    assert store.cfg.cruise_speed_m_s == 2.0 and not changed
+    with pytest.raises(ParameterError) as e:
+        reg.set("NAV_MAX_DISTANCE", 100.0)
+    assert e.value.reason == "refused" and store.cfg.max_distance_m == cfg.navigation.max_distance_m
+    reg.set("HOME_LAT", cfg.home.lat_deg + 0.001)
+    assert store.frame.home.lat_deg == reg.config.home.lat_deg and changed == [store.generation]
