@@ -20,9 +20,7 @@ import multiprocessing as mp
 import os
 import random
 import socket
-import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

@@ -441,7 +441,7 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
         items = [api.MissionItem(command=mav.MAV_CMD_NAV_WAYPOINT, x=home.lat_deg + 1e-5 * (k % 10),
                                  y=home.lon_deg + 1e-5 * (k // 10), z=alt_m) for k in range(mission_items)]
         t = time.perf_counter()
-        v.upload_mission(items)
+        v.mission.upload(items)
         res["mission_upload_s"] = time.perf_counter() - t
         res["mission_items"] = mission_items
         # settle: the takeoff counts as done 0.3 m below the target, let the climb finish first

@@ -333,9 +333,9 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
         return max(1.0, t_deadline - time.monotonic())
 
     try:
-        vehicle.upload_mission(upload_items)
+        vehicle.mission.upload(upload_items)
         log(f"uploaded {len(upload_items)} items")
-        vehicle.verify_mission(upload_items, skip_seq0=home_item_sent)
+        vehicle.mission.verify(upload_items, skip_seq0=home_item_sent)
         log("verified by download")
     except (MissionRejected, MissionVerifyFailed) as e:
         raise ExitError(4, str(e)) from None

@@ -56,7 +56,7 @@ def parse_param_file(path: str | Path) -> list[tuple[str, float]]:
 
 def save_params(vehicle: Vehicle, path: str | Path) -> int:
     """Write all parameters to ``path``; returns how many."""
-    params = vehicle.param_list()
+    params = vehicle.params.list()
     lines = [f"{name} {format_value(v)}" for name, (v, _) in sorted(params.items())]
     Path(path).write_text("\n".join(lines) + "\n")
     return len(lines)
@@ -65,7 +65,7 @@ def save_params(vehicle: Vehicle, path: str | Path) -> int:
 def load_params(vehicle: Vehicle, path: str | Path) -> tuple[int, int, list[str]]:
     """Set parameters from ``path``: (set, unchanged, errors)."""
     wanted = parse_param_file(path)
-    current = vehicle.param_list()
+    current = vehicle.params.list()
     n_set = n_same = 0
     errors: list[str] = []
     for name, value in wanted:
@@ -77,7 +77,7 @@ def load_params(vehicle: Vehicle, path: str | Path) -> tuple[int, int, list[str]
             n_same += 1
             continue
         try:
-            vehicle.param_set(name, value, ptype)
+            vehicle.params.set(name, value, ptype)
             n_set += 1
         except ParamError as e:
             errors.append(str(e))
@@ -113,13 +113,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if a.cmd == "list":
-            for name, (val, _) in sorted(v.param_list().items()):
+            for name, (val, _) in sorted(v.params.list().items()):
                 print(f"{name} {format_value(val)}")
         elif a.cmd == "get":
-            val, _ = v.param_get(a.name)
+            val, _ = v.params.get(a.name)
             print(f"{a.name} {format_value(val)}")
         elif a.cmd == "set":
-            val = v.param_set(a.name, a.value)
+            val = v.params.set(a.name, a.value)
             print(f"{a.name} {format_value(val)}")
         elif a.cmd == "save":
             n = save_params(v, a.file)

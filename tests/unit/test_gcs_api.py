@@ -119,7 +119,7 @@ def lossy_vehicle(peer: Peer, msg) -> None:
 def test_upload_retries_count_and_items(link):
     peer, v = link(lossy_vehicle)
     t0 = time.monotonic()
-    v.upload_mission(ITEMS, timeout_s=0.3, retries=5)
+    v.mission.upload(ITEMS, timeout_s=0.3, retries=5)
     assert time.monotonic() - t0 < 3.0
     st = peer.state
     assert st["counts"] == 2  # MISSION_COUNT resent once after the timeout
@@ -145,7 +145,7 @@ def rejecting_vehicle(peer: Peer, msg) -> None:
 def test_upload_rejection_names_item_and_result(link):
     _, v = link(rejecting_vehicle)
     with pytest.raises(MissionRejected) as ei:
-        v.upload_mission(ITEMS, timeout_s=0.3)
+        v.mission.upload(ITEMS, timeout_s=0.3)
     e = ei.value
     assert e.item_seq == 1 and e.result_code == m.MAV_MISSION_INVALID_PARAM5_X
     assert e.result_name == "MAV_MISSION_INVALID_PARAM5_X"
@@ -157,7 +157,7 @@ def test_upload_gives_up_after_retries(link):
     peer, v = link(lambda p, msg: None)
     t0 = time.monotonic()
     with pytest.raises(MissionTransferTimeout, match="MISSION_COUNT"):
-        v.upload_mission(ITEMS, timeout_s=0.2, retries=2)
+        v.mission.upload(ITEMS, timeout_s=0.2, retries=2)
     assert 0.55 < time.monotonic() - t0 < 1.5
     assert sum(1 for x in peer.seen if x.get_type() == "MISSION_COUNT") == 3
 
@@ -229,14 +229,14 @@ def test_params_list_get_set_echo(link, tmp_path):
     from gcs_tools.api import ParamError
 
     _, v = link(param_vehicle)
-    assert v.param_list(timeout_s=3.0, quiet_s=0.3) == {
+    assert v.params.list(timeout_s=3.0, quiet_s=0.3) == {
         "MAX_TILT_DEG": (45.0, m.MAV_PARAM_TYPE_REAL32), "MPC_Q_POS": (10.0, m.MAV_PARAM_TYPE_REAL32)}
-    assert v.param_get("MPC_Q_POS") == (10.0, m.MAV_PARAM_TYPE_REAL32)
-    assert v.param_set("MPC_Q_POS", 12.5) == 12.5
+    assert v.params.get("MPC_Q_POS") == (10.0, m.MAV_PARAM_TYPE_REAL32)
+    assert v.params.set("MPC_Q_POS", 12.5) == 12.5
     with pytest.raises(ParamError, match="reports 60"):
-        v.param_set("MAX_TILT_DEG", 80.0)
+        v.params.set("MAX_TILT_DEG", 80.0)
     with pytest.raises(ParamError, match="NOPE"):
-        v.param_get("NOPE", timeout_s=0.1, retries=1)
+        v.params.get("NOPE", timeout_s=0.1, retries=1)
     f = tmp_path / "p.parm"
     assert save_params(v, f) == 2
     assert parse_param_file(f) == [("MAX_TILT_DEG", 60.0), ("MPC_Q_POS", 12.5)]
@@ -244,7 +244,7 @@ def test_params_list_get_set_echo(link, tmp_path):
     f2.write_text("# comment\nMPC_Q_POS, 7.25\nMAX_TILT_DEG 60\nBOGUS 1\n")
     n_set, n_same, errors = load_params(v, f2)
     assert (n_set, n_same) == (1, 1) and errors == ["BOGUS: unknown parameter"]
-    assert v.param_get("MPC_Q_POS")[0] == 7.25
+    assert v.params.get("MPC_Q_POS")[0] == 7.25
 
 
 def test_wait_heartbeat_ignores_gcs_and_remembers_target():
