@@ -71,10 +71,9 @@ from gcs_tools.helix_path import (  # noqa: E402
     HELIX_SPEED_M_S,
     Helix,
     distance_to_helix,
-    enu_to_latlon,
-    latlon_to_enu,
     sample_times,
 )
+from gcs_tools.geodesy import enu_to_latlon, latlon_to_enu  # noqa: E402
 
 FRAMES = {
     "global-rel": mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -130,7 +129,7 @@ def _point_item(command: int, frame: str, enu: Sequence[float], home: Home, **pa
     e, n, u = (float(v) for v in enu)
     f = FRAMES[frame]
     if frame == "global-rel":
-        lat, lon = enu_to_latlon(e, n, home.lat_deg, home.lon_deg)
+        lat, lon = enu_to_latlon(e, n, home.lat_deg, home.lon_deg, home.alt_amsl_m)
         x, y, z = float(lat), float(lon), u
     elif frame == "local-ned":
         x, y, z = n, e, -u
@@ -297,7 +296,7 @@ def position_enu(vehicle: Vehicle, home: Home) -> tuple[np.ndarray | None, str]:
     """
     s = vehicle.sim_state()
     if s is not None and vehicle.last_age_s("SIM_STATE") < 1.0:
-        e, n = latlon_to_enu(s.lat_deg, s.lon_deg, home.lat_deg, home.lon_deg)
+        e, n = latlon_to_enu(s.lat_deg, s.lon_deg, home.lat_deg, home.lon_deg, home.alt_amsl_m)
         return np.array([float(e), float(n), s.alt_amsl_m - home.alt_amsl_m]), "SIM_STATE"
     lp = vehicle.local_position()
     if lp is not None:

@@ -9,9 +9,7 @@ for the helix time ``t`` in seconds, ``0 <= t <= duration_s``. The helix starts 
 (1, 0, start_alt_m), turns counter-clockwise seen from above with radius 1 m, climbs 0.1 m/s and
 is flown at the constant speed |v| = sqrt(0.5^2 + 0.1^2) ~ 0.51 m/s.
 
-Also here: a flat-earth (local tangent plane) conversion between ENU offsets around home and
-WGS-84 latitude/longitude, with the ellipsoid's meridional and prime-vertical radii of curvature.
-At the helix's ~1 m scale it is exact to well below a millimetre.
+Latitude/longitude conversions are :mod:`gcs_tools.geodesy`'s.
 """
 
 from __future__ import annotations
@@ -23,10 +21,6 @@ import numpy as np
 
 #: Speed along the helix (m/s): |d/dt (cos(t/2), sin(t/2), t/10)| = sqrt(0.25 + 0.01).
 HELIX_SPEED_M_S: float = math.sqrt(0.5**2 + 0.1**2)
-
-#: WGS-84 semi-major axis (m) and first eccentricity squared.
-WGS84_A_M: float = 6378137.0
-WGS84_E2: float = 6.69437999014e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,35 +147,3 @@ def distance_to_helix(
     if single:
         return float(dist[0]), float(tbest[0])  # type: ignore[return-value]
     return dist, tbest
-
-
-# ---- local tangent plane around home <-> WGS-84 ------------------------------------------
-
-
-def _radii_m(lat0_deg: float) -> tuple[float, float]:
-    """(meridional M, prime vertical N) radii of curvature (m) of WGS-84 at ``lat0_deg``."""
-    s = math.sin(math.radians(lat0_deg))
-    w = math.sqrt(1.0 - WGS84_E2 * s * s)
-    n = WGS84_A_M / w
-    m = WGS84_A_M * (1.0 - WGS84_E2) / (w**3)
-    return m, n
-
-
-def enu_to_latlon(
-    east_m: np.ndarray | float, north_m: np.ndarray | float, lat0_deg: float, lon0_deg: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """ENU offsets (m) around (lat0, lon0) -> (lat_deg, lon_deg), local tangent plane."""
-    m, n = _radii_m(lat0_deg)
-    lat = lat0_deg + np.degrees(np.asarray(north_m, dtype=float) / m)
-    lon = lon0_deg + np.degrees(np.asarray(east_m, dtype=float) / (n * math.cos(math.radians(lat0_deg))))
-    return lat, lon
-
-
-def latlon_to_enu(
-    lat_deg: np.ndarray | float, lon_deg: np.ndarray | float, lat0_deg: float, lon0_deg: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(lat_deg, lon_deg) -> (east_m, north_m) around (lat0, lon0); inverse of :func:`enu_to_latlon`."""
-    m, n = _radii_m(lat0_deg)
-    north = np.radians(np.asarray(lat_deg, dtype=float) - lat0_deg) * m
-    east = np.radians(np.asarray(lon_deg, dtype=float) - lon0_deg) * n * math.cos(math.radians(lat0_deg))
-    return east, north

@@ -57,7 +57,7 @@ from typing import Any, Iterator
 os.environ.setdefault("MAVLINK20", "1")
 
 from gcs_tools.api import GcsError, Home, SimState, Vehicle, connect, mavlink  # noqa: E402
-from gcs_tools.helix_path import latlon_to_enu  # noqa: E402
+from gcs_tools.geodesy import latlon_to_enu  # noqa: E402
 
 CSV_COLUMNS: tuple[str, ...] = (
     "t_recv_s", "t_boot_s", "msg",
@@ -175,7 +175,7 @@ class RowBuilder:
             r["alt_amsl_m"] = f"{s.alt_amsl_m:.4f}"
             _put_vel(r, s.vn_m_s, s.ve_m_s, s.vd_m_s)
             if self.home is not None:
-                e, n = latlon_to_enu(s.lat_deg, s.lon_deg, self.home.lat_deg, self.home.lon_deg)
+                e, n = latlon_to_enu(s.lat_deg, s.lon_deg, self.home.lat_deg, self.home.lon_deg, self.home.alt_amsl_m)
                 _put_pos(r, float(n), float(e), self.home.alt_amsl_m - s.alt_amsl_m)
         return r
 

@@ -13,13 +13,12 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from gcs_tools.api import MissionItem, items_equal
+from gcs_tools.geodesy import latlon_to_enu
 from gcs_tools.helix import DEFAULT_HOME, build_mission, load_waypoints, main, write_plan, write_waypoints
 from gcs_tools.helix_path import (
     HELIX_SPEED_M_S,
     Helix,
     distance_to_helix,
-    enu_to_latlon,
-    latlon_to_enu,
     sample_times,
 )
 
@@ -83,16 +82,6 @@ def test_distance_known_cases():
     assert isinstance(single[0], float)
 
 
-def test_latlon_round_trip_and_scale():
-    lat0, lon0 = 47.397742, 8.545594
-    lat, lon = enu_to_latlon(np.array([1.0, -0.3]), np.array([0.0, 2.0]), lat0, lon0)
-    e, n = latlon_to_enu(lat, lon, lat0, lon0)
-    assert np.allclose(e, [1.0, -0.3], atol=1e-9) and np.allclose(n, [0.0, 2.0], atol=1e-9)
-    # one degree of latitude is ~111.2 km at 47 deg (WGS-84 meridional arc)
-    _, n1 = latlon_to_enu(lat0 + 1e-3, lon0, lat0, lon0)
-    assert float(n1) == pytest.approx(111.18, abs=0.05)
-
-
 @pytest.mark.parametrize("frame", ["global-rel", "local-ned", "local-enu"])
 def test_mission_layout(frame):
     h = Helix(20.0, 1.0)
@@ -108,7 +97,7 @@ def test_mission_layout(frame):
     first = mis.items[2]
     if frame == "global-rel":
         assert first.frame == m.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        e, n = latlon_to_enu(first.x, first.y, DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg)
+        e, n = latlon_to_enu(first.x, first.y, DEFAULT_HOME.lat_deg, DEFAULT_HOME.lon_deg, DEFAULT_HOME.alt_amsl_m)
         assert (float(e), float(n), first.z) == pytest.approx((1.0, 0.0, 1.0), abs=1e-9)
     elif frame == "local-ned":
         assert first.frame == m.MAV_FRAME_LOCAL_NED

@@ -12,7 +12,8 @@ import pytest
 from pymavlink import mavutil
 
 from gcs_tools.api import Home
-from gcs_tools.helix_path import Helix, enu_to_latlon
+from gcs_tools.geodesy import enu_to_latlon
+from gcs_tools.helix_path import Helix
 from gcs_tools.plot import helix_window, main, make_report, telemetry_from_rows
 from gcs_tools.record import CsvWriter, TlogWriter
 
@@ -63,7 +64,7 @@ def _write_log(writer, helix, offset, truth: bool):
         msgs.append(mav.position_target_local_ned_encode(tb, 1, 0b110111111000, n, e, -u, 0, 0, 0, 0, 0, 0, 0, 0))
         times += [t_wall0 + t[k]] * 2
         if truth:
-            lat, lon = enu_to_latlon(e, n, HOME.lat_deg, HOME.lon_deg)
+            lat, lon = enu_to_latlon(e, n, HOME.lat_deg, HOME.lon_deg, HOME.alt_amsl_m)
             msgs.append(mav.sim_state_encode(1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, float(lat), float(lon),
                                              HOME.alt_amsl_m + u, 0, 0, 0, 0, 0,
                                              int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7))))

@@ -11,7 +11,7 @@ import pytest
 from pymavlink import mavutil
 
 from gcs_tools.api import Home
-from gcs_tools.helix_path import enu_to_latlon
+from gcs_tools.geodesy import enu_to_latlon
 from gcs_tools.record import CSV_COLUMNS, CsvWriter, RowBuilder, TlogWriter, rows_from_tlog
 
 m = mavutil.mavlink
@@ -29,7 +29,7 @@ def _packed(mav, msg):
 
 
 def _sim_state(mav, e, n, u):
-    lat, lon = enu_to_latlon(e, n, HOME.lat_deg, HOME.lon_deg)
+    lat, lon = enu_to_latlon(e, n, HOME.lat_deg, HOME.lon_deg, HOME.alt_amsl_m)
     return mav.sim_state_encode(1, 0, 0, 0, 0.1, -0.2, 0.3, 0, 0, -9.8, 0.01, 0.02, 0.03,
                                 float(lat), float(lon), HOME.alt_amsl_m + u, 0, 0, 0.5, -0.25, 0.1,
                                 int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)))
