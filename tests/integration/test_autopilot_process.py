@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from helpers.processes import free_tcp_port, port_open, wait_until
+from helpers.mavlink_verbs import command, gcs_heartbeat, start_autopilot, upload_items, wait_msg
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -26,44 +26,8 @@ FLIGHT_ESTIMATOR = "ekf"
 
 def _start(processes, *extra: str, scenario: str = "ground-start", sitl_mode: tuple[str, ...] = ("--lockstep",)):
     sitl, zenoh_ep = processes.start_sitl(*sitl_mode, "--scenario", scenario)
-    port = free_tcp_port()
-    ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", scenario, "--connect", zenoh_ep,
-                                       "--mavlink", f"tcpin:127.0.0.1:{port}", *extra])
-    wait_until(lambda: port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
-    assert ap.poll() is None, ap.output()
-    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
-    assert m.wait_heartbeat(timeout=10) is not None
+    ap, m, port = start_autopilot(processes, zenoh_ep, *extra, scenario=scenario)
     return sitl, ap, m, port, zenoh_ep
-
-
-def _gcs_heartbeat(m) -> None:
-    m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-
-
-def _command(m, cmd, *params, timeout=5.0):
-    p = list(params) + [0.0] * (7 - len(params))
-    m.mav.command_long_send(1, 1, cmd, 0, *p)
-    return m.recv_match(type="COMMAND_ACK", blocking=True, timeout=timeout, condition=f"COMMAND_ACK.command=={cmd}")
-
-
-def _wait_msg(m, mtype, pred, timeout, texts=None, heartbeat=False):
-    deadline = time.time() + timeout
-    last_hb = 0.0
-    while time.time() < deadline:
-        if heartbeat and time.time() - last_hb > 0.5:
-            _gcs_heartbeat(m)
-            last_hb = time.time()
-        msg = m.recv_match(type=[mtype, "STATUSTEXT"], blocking=True, timeout=0.5)
-        if msg is None:
-            continue
-        if msg.get_type() == "STATUSTEXT":
-            if texts is not None:
-                texts.append(msg.text)
-            if mtype != "STATUSTEXT":
-                continue
-        if msg.get_type() == mtype and pred(msg):
-            return msg
-    raise AssertionError(f"no {mtype} matching within {timeout} s; texts {texts}")
 
 
 def _alt(msg) -> float:
@@ -77,56 +41,46 @@ def test_arming_refused_until_the_ekf_converges(processes) -> None:
     sitl, ap, m, _, _ = _start(processes, "--estimator", "ekf", "--set", "estimator.align_duration_s=4.0",
                                sitl_mode=("--speedup", "1"))
     texts: list[str] = []
-    _wait_msg(m, "HEARTBEAT", lambda hb: hb.system_status == mavlink.MAV_STATE_CALIBRATING, 20, texts)
-    ack = _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    wait_msg(m, "HEARTBEAT", lambda hb: hb.system_status == mavlink.MAV_STATE_CALIBRATING, 20, texts)
+    ack = command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ack.result == mavlink.MAV_RESULT_DENIED
-    _wait_msg(m, "STATUSTEXT", lambda st: "estimator not converged" in st.text, 5, texts)
-    _wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
-    hb = _wait_msg(m, "HEARTBEAT", lambda hb: hb.system_status == mavlink.MAV_STATE_STANDBY, 10, texts)
+    wait_msg(m, "STATUSTEXT", lambda st: "estimator not converged" in st.text, 5, texts)
+    wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
+    hb = wait_msg(m, "HEARTBEAT", lambda hb: hb.system_status == mavlink.MAV_STATE_STANDBY, 10, texts)
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_takeoff_guided_goto_gcs_failsafe_rtl_land_disarm(processes) -> None:
     sitl, ap, m, _, _ = _start(processes, "--estimator", FLIGHT_ESTIMATOR)
     texts: list[str] = []
-    _wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
+    wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
     # GCS failsafe on (off by default) through the parameter protocol
     for pid, value in ((b"FS_GCS_ACT", 1.0), (b"FS_GCS_TIMEOUT", 2.0)):
         m.mav.param_set_send(1, 1, pid, value, mavlink.MAV_PARAM_TYPE_REAL32)
         pv = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=5,
                           condition=f'PARAM_VALUE.param_id=="{pid.decode()}"')
         assert pv.param_value == pytest.approx(value)
-    _gcs_heartbeat(m)
+    gcs_heartbeat(m)
     m.set_mode("GUIDED")
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-    assert _command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5).result == mavlink.MAV_RESULT_ACCEPTED
-    _wait_msg(m, "LOCAL_POSITION_NED", lambda p: _alt(p) > 1.35, 40, texts, heartbeat=True)
-    _wait_msg(m, "EXTENDED_SYS_STATE", lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 20, texts,
+    assert command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5).result == mavlink.MAV_RESULT_ACCEPTED
+    wait_msg(m, "LOCAL_POSITION_NED", lambda p: _alt(p) > 1.35, 40, texts, heartbeat=True)
+    wait_msg(m, "EXTENDED_SYS_STATE", lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 20, texts,
               heartbeat=True)
     # GUIDED go-to: 1 m north
     m.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b110111111000,
                                              1.0, 0.0, -1.5, 0, 0, 0, 0, 0, 0, 0, 0)
-    _wait_msg(m, "LOCAL_POSITION_NED", lambda p: abs(p.x - 1.0) < 0.15 and abs(p.y) < 0.15, 30, texts, heartbeat=True)
+    wait_msg(m, "LOCAL_POSITION_NED", lambda p: abs(p.x - 1.0) < 0.15 and abs(p.y) < 0.15, 30, texts, heartbeat=True)
     # stop the GCS heartbeats: RTL, then land at home and disarm
-    hb = _wait_msg(m, "HEARTBEAT", lambda h: mavutil.mode_string_v10(h) == "RTL", 20, texts)
+    hb = wait_msg(m, "HEARTBEAT", lambda h: mavutil.mode_string_v10(h) == "RTL", 20, texts)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert any("GCS lost" in t for t in texts)
-    _wait_msg(m, "HEARTBEAT", lambda h: not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 60, texts)
-    pos = _wait_msg(m, "LOCAL_POSITION_NED", lambda p: True, 5)
+    wait_msg(m, "HEARTBEAT", lambda h: not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 60, texts)
+    pos = wait_msg(m, "LOCAL_POSITION_NED", lambda p: True, 5)
     assert abs(pos.x) < 0.3 and abs(pos.y) < 0.3 and _alt(pos) < 0.2, texts
     assert ap.poll() is None and sitl.poll() is None
-
-
-def _upload(m, items) -> int:
-    m.mav.mission_count_send(1, 1, len(items), 0)
-    while True:
-        msg = m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=5)
-        assert msg is not None
-        if msg.get_type() == "MISSION_ACK":
-            return msg.type
-        m.mav.mission_item_int_send(1, 1, *items[msg.seq], 0)
 
 
 def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
@@ -135,11 +89,11 @@ def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
     wp = lambda seq, dlat, dlon, alt: (seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,  # noqa: E731
                                        0, 1, 0.0, 0.0, 0.0, float("nan"), lat0 + dlat, lon0 + dlon, alt)
     items = [wp(0, 0, 0, 1.5), wp(1, 90, 0, 1.5), wp(2, 90, 130, 2.0)]  # ~1 m north, then ~1 m east
-    assert _upload(m, items) == mavlink.MAV_MISSION_ACCEPTED
-    _wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
+    assert upload_items(m, items) == mavlink.MAV_MISSION_ACCEPTED
+    wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 30)
     # MAVSDK style: arm, then PX4 AUTO/MISSION (4/4) via DO_SET_MODE
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
-    assert _command(m, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == mavlink.MAV_RESULT_ACCEPTED
+    assert command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert command(m, mavlink.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == mavlink.MAV_RESULT_ACCEPTED
     flood = socket.create_connection(("127.0.0.1", port))
     rng = random.Random(1)
     reached: list[int] = []
@@ -159,20 +113,20 @@ def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
             texts.append(msg.text)
     flood.close()
     assert reached == [0, 1, 2], (reached, texts)
-    mc = _wait_msg(m, "MISSION_CURRENT", lambda c: c.mission_state == mavlink.MISSION_STATE_COMPLETE, 10, texts)
+    mc = wait_msg(m, "MISSION_CURRENT", lambda c: c.mission_state == mavlink.MISSION_STATE_COMPLETE, 10, texts)
     assert mc.total == 3 and mc.seq == 2
     assert last_current is not None
     # kill the plant mid-flight: the autopilot reports it and cuts the motors (disarms)
     sitl.kill()
-    _wait_msg(m, "STATUSTEXT", lambda st: "Plant link lost" in st.text, 10, texts)
-    hb = _wait_msg(m, "HEARTBEAT", lambda h: True, 5)
+    wait_msg(m, "STATUSTEXT", lambda st: "Plant link lost" in st.text, 10, texts)
+    hb = wait_msg(m, "HEARTBEAT", lambda h: True, 5)
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    sys_status = _wait_msg(m, "SYS_STATUS", lambda s: True, 5)
+    sys_status = wait_msg(m, "SYS_STATUS", lambda s: True, 5)
     assert not sys_status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     assert ap.poll() is None  # the autopilot keeps running, heartbeats continue
     # the plant comes back (new session): the autopilot re-initialises and reports healthy sensors
     port_num = int(zenoh_ep.rsplit(":", 1)[1])
     processes.start_sitl("--lockstep", "--scenario", "ground-start", port=port_num, name="sitl2")
-    _wait_msg(m, "STATUSTEXT", lambda st: "Plant restarted" in st.text or "restored" in st.text, 30, texts)
-    _wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, 15,
+    wait_msg(m, "STATUSTEXT", lambda st: "Plant restarted" in st.text or "restored" in st.text, 30, texts)
+    wait_msg(m, "SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, 15,
               texts)

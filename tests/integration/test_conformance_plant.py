@@ -23,10 +23,10 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from helpers.processes import REPO_ROOT, free_tcp_port, port_open, wait_until
+from helpers.mavlink_verbs import Watch, command, start_autopilot
+from helpers.processes import free_tcp_port, wait_until
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(420)]
 
@@ -36,36 +36,6 @@ HOLD_S = 6.0            # simulated seconds at 2 m before LAND
 CHECK_S = 4.0           # the last CHECK_S of the hold are checked
 HOVER_TOL_M = 0.3
 TILT_TOL_RAD = math.radians(5.0)
-
-
-def _command(m, cmd, *params, timeout=5.0):
-    p = list(params) + [0.0] * (7 - len(params))
-    m.mav.command_long_send(1, 1, cmd, 0, *p)
-    return m.recv_match(type="COMMAND_ACK", blocking=True, timeout=timeout, condition=f"COMMAND_ACK.command=={cmd}")
-
-
-class Watch:
-    """Reads every message; keeps STATUSTEXTs; sends GCS heartbeats now and then."""
-
-    def __init__(self, m) -> None:
-        self.m = m
-        self.texts: list[str] = []
-        self._hb = 0.0
-
-    def wait(self, mtype: str, pred, timeout: float):
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            if time.time() - self._hb > 0.5:
-                self.m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                self._hb = time.time()
-            msg = self.m.recv_match(blocking=True, timeout=0.5)
-            if msg is None:
-                continue
-            if msg.get_type() == "STATUSTEXT":
-                self.texts.append(msg.text)
-            if msg.get_type() == mtype and pred(msg):
-                return msg
-        raise AssertionError(f"no {mtype} matching within {timeout} s; texts {self.texts}")
 
 
 def _state_rows(path: Path) -> list[dict[str, float]]:
@@ -89,21 +59,14 @@ def test_autopilot_flies_the_conformance_plant(processes, tmp_path) -> None:
     plant = processes.start("conformance-plant", [str(PLANT), "--listen", zenoh_ep, "--state-log", str(state_log),
                                                   "--seed", "7"])
     plant.wait_for_log("listening on", timeout=30)
-    port = free_tcp_port()
-    ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", "ground-start", "--connect", zenoh_ep,
-                                       "--estimator", "ekf", "--mavlink", f"tcpin:127.0.0.1:{port}"],
-                         cwd=REPO_ROOT)
-    wait_until(lambda: port_open(port) or ap.poll() is not None, 30, message="autopilot MAVLink port")
-    assert ap.poll() is None, ap.output()
-    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
-    assert m.wait_heartbeat(timeout=10) is not None
-    w = Watch(m)
+    ap, m, _ = start_autopilot(processes, zenoh_ep, "--estimator", "ekf", scenario="ground-start")
+    w = Watch(m, heartbeat=True)
 
     # on the ground: the estimator aligns from the plant's IMU, position and heading
     w.wait("SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 90)
     m.set_mode("GUIDED")
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED, w.texts
-    ack = _command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)
+    assert command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED, w.texts
+    ack = command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, TAKEOFF_M)
     assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, w.texts
     w.wait("EXTENDED_SYS_STATE", lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 90)
     t0_ms = w.wait("LOCAL_POSITION_NED", lambda p: -p.z > TAKEOFF_M - 0.15, 90).time_boot_ms

@@ -40,8 +40,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import signal
-import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,7 +53,8 @@ from pymavlink import mavutil, mavwp
 from gcs_tools.api import MISSION_STATE_COMPLETE, Vehicle, connect, mavlink
 from gcs_tools.helix_path import Helix
 from gcs_tools.plot import Telemetry, Track, summarize
-from helpers.processes import ProcessManager, free_tcp_port, wait_until
+from helpers.processes import ProcessManager
+from helpers.stack import SimVehicle, Truth
 
 pytestmark = [pytest.mark.integration]
 
@@ -64,168 +63,13 @@ pytestmark = [pytest.mark.integration]
 FLIGHT_WALL_LIMIT_S = 360.0
 #: pytest timeout per test: its flights (module fixtures not flown yet included) x this.
 TEST_TIMEOUT_PER_FLIGHT_S = FLIGHT_WALL_LIMIT_S + 60.0
-STACK_START_LIMIT_S = 60.0
-STACK_STOP_LIMIT_S = 15.0
 
 HELIX = Helix(60.0, 1.0)  # gcs-helix defaults: 60 s of helix time, start 1 m above home
 SEED = 0
 
 # ---------------------------------------------------------------------------------------------
-# The stack
+# Path figures
 # ---------------------------------------------------------------------------------------------
-
-
-def _tcp_port_in_use(port: int) -> bool:
-    """True if something still listens on 127.0.0.1:port (bind fails even with SO_REUSEADDR,
-    which ignores TIME_WAIT leftovers of closed connections)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return True
-        return False
-
-
-def _tcp_port_accepts(port: int) -> bool:
-    """True if a TCP connect to 127.0.0.1:port succeeds (probing by connect, not bind, so the probe
-    can never take the port from the process about to listen on it)."""
-    try:
-        socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
-        return True
-    except OSError:
-        return False
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # pragma: no cover - not ours
-        return True
-    try:  # a zombie (exited, not reaped by its parent yet) counts as gone
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-class SimVehicle:
-    """``sim-vehicle`` on free ports with its logs in ``log_dir``; always stoppable.
-
-    sim-vehicle starts ``sitl`` and ``autopilot`` in their own sessions, so killing sim-vehicle's
-    process group would not reach them: :meth:`stop` SIGINTs sim-vehicle (it forwards the stop),
-    then kills whichever child is still alive by its pid (printed by sim-vehicle at start).
-    """
-
-    def __init__(self, manager: ProcessManager, log_dir: Path, scenario: str = "ground-start",
-                 seed: int = SEED, speedup: str = "max", name: str = "sim-vehicle",
-                 overrides: tuple[str, ...] = (), extra_args: tuple[str, ...] = ()) -> None:
-        self.log_dir = Path(log_dir)
-        self.mavlink_port = free_tcp_port()
-        self.zenoh_port = free_tcp_port()
-        while self.zenoh_port == self.mavlink_port:  # pragma: no cover - unlikely
-            self.zenoh_port = free_tcp_port()
-        self.scenario = scenario
-        args = ["-m", "sitl.sim_vehicle", "--scenario", scenario, "--speedup", speedup, "--seed", str(seed),
-                "--mavlink", f"tcpin:127.0.0.1:{self.mavlink_port}",
-                "--set", f"link.base_port={self.zenoh_port}", "--log", str(self.log_dir)]
-        for item in overrides:
-            args += ["--set", item]
-        args += list(extra_args)
-        self.proc = manager.start(name, args, env={"MAVLINK20": "1", "OPENBLAS_NUM_THREADS": "1"})
-        self.child_pids: list[int] = []
-        self.stopped = False
-        try:
-            m = self.proc.wait_for_log(r"sitl pid (\d+), autopilot pid (\d+)", timeout=STACK_START_LIMIT_S,
-                                       stream="stdout")
-            self.child_pids = [int(m.group(1)), int(m.group(2))]
-            wait_until(lambda: _tcp_port_accepts(self.mavlink_port) or not self.proc.running(),
-                       STACK_START_LIMIT_S, interval=0.1, message="the autopilot's MAVLink TCP port")
-            assert self.proc.running(), f"sim-vehicle exited early\n{self.logs()}"
-        except BaseException:
-            self.stop(check=False)
-            raise
-
-    @property
-    def connect_string(self) -> str:
-        return f"tcp:127.0.0.1:{self.mavlink_port}"
-
-    @property
-    def truth_csv(self) -> Path:
-        return self.log_dir / "truth.csv"
-
-    def logs(self) -> str:
-        parts = [self.proc.output()]
-        for name in ("sitl.log", "autopilot.log"):
-            p = self.log_dir / name
-            if p.exists():
-                parts.append(f"--- {name} (tail) ---\n" + "\n".join(p.read_text(errors="replace").splitlines()[-40:]))
-        return "\n".join(parts)
-
-    def stop(self, check: bool = True) -> int | None:
-        """Stop everything; with ``check``, assert a clean exit, no child left, ports free."""
-        if self.stopped:
-            return self.proc.poll()
-        self.stopped = True
-        code = None
-        if self.proc.running():
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            code = self.proc.wait(STACK_STOP_LIMIT_S)
-        except TimeoutError:
-            self.proc.kill()
-        leftovers = []
-        deadline = time.monotonic() + 5.0
-        for pid in self.child_pids:
-            while _pid_alive(pid) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if _pid_alive(pid):
-                leftovers.append(pid)
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-        if check:
-            assert not leftovers, f"sim-vehicle left children {leftovers} running\n{self.logs()}"
-            assert code == 0, f"sim-vehicle exited with {code}\n{self.logs()}"
-            busy = [p for p in (self.mavlink_port, self.zenoh_port) if _tcp_port_in_use(p)]
-            if busy:  # the kernel may need a moment after the last close
-                time.sleep(1.0)
-                busy = [p for p in busy if _tcp_port_in_use(p)]
-            assert not busy, f"ports {busy} still bound after the stack stopped"
-        return code
-
-
-# ---------------------------------------------------------------------------------------------
-# Truth log and path figures
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class Truth:
-    """The plant's truth log: simulated time (s), ENU position (m), rotor speeds (rad/s)."""
-
-    t_s: np.ndarray
-    pos_m: np.ndarray
-    omega_rad_s: np.ndarray
-
-    @classmethod
-    def read(cls, path: Path) -> "Truth":
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        assert rows, f"{path} is empty"
-        t = np.array([float(r["t_s"]) for r in rows])
-        pos = np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])] for r in rows])
-        omega = np.array([[float(r[f"omega{i}_rad_s"]) for i in range(1, 5)] for r in rows])
-        return cls(t, pos, omega)
-
-    def spin_up_index(self) -> int:
-        """First frame with a rotor turning (the frame after arming)."""
-        spinning = np.nonzero(np.any(self.omega_rad_s > 0.0, axis=1))[0]
-        assert len(spinning), "the rotors never turned"
-        return int(spinning[0])
 
 
 def helix_figures(truth: Truth, helix: Helix = HELIX) -> dict:

@@ -22,9 +22,7 @@ window checks interval 0 (back to the default rate) and -1 (stream off).
 from __future__ import annotations
 
 import os
-import sys
 import time
-from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -35,8 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.mavlink.telemetry import DEFAULT_RATES_HZ, WALL_CLOCK_MESSAGES
 from helpers.processes import ProcessManager
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_e2e_helix import SimVehicle  # noqa: E402  (one stack helper for the e2e set)
+from helpers.stack import SimVehicle  # noqa: E402  (one stack helper for the e2e set)
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

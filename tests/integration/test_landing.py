@@ -15,15 +15,13 @@ from __future__ import annotations
 
 import csv
 import os
-import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from helpers.processes import free_tcp_port, port_open, wait_until
+from helpers import mavlink_verbs
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -33,28 +31,19 @@ BOUNCE_M = 0.05
 DRIFT_M = 0.05
 
 
-def _command(m, cmd, *params, timeout=5.0):
-    p = list(params) + [0.0] * (7 - len(params))
-    m.mav.command_long_send(1, 1, cmd, 0, *p)
-    return m.recv_match(type="COMMAND_ACK", blocking=True, timeout=timeout, condition=f"COMMAND_ACK.command=={cmd}")
-
-
-class Watch:
+class Watch(mavlink_verbs.Watch):
     """Every message read goes through here: estimator health and texts are recorded."""
 
     def __init__(self, m) -> None:
-        self.m = m
-        self.texts: list[str] = []
+        super().__init__(m)
         self.ekf_bad: list[tuple[int, int]] = []  # (time_usec, flags) of unhealthy ESTIMATOR_STATUS
         self.ahrs_bad = 0
         self.armed_seen = False
         self.n_estimator_status = 0
 
-    def _note(self, msg) -> None:
+    def note(self, msg) -> None:
         t = msg.get_type()
-        if t == "STATUSTEXT":
-            self.texts.append(msg.text)
-        elif t == "ESTIMATOR_STATUS" and self.armed_seen:
+        if t == "ESTIMATOR_STATUS" and self.armed_seen:
             self.n_estimator_status += 1
             if msg.flags & mavlink.ESTIMATOR_ACCEL_ERROR:
                 self.ekf_bad.append((msg.time_usec, msg.flags))
@@ -62,17 +51,6 @@ class Watch:
             if (msg.onboard_control_sensors_present & mavlink.MAV_SYS_STATUS_AHRS
                     and not msg.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_AHRS):
                 self.ahrs_bad += 1
-
-    def wait(self, mtype: str, pred, timeout: float):
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            msg = self.m.recv_match(blocking=True, timeout=0.5)
-            if msg is None:
-                continue
-            self._note(msg)
-            if msg.get_type() == mtype and pred(msg):
-                return msg
-        raise AssertionError(f"no {mtype} matching within {timeout} s; texts {self.texts}")
 
 
 def _read_csv(path) -> list[dict[str, float]]:
@@ -88,20 +66,14 @@ def test_takeoff_hover_land_clean_touchdown(processes, tmp_path, scenario) -> No
     truth_path = tmp_path / "truth.csv"
     log_dir = tmp_path / "ap"
     sitl, zenoh_ep = processes.start_sitl("--lockstep", "--scenario", scenario, "--truth-log", str(truth_path))
-    port = free_tcp_port()
-    ap = processes.start("autopilot", ["-m", "autopilot", "--scenario", scenario, "--connect", zenoh_ep,
-                                       "--estimator", "ekf", "--log", str(log_dir),
-                                       "--mavlink", f"tcpin:127.0.0.1:{port}"])
-    wait_until(lambda: port_open(port) or ap.poll() is not None, 20, message="autopilot MAVLink port")
-    assert ap.poll() is None, ap.output()
-    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
-    assert m.wait_heartbeat(timeout=10) is not None
+    ap, m, _ = mavlink_verbs.start_autopilot(processes, zenoh_ep, "--estimator", "ekf", "--log", str(log_dir),
+                                             scenario=scenario)
     w = Watch(m)
     w.wait("SYS_STATUS", lambda s: s.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK, 40)
     m.set_mode("GUIDED")
-    assert _command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert mavlink_verbs.command(m, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
     w.armed_seen = True
-    assert _command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5).result == mavlink.MAV_RESULT_ACCEPTED
+    assert mavlink_verbs.command(m, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5).result == mavlink.MAV_RESULT_ACCEPTED
     w.wait("EXTENDED_SYS_STATE", lambda s: s.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR, 60)
     # hover 3 s of simulated time, then land
     t0 = w.wait("LOCAL_POSITION_NED", lambda p: -p.z > 1.35, 30).time_boot_ms

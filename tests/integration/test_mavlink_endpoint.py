@@ -28,16 +28,10 @@ from autopilot.nav_state import NavState
 from autopilot.navigation.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 from autopilot.parameters import ParameterRegistry
+from helpers.mavlink_verbs import download_items, upload_items
+from helpers.processes import free_udp_port
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class KinematicVehicle:
@@ -96,7 +90,7 @@ def _tcp_url() -> str:
 
 @pytest.fixture()
 def vehicle():
-    udp_port = _free_udp_port()
+    udp_port = free_udp_port()
     with KinematicVehicle([f"udpout:127.0.0.1:{udp_port}", _tcp_url()]) as v:
         v.udp_port = udp_port
         v.tcp_port = v.endpoint.bound_address(_tcp_url())[1]
@@ -105,8 +99,7 @@ def vehicle():
 
 def _connect_tcp(v, source_system=255):
     m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{v.tcp_port}", source_system=source_system, source_component=190)
-    hb = m.wait_heartbeat(timeout=5)
-    assert hb is not None
+    assert m.wait_heartbeat(timeout=5) is not None
     return m
 
 
@@ -216,43 +209,21 @@ def _items_for(frame: int, is_global: int, home) -> list[tuple]:
     return out
 
 
-def _upload(m, items) -> int:
-    m.mav.mission_count_send(1, 1, len(items), 0)
-    while True:
-        msg = m.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=3)
-        assert msg is not None
-        if msg.get_type() == "MISSION_ACK":
-            return msg.type
-        it = items[msg.seq]
-        m.mav.mission_item_int_send(1, 1, *it, 0)
-
-
-def _download(m) -> list:
-    m.mav.mission_request_list_send(1, 1, 0)
-    count = m.recv_match(type="MISSION_COUNT", blocking=True, timeout=3).count
-    got = []
-    for seq in range(count):
-        m.mav.mission_request_int_send(1, 1, seq, 0)
-        got.append(m.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=3))
-    m.mav.mission_ack_send(1, 1, 0, 0)
-    return got
-
-
 def test_mission_round_trip_in_every_frame_over_tcp(vehicle) -> None:
     m = _connect_tcp(vehicle)
     home = load_config().home
     try:
         for frame, is_global in FRAMES:
             items = _items_for(frame, is_global, home)
-            assert _upload(m, items) == mavlink.MAV_MISSION_ACCEPTED, frame
-            got = _download(m)
+            assert upload_items(m, items) == mavlink.MAV_MISSION_ACCEPTED, frame
+            got = download_items(m)
             assert [(g.seq, g.frame, g.command, g.x, g.y) for g in got] == [(i[0], i[1], i[2], i[9], i[10]) for i in items]
             assert [g.z for g in got] == pytest.approx([i[11] for i in items])
         # an error leaves the stored mission as it was
         bad = _items_for(*FRAMES[0], home)
         bad[1] = bad[1][:1] + (mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,) + bad[1][2:]
-        assert _upload(m, bad) == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-        assert [g.frame for g in _download(m)] == [FRAMES[-1][0]] * 3
+        assert upload_items(m, bad) == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+        assert [g.frame for g in download_items(m)] == [FRAMES[-1][0]] * 3
     finally:
         m.close()
 

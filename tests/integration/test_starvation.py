@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import os
 import socket
-import sys
 import threading
 import time
 from pathlib import Path
@@ -39,8 +38,7 @@ from gcs_tools.api import ArmingRefused, WaitTimeout, connect, mavlink
 from gcs_tools.flood import mixed_flood
 from helpers.processes import ProcessManager
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_e2e_helix import SimVehicle, Truth  # noqa: E402
+from helpers.stack import SimVehicle, Truth  # noqa: E402
 
 REPEAT = int(os.environ.get("STARVATION_REPEAT", "10"))
 CONCURRENCY = max(1, int(os.environ.get("STARVATION_CONCURRENCY", "2")))

@@ -1,7 +1,7 @@
 """Third-party ground stations fly missions against the real stack (MAVSDK, MAVProxy).
 
 Each test starts its own ``sim-vehicle`` (``ground-start``, lockstep paced ``--speedup 10``) on
-free localhost ports (``SimVehicle`` of ``test_e2e_helix``: one ``tcpin`` MAVLink endpoint, which
+free localhost ports (``helpers.stack.SimVehicle``: one ``tcpin`` MAVLink endpoint, which
 takes several clients at once) and flies a 5 m square at 3 m with a real client:
 
 * **MAVSDK** (the ``mavsdk`` 4.x wheel: the native C++ MAVSDK through ctypes, no gRPC and no
@@ -50,8 +50,8 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from helpers.processes import REPO_ROOT, ProcessManager
-from test_e2e_helix import SimVehicle, Truth
+from helpers.processes import ProcessManager
+from helpers.stack import SimVehicle, Truth
 
 pytestmark = [pytest.mark.integration]
 

@@ -8,7 +8,6 @@ timeouts and retransmissions are exercised exactly where the mission protocol sa
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 
@@ -25,16 +24,9 @@ from gcs_tools.api import (
     NoHeartbeat,
     connect,
 )
+from helpers.processes import free_udp_port
 
 m = mavutil.mavlink
-
-
-def _free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 class Peer(threading.Thread):
@@ -67,7 +59,7 @@ def link():
     made = []
 
     def make(handler):
-        port = _free_udp_port()
+        port = free_udp_port()
         peer = Peer(port, handler)
         peer.start()
         v = connect(f"udpout:127.0.0.1:{port}", wait_heartbeat=False)
@@ -193,7 +185,7 @@ def test_arming_refused_names_the_check(link):
 
 
 def test_no_heartbeat_is_a_clear_error():
-    port = _free_udp_port()
+    port = free_udp_port()
     t0 = time.monotonic()
     with pytest.raises(NoHeartbeat, match="no vehicle HEARTBEAT"):
         connect(f"udpin:127.0.0.1:{port}", timeout_s=0.5)
@@ -248,7 +240,7 @@ def test_params_list_get_set_echo(link, tmp_path):
 
 
 def test_wait_heartbeat_ignores_gcs_and_remembers_target():
-    port = _free_udp_port()
+    port = free_udp_port()
 
     def handler(peer, msg):
         if peer.state.get("sent"):
