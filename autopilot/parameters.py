@@ -605,6 +605,20 @@ class ParameterRegistry:
                                      "failed") from None
         return self._config
 
+    def restore(self, section: str, value: Any) -> None:
+        """Put ``section`` back to ``value`` without checks: a consumer could not apply a change
+        it had deferred (e.g. a controller change made in flight, built at disarm). Every
+        subscriber's ``apply`` is called with it; failures are logged."""
+        if section in self._extras:
+            self._commit(section, self._config, {**self._extras, section: value})
+        else:
+            self._commit(section, dataclasses.replace(self._config, **{section: value}), self._extras)
+        for sub in self._subscribers.get(section, []):
+            try:
+                sub.apply(value)
+            except Exception:
+                log.exception("parameter section %s: %s could not apply the restored value", section, sub.owner)
+
     def _commit(self, section: str, config: Config, extras: dict[str, Any]) -> None:
         self._config, self._extras = config, extras
         self.version += 1

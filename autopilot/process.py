@@ -158,6 +158,7 @@ class AutopilotProcess:
         self._mark_requested = False
         self._window_start = 0  # index into stats.step_s of the current measurement window
         self._candidate: tuple[Config, Any] | None = None  # a flight core checked for a parameter change
+        self._restoring = False  # registry.restore of sections the core already has
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
         self._plant_epoch: int | None = None
         self._last_frame_wall: float | None = None
@@ -230,15 +231,20 @@ class AutopilotProcess:
     def _check_core_settings(self, section: str, new: Any) -> str | None:
         """Refusal text if the flight core cannot work with ``section`` = ``new``.
 
-        The core is built with the proposed configuration (about 5 ms), so anything its
-        constructors reject is refused now rather than failing at the next disarm; the
-        candidate is kept for :meth:`_apply_core_settings`.
+        On the ground the core is built with the proposed configuration (about 5 ms), so
+        anything its constructors reject is refused now; the candidate is kept for
+        :meth:`_apply_core_settings`. In flight (only in-flight-safe values get here: weights,
+        limits, noise figures) nothing is built -- a parameter file of dozens of values would
+        stall the loop for a fraction of a second -- and the deferred build at disarm reverts
+        the change if it fails (:meth:`_rebuild_core`).
         """
         self._candidate = None
         config = dataclasses.replace(self.registry.config, **{section: new})
         if config.estimator.kind == "truth" and self._latest_truth_raw is None:
             return ("the plant publishes no ground truth (link.publish_truth) to fly on; "
                     "EKF_KIND stays ekf")
+        if self.commander.flying:
+            return None
         try:
             self._candidate = (config, self._new_core(config))
         except Exception as exc:  # any constructor error: refuse, never crash the loop
@@ -249,6 +255,8 @@ class AutopilotProcess:
     def _apply_core_settings(self, _new: Any) -> None:
         """Install the checked core now when disarmed; else at the next disarm."""
         candidate, self._candidate = getattr(self, "_candidate", None), None
+        if self._restoring:
+            return  # the core in use already has these values
         if self.commander.armed:
             if not self._rebuild_pending:
                 self.server.statustext(Severity.NOTICE, "Controller/estimator change applies at the next disarm")
@@ -258,6 +266,34 @@ class AutopilotProcess:
             self._install_core(candidate[1])
         else:
             self._build_core()
+
+    def _rebuild_core(self) -> None:
+        """A fresh flight core on the current configuration: at disarm with changes made while
+        armed, and after a plant restart. If it cannot be built, the core in use stays and the
+        changed sections go back to its values (broadcast as PARAM_VALUE, with a STATUSTEXT),
+        so the parameters show what is in force."""
+        pending = self._rebuild_pending
+        try:
+            self._build_core()
+        except Exception as exc:
+            log.warning("deferred controller/estimator change failed: %s", exc)
+            self._rebuild_pending = False
+            changed = [name for name in ("controller", "estimator", "vehicle")
+                       if getattr(self.registry.config, name) != getattr(self.core_config, name)]
+            self._restoring = True
+            try:
+                for name in changed:
+                    self.registry.restore(name, getattr(self.core_config, name))
+            finally:
+                self._restoring = False
+            self.server.params.broadcast(s.param_id for s in self.registry.specs if s.path[0] in changed)
+            self.commander.say(f"Controller/estimator change not applied ({type(exc).__name__}): "
+                               f"{', '.join(changed)} parameters restored"[:200], Severity.CRITICAL)
+            self.core.reset()  # the old core, started afresh as a new one would be
+            self.core.u[0] = 0.0
+            return
+        if pending:
+            self.commander.say("Controller/estimator parameters applied", Severity.INFO)
 
     def _calibrate(self) -> None:
         self.estimator.reset()
@@ -371,7 +407,7 @@ class AutopilotProcess:
                 self.stats.plant_restarts += 1
                 log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self._plant_epoch, msg.epoch)
                 self.commander.plant_restarted()
-                self._build_core()
+                self._rebuild_core()
                 self._last_answer = None
                 self._last_pos_t_us = self._last_head_t_us = None
                 self.overruns.reset()
@@ -472,8 +508,7 @@ class AutopilotProcess:
             v = self.core_config.vehicle
             self.core.u[0] = v.mass_kg * v.gravity_m_s2 * 0.5
         if not c.armed and self._was_armed and self._rebuild_pending:
-            self._build_core()
-            self.commander.say("Controller/estimator parameters applied", Severity.INFO)
+            self._rebuild_core()
         self._was_armed = c.armed
         if c.motors_enabled:
             omega = np.asarray(self.core.omega_rad_s, float)

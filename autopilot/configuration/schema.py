@@ -219,7 +219,8 @@ class UncertaintyConfig:
 
 @dataclass(frozen=True)
 class HomeConfig:
-    """Fixed home (origin of the local frame) for geodesy at the MAVLink boundary."""
+    """Home: the origin of the local frame, for geodesy at the MAVLink boundary. Parameters
+    HOME_LAT, HOME_LON, HOME_ALT change it while disarmed only (``autopilot.process``)."""
 
     lat_deg: float = param(47.397742, unit="deg", lo=-90.0, hi=90.0, doc="home latitude (WGS-84)")
     lon_deg: float = param(8.545594, unit="deg", lo=-180.0, hi=180.0, doc="home longitude (WGS-84)")

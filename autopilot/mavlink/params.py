@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -117,6 +117,11 @@ class ParamProtocol:
             return
         self.on_changed(self.registry.spec(pid))
         self._send(self.value_msg(index), None)
+
+    def broadcast(self, param_ids: Iterable[str]) -> None:
+        """PARAM_VALUE of each id on every link (values changed by the vehicle, not by a SET)."""
+        for pid in param_ids:
+            self._send(self.value_msg(self.registry.index_of(pid)), None)
 
     def service(self, budget: int = LIST_BURST) -> None:
         """Send the next part of any pending parameter lists."""

@@ -1,7 +1,9 @@
-"""Fixed-home geodesy: WGS-84 geodetic coordinates <-> the project's local ENU frame.
+"""Home geodesy: WGS-84 geodetic coordinates <-> the project's local ENU frame.
 
-The local frame (README "Conventions") is ENU with its origin at the configured home (``[home]`` lat_deg,
-lon_deg, alt_m AMSL) and its ground plane z = 0 at home altitude. The simulator's world is flat,
+The local frame (README "Conventions") is ENU with its origin at home (``[home]`` lat_deg,
+lon_deg, alt_m AMSL; parameters HOME_*) and its ground plane z = 0 at home altitude. A
+:class:`LocalFrame` is immutable: a home change (disarmed only) builds a new one, which the MAVLink
+server, its telemetry and the mission store take over together (``autopilot.process``). The simulator's world is flat,
 so the map is chosen to keep altitudes meaningful everywhere:
 
 - horizontal: ``(east, north)`` are the exact WGS-84 ECEF -> ENU coordinates (about the home

@@ -17,8 +17,8 @@ A :class:`MissionItem` keeps exactly what was uploaded, in the encoding it arriv
 Supported frames: MAV_FRAME_GLOBAL (0, altitude AMSL), GLOBAL_RELATIVE_ALT (3, altitude above
 home), GLOBAL_INT (5, AMSL), GLOBAL_RELATIVE_ALT_INT (6, above home), LOCAL_NED (1) and LOCAL_ENU
 (4) with the origin at home, and MISSION (2) for items without a position (DO_CHANGE_SPEED,
-NAV_RETURN_TO_LAUNCH). Global frames convert to the local ENU frame around the fixed home
-(:mod:`autopilot.navigation.geodesy`).
+NAV_RETURN_TO_LAUNCH). Global frames convert to the local ENU frame around home
+(:mod:`autopilot.navigation.geodesy`; home may change while disarmed, see "Store semantics").
 
 Supported commands and the parameters read:
 

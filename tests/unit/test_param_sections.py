@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from param_rig import Rig
+from param_rig import Rig, statustexts
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.loop_timing import OverrunLevel
@@ -127,3 +127,25 @@ def test_a_controller_value_the_core_cannot_be_built_with_is_refused(rig: Rig) -
     assert value.param_value == proc.registry.get("MPC_OUT_HC") != hp + 5
     assert texts and "MPC_OUT_HC" in texts[-1], texts
     assert proc.core is core
+
+
+def test_a_deferred_change_that_cannot_be_built_at_disarm_is_reverted(rig: Rig, monkeypatch) -> None:
+    proc = rig.proc
+    core, old = proc.core, proc.registry.get("MPC_OUT_TILT_MAX")
+    rig.arm()
+    rig.param_set("MPC_OUT_TILT_MAX", 0.3)
+    assert proc.registry.get("MPC_OUT_TILT_MAX") == pytest.approx(0.3)
+
+    def broken(config):
+        raise ValueError("solver setup failed")
+
+    monkeypatch.setattr(proc, "_new_core", broken)  # what an in-flight change could meet at disarm
+    n = len(rig.ep.sent)
+    rig.disarm()
+    rig.step()
+    assert proc.core is core and proc.registry.get("MPC_OUT_TILT_MAX") == old
+    assert proc.core_config == proc.registry.config
+    sent = [m for _, m in rig.ep.sent[n:]]
+    echoed = [m for m in sent if m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_OUT_TILT_MAX"]
+    assert echoed and echoed[-1].param_value == pytest.approx(old)
+    assert any("not applied" in t for t in statustexts(sent))
