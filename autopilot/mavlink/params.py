@@ -5,9 +5,12 @@
 * PARAM_REQUEST_READ by id (param_index = -1) or by index -> PARAM_VALUE; unknown -> nothing
   (spec) but a STATUSTEXT names the id.
 * PARAM_SET -> set, then PARAM_VALUE with the value now in force, broadcast on every link (so
-  every GCS sees the change). A refused set (unknown id, out of range, not an integer/boolean,
-  unsafe while flying, cross-field validation) is answered with PARAM_VALUE of the unchanged
-  value (what QGC and MAVProxy expect) plus a STATUSTEXT saying why.
+  every GCS sees the change). By then every consumer of the section has applied it (the
+  registry's subscribers, :meth:`~autopilot.parameters.ParameterRegistry.subscribe`). A refused
+  set (unknown id, out of range, not an integer/boolean, unsafe while flying, cross-field
+  validation, refused by the consumer that owns the section -- e.g. home while armed) is answered
+  with PARAM_VALUE of the unchanged value (what QGC and MAVProxy expect) plus a STATUSTEXT saying
+  why.
 
 Ids are sent as 16 bytes, not NUL-terminated when 16 long (pymavlink pads and strips).
 """
@@ -39,7 +42,8 @@ class ParamProtocol:
         registry: the parameter registry (its ``set`` produces the new Config).
         send: ``send(msg, link_id)``; ``link_id`` None broadcasts.
         flying: returns True while the vehicle is airborne (unsafe sets refused).
-        on_changed: called with the ParamSpec after a successful set (the process re-reads).
+        on_changed: called with the ParamSpec after a successful set (the section's subscribers
+            have applied it already; for logging or extra reactions).
         statustext: ``statustext(severity, text)``.
     """
 
