@@ -25,12 +25,12 @@ from autopilot.navigation.mission import (
     StepKind,
 )
 from autopilot.navigation.reference import ReferenceSource
+from autopilot.navigation.paths import HermitePath
+from autopilot.navigation.speed_profile import SpeedProfile
 from autopilot.navigation.trajectory import (
     GotoSource,
-    HermitePath,
     HoldSource,
     MissionTrajectory,
-    SpeedProfile,
     land_trajectory,
     rtl_trajectory,
     takeoff_trajectory,

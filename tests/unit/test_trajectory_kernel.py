@@ -9,12 +9,10 @@ import pytest
 
 from autopilot.configuration import load_config
 from autopilot.navigation import kernels
-from autopilot.navigation.trajectory import (
-    HermitePath,
-    SpeedProfile,
-    _leg_states_compiled,
-    takeoff_trajectory,
-)
+from autopilot.navigation.paths import HermitePath
+from autopilot.navigation.speed_profile import SpeedProfile
+from autopilot.navigation.timeline import leg_states_compiled
+from autopilot.navigation.trajectory import takeoff_trajectory
 
 pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba not available")
 
@@ -30,7 +28,7 @@ def test_kernel_matches_numpy_reference(v_start: float) -> None:
     profile = SpeedProfile(path.segment_lengths_m, [0.5] * path.n_segments, 0.5, v_start)
     tau = np.concatenate([[-1.0, 0.0], np.linspace(0.0, profile.duration_s, 997), [profile.duration_s + 2.0]])
     ref = path.evaluate(*profile.evaluate(tau))
-    got = _leg_states_compiled(profile, path, tau)
+    got = leg_states_compiled(profile, path, tau)
     for r, g, name in zip(ref, got, ("pos", "vel", "acc")):
         np.testing.assert_allclose(g, r, rtol=0, atol=1e-9, err_msg=name)
     # at rest at and after the end, at the end point
@@ -42,7 +40,7 @@ def test_straight_line_kernel() -> None:
     path = HermitePath.line(np.zeros(3), np.array([3.0, 4.0, 0.0]))
     profile = SpeedProfile(path.segment_lengths_m, [1.0], 1.0)
     tau = np.linspace(0.0, profile.duration_s, 50)
-    p, v, a = _leg_states_compiled(profile, path, tau)
+    p, v, a = leg_states_compiled(profile, path, tau)
     s, sv, sa = profile.evaluate(tau)
     np.testing.assert_allclose(np.linalg.norm(p, axis=1), s, atol=1e-9)
     np.testing.assert_allclose(v, np.outer(sv, [0.6, 0.8, 0.0]), atol=1e-12)
