@@ -63,6 +63,9 @@ class EvaluationResult:
     cpu_real_time_factor: float  # simulated / this thread's CPU time of the loop (shared machines)
     finite: bool
     timing_clock: str
+    min_z_m: float = float("nan")       # lowest plant height (world ENU z) of the flight
+    max_tilt_rad: float = float("nan")  # largest tilt of the body z axis from vertical
+
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -117,6 +120,8 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
     pos_log = np.empty((n_frames, 3)) if batch else None
     t_log = np.empty(n_frames, dtype=np.int64) if batch else None
     n_done = 0
+    min_z = math.inf
+    min_cos_tilt = 1.0  # cos(tilt) = cos(phi) cos(theta): the body z axis against world up
     frame = plant.initial_frame()
     truth = plant.truth()
     wall0 = time.perf_counter()
@@ -128,9 +133,16 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
                 log.write(truth, extra=[*core.reference_m, *core.u])
             frame = plant.advance(cmd.omega_rad_s)
             truth = plant.truth()
+            e = truth.euler_rad
+            c_tilt = math.cos(float(e[0])) * math.cos(float(e[1]))
+            if c_tilt < min_cos_tilt:
+                min_cos_tilt = c_tilt
+            z = float(truth.pos_m[2])
+            if z < min_z:
+                min_z = z
             if batch:
                 p = truth.pos_m
-                if not math.isfinite(float(p[0]) + float(p[1]) + float(p[2])):
+                if not math.isfinite(float(p[0]) + float(p[1]) + z):
                     finite = False
                     break
                 pos_log[n_done] = p
@@ -184,7 +196,10 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
         mixer_saturations=c.mixer_saturations,
         real_time_factor=sim_s / wall if wall > 0 else float("inf"), wall_time_s=wall,
         cpu_real_time_factor=sim_s / cpu if cpu > 0 else float("inf"),
-        finite=finite, timing_clock=timing_clock, **tstats,
+        finite=finite, timing_clock=timing_clock,
+        min_z_m=min_z if math.isfinite(min_z) else float("nan"),
+        max_tilt_rad=math.acos(max(-1.0, min(1.0, min_cos_tilt))) if math.isfinite(min_cos_tilt) else float("nan"),
+        **tstats,
     )
 
 

@@ -204,7 +204,7 @@ def build_section(
             validate()
         except ConfigError as exc:
             key = exc.key or prefix
-            raise ConfigError(f"{_where(key, sources, default_source)}: {exc}", key) from None
+            raise ConfigError(f"{_where(key, sources, default_source)}: key '{key}': {exc}", key) from None
     return obj
 
 
