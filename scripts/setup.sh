@@ -46,9 +46,10 @@ fi
 # pays the first compile (tens of seconds on this kind of machine) and concurrent first starts do
 # not all compile at once. A no-op load (~1 s) when the cache is current.
 .venv/bin/python -c '
+from autopilot import frames_kernels
 from sitl import kernels as plant_kernels
 from autopilot.control import kernels as control_kernels
 from autopilot.estimation import kernels as ekf_kernels
 from autopilot.navigation import kernels as trajectory_kernels
-plant_kernels.warm_up(); control_kernels.warm_up(); ekf_kernels.warm_up(); trajectory_kernels.warm_up()
+frames_kernels.warm_up(); plant_kernels.warm_up(); control_kernels.warm_up(); ekf_kernels.warm_up(); trajectory_kernels.warm_up()
 ' || { echo "setup: compiling the numba kernels failed" >&2; exit 1; }

@@ -48,7 +48,9 @@ velocity, level attitude with the yaw kept, zero rates, no sliding) while the ve
 ends below z = 0 is a touchdown: z = 0, velocity and rates zeroed, attitude levelled.
 
 The derivatives are written with Python floats and :mod:`math` (numpy calls on 3-vectors cost
-about a microsecond each, too slow at 1 kHz).
+about a microsecond each, too slow at 1 kHz); the rotation and quaternion math are the scalar
+variants of :mod:`autopilot.frames` (the same functions the compiled kernel
+:mod:`sitl.kernels` calls, compiled).
 """
 
 from __future__ import annotations
@@ -57,7 +59,19 @@ import math
 from typing import Sequence
 
 from autopilot.configuration.schema import PlantModelConfig, VehicleParams
-from autopilot.frames import wrap_pi
+from autopilot.frames import (
+    body_rates_to_euler_rates_s,
+    euler_rates_to_body_rates_s,
+    euler_to_quat_s,
+    euler_to_rotation_s,
+    quat_body_z_s,
+    quat_derivative_s,
+    quat_normalize_s,
+    quat_to_euler_s,
+    quat_to_rotation_s,
+    rotate_inverse_s,
+    wrap_pi,
+)
 
 State = tuple  # tuple of floats, layout given by the model
 
@@ -198,13 +212,6 @@ class _Model:
         return self.make_state((x[0], x[1], 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, psi))
 
 
-def _rotation_cols(phi: float, theta: float, psi: float) -> tuple:
-    cf, sf = math.cos(phi), math.sin(phi)
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    return cf, sf, ct, st, cp, sp
-
-
 class PaperModel(_Model):
     """Eq. 2-3 of the paper, exactly as printed, plus ``F_ext / m`` on the translation."""
 
@@ -214,17 +221,15 @@ class PaperModel(_Model):
     def deriv(self, x: State, u: tuple, f_ext: Sequence[float]) -> State:
         (_, _, _, vx, vy, vz, phi, th, psi, dphi, dth, dpsi) = x
         U1, U2, U3, U4, Or = u
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(th), math.sin(th)
-        cp, sp = math.cos(psi), math.sin(psi)
+        r = euler_to_rotation_s(phi, th, psi)  # Eq. 2's thrust direction: R's third column
         m = self.m
         a = U1 / m
         ixx, iyy, izz, j = self.ixx, self.iyy, self.izz, self.j
         return (
             vx, vy, vz,
-            (sp * sf + cp * st * cf) * a + f_ext[0] / m,
-            (-cp * sf + sp * st * cf) * a + f_ext[1] / m,
-            -self.g + (ct * cf) * a + f_ext[2] / m,
+            r[2] * a + f_ext[0] / m,
+            r[5] * a + f_ext[1] / m,
+            -self.g + r[8] * a + f_ext[2] / m,
             dphi, dth, dpsi,
             ((iyy - izz) * dth * dpsi + j * dth * Or + U2) / ixx,
             ((izz - ixx) * dphi * dpsi - j * dphi * Or + U3) / iyy,
@@ -234,48 +239,27 @@ class PaperModel(_Model):
     def make_state(self, pos, vel, euler, body_rates=(0.0, 0.0, 0.0)) -> State:
         phi, th, psi = (float(v) for v in euler)
         p, q, r = (float(v) for v in body_rates)
-        # body rates -> Euler rates (ZYX)
-        sf, cf = math.sin(phi), math.cos(phi)
-        ct, tt = math.cos(th), math.tan(th)
-        rates = (p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct)
+        rates = body_rates_to_euler_rates_s(phi, th, p, q, r)
         return tuple(float(v) for v in pos) + tuple(float(v) for v in vel) + (phi, th, psi) + rates
 
     def euler(self, x: State) -> tuple[float, float, float]:
         return (x[6], x[7], wrap_pi(x[8]))
 
     def quat(self, x: State) -> tuple[float, float, float, float]:
-        hf, ht, hp = 0.5 * x[6], 0.5 * x[7], 0.5 * x[8]
-        cf, sf = math.cos(hf), math.sin(hf)
-        ct, st = math.cos(ht), math.sin(ht)
-        cp, sp = math.cos(hp), math.sin(hp)
-        return (cf * ct * cp + sf * st * sp, sf * ct * cp - cf * st * sp,
-                cf * st * cp + sf * ct * sp, cf * ct * sp - sf * st * cp)
+        return euler_to_quat_s(x[6], x[7], x[8])
 
     def euler_rates(self, x: State) -> tuple[float, float, float]:
         return (x[9], x[10], x[11])
 
     def body_rates(self, x: State) -> tuple[float, float, float]:
-        phi, th = x[6], x[7]
-        dphi, dth, dpsi = x[9], x[10], x[11]
-        sf, cf = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(th), math.cos(th)
-        return (dphi - st * dpsi, cf * dth + sf * ct * dpsi, -sf * dth + cf * ct * dpsi)
-
-    def _rot(self, x: State):
-        cf, sf, ct, st, cp, sp = _rotation_cols(x[6], x[7], x[8])
-        return (
-            (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
-            (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
-            (-st, ct * sf, ct * cf),
-        )
+        return euler_rates_to_body_rates_s(x[6], x[7], x[9], x[10], x[11])
 
     def thrust_axis(self, x: State) -> tuple[float, float, float]:
-        r = self._rot(x)
-        return (r[0][2], r[1][2], r[2][2])
+        r = euler_to_rotation_s(x[6], x[7], x[8])
+        return (r[2], r[5], r[8])
 
     def world_to_body(self, x: State, v: Sequence[float]) -> tuple[float, float, float]:
-        r = self._rot(x)
-        return tuple(r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2] for i in range(3))  # type: ignore[return-value]
+        return rotate_inverse_s(euler_to_rotation_s(x[6], x[7], x[8]), v[0], v[1], v[2])
 
 
 class RigidBodyModel(_Model):
@@ -291,75 +275,44 @@ class RigidBodyModel(_Model):
         a = U1 / m
         jo = self.j * Or
         ixx, iyy, izz = self.ixx, self.iyy, self.izz
+        zx, zy, zz = quat_body_z_s(qw, qx, qy, qz)
         return (
             vx, vy, vz,
-            2.0 * (qx * qz + qw * qy) * a + f_ext[0] / m,
-            2.0 * (qy * qz - qw * qx) * a + f_ext[1] / m,
-            (1.0 - 2.0 * (qx * qx + qy * qy)) * a + f_ext[2] / m - self.g,
-            -0.5 * (qx * p + qy * q + qz * r),
-            0.5 * (qw * p + qy * r - qz * q),
-            0.5 * (qw * q - qx * r + qz * p),
-            0.5 * (qw * r + qx * q - qy * p),
+            zx * a + f_ext[0] / m,
+            zy * a + f_ext[1] / m,
+            zz * a + f_ext[2] / m - self.g,
+            *quat_derivative_s(qw, qx, qy, qz, p, q, r),
             ((iyy - izz) * q * r + jo * q + U2) / ixx,
             ((izz - ixx) * r * p - jo * p + U3) / iyy,
             ((ixx - iyy) * p * q + U4) / izz,
         )
 
     def normalize(self, x: State) -> State:
-        qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-        n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        return x[:6] + (qw * n, qx * n, qy * n, qz * n) + x[10:]
+        return x[:6] + quat_normalize_s(x[6], x[7], x[8], x[9]) + x[10:]
 
     def make_state(self, pos, vel, euler, body_rates=(0.0, 0.0, 0.0)) -> State:
         phi, th, psi = (float(v) for v in euler)
-        hf, ht, hp = 0.5 * phi, 0.5 * th, 0.5 * psi
-        cf, sf = math.cos(hf), math.sin(hf)
-        ct, st = math.cos(ht), math.sin(ht)
-        cp, sp = math.cos(hp), math.sin(hp)
-        q = (cf * ct * cp + sf * st * sp, sf * ct * cp - cf * st * sp,
-             cf * st * cp + sf * ct * sp, cf * ct * sp - sf * st * cp)
-        return (tuple(float(v) for v in pos) + tuple(float(v) for v in vel) + q
+        return (tuple(float(v) for v in pos) + tuple(float(v) for v in vel) + euler_to_quat_s(phi, th, psi)
                 + tuple(float(v) for v in body_rates))
 
     def quat(self, x: State) -> tuple[float, float, float, float]:
         return (x[6], x[7], x[8], x[9])
 
     def euler(self, x: State) -> tuple[float, float, float]:
-        w, qx, qy, qz = x[6], x[7], x[8], x[9]
-        phi = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-        s = max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx)))
-        theta = math.asin(s)
-        psi = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        return (phi, theta, psi)
+        return quat_to_euler_s(x[6], x[7], x[8], x[9])
 
     def body_rates(self, x: State) -> tuple[float, float, float]:
         return (x[10], x[11], x[12])
 
     def euler_rates(self, x: State) -> tuple[float, float, float]:
         phi, th, _ = self.euler(x)
-        p, q, r = x[10], x[11], x[12]
-        sf, cf = math.sin(phi), math.cos(phi)
-        ct = math.cos(th)
-        if abs(ct) < 1e-9:
-            ct = math.copysign(1e-9, ct)
-        tt = math.sin(th) / ct
-        return (p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct)
-
-    def _rot(self, x: State):
-        w, qx, qy, qz = x[6], x[7], x[8], x[9]
-        return (
-            (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)),
-            (2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)),
-            (2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)),
-        )
+        return body_rates_to_euler_rates_s(phi, th, x[10], x[11], x[12])
 
     def thrust_axis(self, x: State) -> tuple[float, float, float]:
-        w, qx, qy, qz = x[6], x[7], x[8], x[9]
-        return (2.0 * (qx * qz + w * qy), 2.0 * (qy * qz - w * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+        return quat_body_z_s(x[6], x[7], x[8], x[9])
 
     def world_to_body(self, x: State, v: Sequence[float]) -> tuple[float, float, float]:
-        r = self._rot(x)
-        return tuple(r[0][i] * v[0] + r[1][i] * v[1] + r[2][i] * v[2] for i in range(3))  # type: ignore[return-value]
+        return rotate_inverse_s(quat_to_rotation_s(x[6], x[7], x[8], x[9]), v[0], v[1], v[2])
 
 
 MODELS = {PaperModel.name: PaperModel, RigidBodyModel.name: RigidBodyModel}

@@ -7,8 +7,12 @@ one RK4 step of :class:`sitl.dynamics.RigidBodyModel` (exact rotor lag, quaterni
 renormalised), and the wind (mean + turbulence + 1-cosine gusts) and drag at the step end; at
 the frame end the ideal accelerometer reading (specific force, body frame). The arithmetic is
 written in the same order as the Python models (no ``fastmath``), so results agree with them to
-the last bit or to a few ulp (libm ``sin``/``cos``/``atan2``); the unit tests of the plant run
-on this kernel and ``tests/unit/test_plant.py`` cross-checks it against the Python models.
+the last bit or to a few ulp (libm ``sin``/``cos``/``atan2``); the rotation and quaternion math
+(thrust axis, attitude kinematics, normalisation, levelling, R^T for the specific force, Euler
+angles and rates) are the compiled scalar variants of :mod:`autopilot.frames`
+(:mod:`autopilot.frames_kernels`), the very functions the Python models call. The unit tests of
+the plant run on this kernel and ``tests/unit/test_plant.py`` cross-checks it against the
+Python models.
 
 Compiled with ``cache=True`` (``__pycache__`` next to this file): the first process on a machine
 pays the JIT compile (about 2-4 s), later processes load the cached machine code (~0.3 s plus
@@ -22,6 +26,7 @@ import math
 
 import numpy as np
 
+from autopilot import frames_kernels as FK
 from autopilot.jit import jit, numba_enabled
 
 AVAILABLE = numba_enabled("SITL_NO_NUMBA")
@@ -48,16 +53,14 @@ def _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, out):
     ixx, iyy, izz = P[P_IXX], P[P_IYY], P[P_IZZ]
     qw, qx, qy, qz = x[6], x[7], x[8], x[9]
     p, q, r = x[10], x[11], x[12]
+    zx, zy, zz = FK.quat_body_z_s(qw, qx, qy, qz)
     out[0] = x[3]
     out[1] = x[4]
     out[2] = x[5]
-    out[3] = 2.0 * (qx * qz + qw * qy) * a + f0 / m
-    out[4] = 2.0 * (qy * qz - qw * qx) * a + f1 / m
-    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * a + f2 / m - P[P_G]
-    out[6] = -0.5 * (qx * p + qy * q + qz * r)
-    out[7] = 0.5 * (qw * p + qy * r - qz * q)
-    out[8] = 0.5 * (qw * q - qx * r + qz * p)
-    out[9] = 0.5 * (qw * r + qx * q - qy * p)
+    out[3] = zx * a + f0 / m
+    out[4] = zy * a + f1 / m
+    out[5] = zz * a + f2 / m - P[P_G]
+    out[6], out[7], out[8], out[9] = FK.quat_derivative_s(qw, qx, qy, qz, p, q, r)
     out[10] = ((iyy - izz) * q * r + jo * q + U2) / ixx
     out[11] = ((izz - ixx) * r * p - jo * p + U3) / iyy
     out[12] = ((ixx - iyy) * p * q + U4) / izz
@@ -192,27 +195,16 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
             h6 = h / 6.0
             for i in range(13):
                 x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-            qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-            nrm = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            x[6] = qw * nrm
-            x[7] = qx * nrm
-            x[8] = qy * nrm
-            x[9] = qz * nrm
+            x[6], x[7], x[8], x[9] = FK.quat_normalize_s(x[6], x[7], x[8], x[9])
             om[0], om[1], om[2], om[3] = e1, e2, e3, e4
             if ground_enabled and x[2] < 0.0:
                 # touchdown: level on the ground, yaw kept (RigidBodyModel.levelled)
-                w, qx, qy, qz = x[6], x[7], x[8], x[9]
-                psi = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-                cf, sf_, ct, st = 1.0, 0.0, 1.0, 0.0
-                cp, sp = math.cos(0.5 * psi), math.sin(0.5 * psi)
+                psi = FK.quat_to_yaw_s(x[6], x[7], x[8], x[9])
                 x[2] = 0.0
                 x[3] = 0.0
                 x[4] = 0.0
                 x[5] = 0.0
-                x[6] = cf * ct * cp + sf_ * st * sp
-                x[7] = sf_ * ct * cp - cf * st * sp
-                x[8] = cf * st * cp + sf_ * ct * sp
-                x[9] = cf * ct * sp - sf_ * st * cp
+                x[6], x[7], x[8], x[9] = FK.euler_to_quat_s(0.0, 0.0, psi)
                 x[10] = 0.0
                 x[11] = 0.0
                 x[12] = 0.0
@@ -222,38 +214,19 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
         _aero(x, (step0 + n + 1) * dt, turb, P, G, wind, aero)
     # specific force at the frame end (QuadrotorDynamics.specific_force_body)
     w, qx, qy, qz = x[6], x[7], x[8], x[9]
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - w * qz)
-    r02 = 2 * (qx * qz + w * qy)
-    r10 = 2 * (qx * qy + w * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - w * qx)
-    r20 = 2 * (qx * qz - w * qy)
-    r21 = 2 * (qy * qz + w * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
+    rot = FK.quat_to_rotation_s(w, qx, qy, qz)
     if on_ground:
         v0, v1, v2 = 0.0, 0.0, g
     else:
         v0, v1, v2 = aero[0], aero[1], aero[2]
-    fb0 = r00 * v0 + r10 * v1 + r20 * v2
-    fb1 = r01 * v0 + r11 * v1 + r21 * v2
-    fb2 = r02 * v0 + r12 * v1 + r22 * v2
+    fb0, fb1, fb2 = FK.rotate_inverse_s(rot, v0, v1, v2)
     # Euler angles and rates (RigidBodyModel.euler / euler_rates) for the truth
-    phi = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    sn = max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx)))
-    th = math.asin(sn)
+    phi, th, psi = FK.quat_to_euler_s(w, qx, qy, qz)
     W[W_EULER] = phi
     W[W_EULER + 1] = th
-    W[W_EULER + 2] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    p, q, r = x[10], x[11], x[12]
-    sphi, cphi = math.sin(phi), math.cos(phi)
-    ct = math.cos(th)
-    if abs(ct) < 1e-9:
-        ct = math.copysign(1e-9, ct)
-    tt = math.sin(th) / ct
-    W[W_EULER_RATES] = p + (q * sphi + r * cphi) * tt
-    W[W_EULER_RATES + 1] = q * cphi - r * sphi
-    W[W_EULER_RATES + 2] = (q * sphi + r * cphi) / ct
+    W[W_EULER + 2] = psi
+    W[W_EULER_RATES], W[W_EULER_RATES + 1], W[W_EULER_RATES + 2] = FK.body_rates_to_euler_rates_s(
+        phi, th, x[10], x[11], x[12])
     if on_ground:
         sf[0], sf[1], sf[2] = fb0, fb1, fb2
     else:

@@ -14,8 +14,8 @@ from autopilot.flight_core import FlightCore
 from autopilot.navigation.reference import HelixReference
 from sitl.plant import Plant
 
-KERNEL_MODULES = ("autopilot.control.kernels", "autopilot.estimation.kernels", "autopilot.navigation.kernels",
-                  "sitl.kernels")
+KERNEL_MODULES = ("autopilot.control.kernels", "autopilot.estimation.kernels", "autopilot.frames_kernels",
+                  "autopilot.navigation.kernels", "sitl.kernels")
 
 
 def _signatures() -> dict[str, int]:
