@@ -18,13 +18,17 @@ Discrete IMU mechanization over one IMU period dt, with w = gyro - bg and f = ac
 (specific force, body)::
 
     a  = R f - g e3
-    p' = p + v dt + a dt^2 / 2
+    p' = p + (v dt + a dt^2 / 2)
     v' = v + a dt
-    q' = q (x) Exp(w dt)
+    q' = q (x) Exp(w dt), normalised
     bg, ba, d, bb: random walks (unchanged by the mean propagation)
 
 Its exact error-state Jacobian (:func:`transition_matrix`) is tested against finite differences
-of :func:`propagate` through :func:`inject` / :func:`difference`.
+of :func:`propagate` through :func:`inject` / :func:`difference`. :func:`propagate` and
+:func:`inject` are what the filter runs: its reference (numpy/filterpy) path calls them, and its
+compiled kernels (:mod:`autopilot.estimation.kernels`) are tested against them to rounding.
+The rotation and quaternion math is :mod:`autopilot.frames`' (re-exported here under the names
+this module has always had).
 
 Disturbance: the IMU mechanization already contains the true acceleration, so the disturbance
 does not enter the prediction (that would count it twice). It is observed through a
@@ -41,7 +45,20 @@ from typing import NamedTuple
 
 import numpy as np
 
-from autopilot.frames import quat_multiply, quat_to_rotation, wrap_pi
+from autopilot.frames import (  # noqa: F401  (re-exported: the error-state model's SO(3) toolbox)
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_normalize,
+    quat_times_exp,
+    quat_to_rotation,
+    skew,
+    so3_exp,
+    so3_exp_and_right_jacobian,
+    so3_right_jacobian,
+    wrap_pi,
+)
 
 # Error-state layout.
 N_ERR = 19
@@ -69,122 +86,47 @@ class Nominal(NamedTuple):
     bb: float
 
 
-# ---- SO(3) helpers ----------------------------------------------------------------------------
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """[v]x such that [v]x u = v x u."""
-    x, y, z = float(v[0]), float(v[1]), float(v[2])
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix Exp(phi) (Rodrigues)."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-12:
-        # second-order series
-        s, c = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0
-    else:
-        a = math.sqrt(a2)
-        s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
-    return np.array(
-        [
-            [1.0 - c * (y * y + z * z), -s * z + c * x * y, s * y + c * x * z],
-            [s * z + c * x * y, 1.0 - c * (x * x + z * z), -s * x + c * y * z],
-            [-s * y + c * x * z, s * x + c * y * z, 1.0 - c * (x * x + y * y)],
-        ]
-    )
-
-
-def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
-    """Right Jacobian Jr(phi): Exp(phi + dphi) ~= Exp(phi) Exp(Jr(phi) dphi)."""
-    a2 = float(phi @ phi)
-    K = skew(phi)
-    if a2 < 1e-10:
-        return np.eye(3) - 0.5 * K + K @ K / 6.0
-    a = math.sqrt(a2)
-    return np.eye(3) - (1.0 - math.cos(a)) / a2 * K + (a - math.sin(a)) / (a2 * a) * (K @ K)
-
-
-def quat_exp(phi: np.ndarray) -> np.ndarray:
-    """Unit quaternion of the rotation vector phi."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
-    a = math.sqrt(x * x + y * y + z * z)
-    if a < 1e-8:
-        k = 0.5 - a * a / 48.0
-        return np.array([1.0 - a * a / 8.0, k * x, k * y, k * z])
-    k = math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), k * x, k * y, k * z])
-
-
-def quat_log(q: np.ndarray) -> np.ndarray:
-    """Rotation vector of the unit quaternion q (shortest rotation)."""
-    w = float(q[0])
-    xyz = np.asarray(q[1:4], dtype=float)
-    if w < 0.0:
-        w, xyz = -w, -xyz
-    n = math.sqrt(float(xyz @ xyz))
-    if n < 1e-12:
-        return 2.0 * xyz
-    return 2.0 * math.atan2(n, w) / n * xyz
-
-
-def quat_multiply_fast(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b (same as ``frames.quat_multiply``, scalar arithmetic)."""
-    aw, ax, ay, az = float(a[0]), float(a[1]), float(a[2]), float(a[3])
-    bw, bx, by, bz = float(b[0]), float(b[1]), float(b[2]), float(b[3])
-    return np.array(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ]
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])
-
-
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    n = math.sqrt(float(q @ q))
-    q = q / n
-    return q if q[0] >= 0.0 else -q
+#: ``frames.quat_multiply`` (the filter's historical name for its scalar Hamilton product)
+quat_multiply_fast = quat_multiply
 
 
 # ---- nominal propagation and its Jacobian -------------------------------------------------
 
 
-def propagate(x: Nominal, gyro: np.ndarray, accel: np.ndarray, dt: float, g: float) -> Nominal:
-    """One IMU step of the nominal state (reference implementation; the filter inlines it)."""
+class Propagated(NamedTuple):
+    """One IMU step: the nominal state after it and what its transition matrix needs."""
+
+    x: Nominal
+    R: np.ndarray       # body->world rotation before the step
+    f_body: np.ndarray  # bias-corrected specific force (m/s^2, body)
+    w_body: np.ndarray  # bias-corrected angular rate (rad/s, body)
+
+
+def propagate_step(x: Nominal, gyro: np.ndarray, accel: np.ndarray, dt: float, g: float) -> Propagated:
+    """One IMU step of the nominal state (the mechanization above; gyro rad/s and accel m/s^2 in
+    the body frame, dt s, g m/s^2), with the rotation and corrected inputs used for it.
+
+    This is the filter's prediction of the nominal state (its compiled kernel computes the same
+    expressions in the same order). bg, ba, d are the input arrays (a random walk's mean does not
+    move); callers that modify the result in place must copy them."""
     R = quat_to_rotation(x.q)
     w = gyro - x.bg
     f = accel - x.ba
-    a = R @ f - g * E3
-    p = x.p + x.v * dt + 0.5 * dt * dt * a
+    a = R @ f
+    a[2] -= g
+    p = x.p + (x.v * dt + (0.5 * dt * dt) * a)
     v = x.v + a * dt
-    q = quat_normalize(quat_multiply(x.q, quat_exp(w * dt)))
-    return Nominal(p, v, q, x.bg.copy(), x.ba.copy(), x.d.copy(), x.bb)
+    q = quat_times_exp(x.q, w * dt)
+    return Propagated(Nominal(p, v, q, x.bg, x.ba, x.d, x.bb), R, f, w)
+
+
+def propagate(x: Nominal, gyro: np.ndarray, accel: np.ndarray, dt: float, g: float) -> Nominal:
+    """One IMU step of the nominal state (:func:`propagate_step`), a new state (no shared arrays)."""
+    n = propagate_step(x, gyro, accel, dt, g).x
+    return n._replace(bg=n.bg.copy(), ba=n.ba.copy(), d=n.d.copy())
 
 
 _I3 = np.eye(3)
-
-
-def _exp_and_jr(phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(Exp(phi), Jr(phi)) from one skew matrix: Exp = I + s K + c K^2, Jr = I - c K + e K^2."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
-    a2 = x * x + y * y + z * z
-    if a2 < 1e-8:
-        s, c, e = 1.0 - a2 / 6.0, 0.5 - a2 / 24.0, 1.0 / 6.0 - a2 / 120.0
-    else:
-        a = math.sqrt(a2)
-        sa, ca = math.sin(a), math.cos(a)
-        s, c, e = sa / a, (1.0 - ca) / a2, (a - sa) / (a2 * a)
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    K2 = K @ K
-    return _I3 + s * K + c * K2, _I3 - c * K + e * K2
 
 
 def transition_matrix(
@@ -207,9 +149,8 @@ def transition_matrix(
             filter to avoid allocations); its blocks are overwritten.
     """
     F = np.eye(N_ERR) if out is None else out
-    fx, fy, fz = float(f_body[0]), float(f_body[1]), float(f_body[2])
-    RSf = R @ np.array([[0.0, -fz, fy], [fz, 0.0, -fx], [-fy, fx, 0.0]])
-    E, Jr = _exp_and_jr(w_body * dt)
+    RSf = R @ skew(f_body)
+    E, Jr = so3_exp_and_right_jacobian(w_body * dt)
     h = 0.5 * dt * dt
     F[0:3, 3:6] = _I3 * dt
     F[0:3, 6:9] = RSf * (-h)
@@ -222,8 +163,9 @@ def transition_matrix(
 
 
 def inject(x: Nominal, dx: np.ndarray) -> Nominal:
-    """x (+) dx: apply an error-state vector to the nominal state."""
-    q = quat_normalize(quat_multiply(x.q, quat_exp(dx[ITH])))
+    """x (+) dx: apply an error-state vector to the nominal state (the attitude error is local:
+    q (x) Exp(dtheta), normalised). The filter's error injection after every accepted update."""
+    q = quat_times_exp(x.q, dx[ITH])
     return Nominal(
         x.p + dx[IP], x.v + dx[IV], q, x.bg + dx[IBG], x.ba + dx[IBA], x.d + dx[ID], x.bb + float(dx[IBB])
     )
@@ -243,15 +185,31 @@ def difference(xa: Nominal, xb: Nominal) -> np.ndarray:
 
 
 def reset_jacobian_attitude(dtheta: np.ndarray) -> np.ndarray:
-    """Attitude block G of the error reset after injecting dtheta: P_th <- G P_th G^T."""
+    """Attitude block G of the error reset after injecting dtheta: P_th <- G P_th G^T.
+
+    The error left after the injection is e' = Jr(dtheta) e (first order in e), and
+    Jr(dtheta) = I - [dtheta]x / 2 + O(|dtheta|^2)."""
     return np.eye(3) - 0.5 * skew(dtheta)
 
 
+def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> None:
+    """The error reset of the covariance after injecting ``dtheta``, in place:
+    P <- G P G^T on the attitude rows / columns (:func:`reset_jacobian_attitude`), then
+    symmetrised ``(P + P^T) / 2``."""
+    G = reset_jacobian_attitude(dtheta)
+    P[6:9, :] = G @ P[6:9, :]
+    P[:, 6:9] = P[:, 6:9] @ G.T
+    P += P.T
+    P *= 0.5
+
+
 # ---- measurement models -------------------------------------------------------------------
+# The filter's updates evaluate these (the ``_from_R`` forms where it has R(q) already), so the
+# finite-difference tests of ``tests/unit/test_ekf_jacobians.py`` check what flies.
 
 
 def h_position(x: Nominal, age_s: float = 0.0) -> np.ndarray:
-    """Position fix taken ``age_s`` before the state time (first-order back-propagation)."""
+    """Position fix (m, world) taken ``age_s`` before the state time (first-order back-propagation)."""
     return x.p - age_s * x.v
 
 
@@ -263,10 +221,25 @@ def H_position(age_s: float = 0.0) -> np.ndarray:
     return H
 
 
-def h_heading(x: Nominal) -> float:
-    """Yaw psi of the ZYX Euler angles of R(q): atan2(R10, R00)."""
-    R = quat_to_rotation(x.q)
+def h_velocity(x: Nominal) -> np.ndarray:
+    """World velocity (m/s): the zero-velocity pseudo-measurement on the ground (ZUPT)."""
+    return x.v.copy()
+
+
+def H_velocity() -> np.ndarray:
+    H = np.zeros((3, N_ERR))
+    H[:, IV] = np.eye(3)
+    return H
+
+
+def h_heading_from_R(R: np.ndarray) -> float:
+    """Yaw psi (rad) of the ZYX Euler angles of the body->world rotation R: atan2(R10, R00)."""
     return math.atan2(R[1, 0], R[0, 0])
+
+
+def h_heading(x: Nominal) -> float:
+    """Yaw psi of the ZYX Euler angles of R(q) (:func:`h_heading_from_R`)."""
+    return h_heading_from_R(quat_to_rotation(x.q))
 
 
 def H_heading_from_R(R: np.ndarray) -> np.ndarray:
@@ -289,7 +262,7 @@ def H_heading(x: Nominal) -> np.ndarray:
 
 
 def h_baro(x: Nominal) -> float:
-    """Barometric altitude: z + baro bias."""
+    """Barometric altitude (m): z + baro bias."""
     return float(x.p[2]) + x.bb
 
 
@@ -300,14 +273,20 @@ def H_baro() -> np.ndarray:
     return H
 
 
-def h_specific_force(x: Nominal, thrust_accel_m_s2: float) -> np.ndarray:
-    """Accelerometer reading predicted from the nominal thrust model and the disturbance.
+def h_specific_force_from_R(R: np.ndarray, d: np.ndarray, ba: np.ndarray,
+                            thrust_accel_m_s2: float) -> np.ndarray:
+    """Accelerometer reading (m/s^2, body) predicted from the nominal thrust model and the
+    disturbance, for the body->world rotation R, disturbance d (world) and accel bias ba.
 
     ``thrust_accel_m_s2`` = U1 / m_nominal. From a = R e3 U1/m + d - g e3 (NavState definition)
     and f = R^T (a + g e3) + ba:  f = e3 U1/m + R^T d + ba.
     """
-    R = quat_to_rotation(x.q)
-    return thrust_accel_m_s2 * E3 + R.T @ x.d + x.ba
+    return thrust_accel_m_s2 * E3 + R.T @ d + ba
+
+
+def h_specific_force(x: Nominal, thrust_accel_m_s2: float) -> np.ndarray:
+    """:func:`h_specific_force_from_R` at the nominal state."""
+    return h_specific_force_from_R(quat_to_rotation(x.q), x.d, x.ba, thrust_accel_m_s2)
 
 
 def H_specific_force_from_R(R: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -321,6 +300,15 @@ def H_specific_force_from_R(R: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 def H_specific_force(x: Nominal) -> np.ndarray:
     return H_specific_force_from_R(quat_to_rotation(x.q), x.d)
+
+
+def H_disturbance_from_R(R: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The disturbance block of :func:`H_specific_force_from_R` alone (R^T in the d columns,
+    zero elsewhere): the filter's decoupled ("consider") specific-force update, which treats
+    attitude and accel bias as known. ``out``: a 3x19 buffer, zero outside the d columns."""
+    H = np.zeros((3, N_ERR)) if out is None else out
+    H[:, ID] = R.T
+    return H
 
 
 def heading_residual(z: np.ndarray, hz: np.ndarray) -> np.ndarray:

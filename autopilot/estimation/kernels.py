@@ -1,7 +1,8 @@
 """Compiled (numba) kernels of the EKF's fixed-size hot path (pure math, no I/O).
 
 :func:`predict_step` is :meth:`ErrorStateEkf._predict_step` in one call: the strapdown
-mechanization of the nominal state (in place on p, v, q), the transition matrix blocks of
+mechanization of the nominal state (:func:`autopilot.estimation.jacobians.propagate_step`, in
+place on p, v, q), the transition matrix blocks of
 :func:`autopilot.estimation.jacobians.transition_matrix` (into the filter's ``kf.F`` buffer,
 identity outside the blocks) and filterpy's ``predict()`` equations x = F x, P = F P F^T + Q in
 place on ``kf.x`` / ``kf.P`` (the products skip the entries of F that are structurally zero:
@@ -14,8 +15,13 @@ singular S gives an infinite NIS, as ``LinAlgError`` did), then filterpy's
 ``ExtendedKalmanFilter.update`` equations (K = P H^T S^-1, x = x + K y, Joseph form
 P = (I - K H) P (I - K H)^T + K R K^T; the products skip the columns of I - K H that are
 structurally zero, i.e. outside H's non-zero columns and the diagonal), the error injection
-into the nominal state and the attitude reset P_th <- G P_th G^T with G = I - [dth/2]x,
+into the nominal state (:func:`autopilot.estimation.jacobians.inject`) and the attitude reset
+P_th <- G P_th G^T with G = I - [dth/2]x (:func:`~autopilot.estimation.jacobians.reset_covariance`),
 symmetrisation and x = 0.
+
+R(q), the quaternion step q (x) Exp(theta) and the SO(3) series coefficients are the compiled
+scalar variants of :mod:`autopilot.frames` (:mod:`autopilot.frames_kernels`), the functions the
+reference path calls uncompiled.
 
 :func:`spd_check` is the Cholesky test of ``np.linalg.cholesky`` (True iff the factorisation of
 the symmetric matrix succeeds with positive pivots) without building the factor's copy.
@@ -34,6 +40,7 @@ import math
 
 import numpy as np
 
+from autopilot import frames_kernels as FK
 from autopilot.jit import jit, numba_enabled
 
 AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
@@ -42,28 +49,6 @@ N = 19
 
 
 _jit = jit(AVAILABLE)
-
-
-@_jit
-def _times_exp(q, tx, ty, tz):
-    """q <- q (x) Exp((tx, ty, tz)), normalised, in place (jacobians.quat_exp, quat_multiply_fast)."""
-    an = math.sqrt(tx * tx + ty * ty + tz * tz)
-    if an < 1e-8:
-        k = 0.5 - an * an / 48.0
-        bw, bx, by, bz = 1.0 - an * an / 8.0, k * tx, k * ty, k * tz
-    else:
-        k = math.sin(0.5 * an) / an
-        bw, bx, by, bz = math.cos(0.5 * an), k * tx, k * ty, k * tz
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    nw = qw * bw - qx * bx - qy * by - qz * bz
-    nx = qw * bx + qx * bw + qy * bz - qz * by
-    ny = qw * by - qx * bz + qy * bw + qz * bx
-    nz = qw * bz + qx * by - qy * bx + qz * bw
-    nn = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    q[0] = nw / nn
-    q[1] = nx / nn
-    q[2] = ny / nn
-    q[3] = nz / nn
 
 
 @_jit
@@ -76,19 +61,8 @@ def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd
     f1 = accel[1] - ba[1]
     f2 = accel[2] - ba[2]
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    # frames.quat_to_rotation
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
-    a0 = r00 * f0 + r01 * f1 + r02 * f2
-    a1 = r10 * f0 + r11 * f1 + r12 * f2
-    a2 = r20 * f0 + r21 * f1 + r22 * f2
+    rot = FK.quat_to_rotation_s(qw, qx, qy, qz)
+    a0, a1, a2 = FK.rotate_s(rot, f0, f1, f2)
     a2 -= g
     h = 0.5 * dt * dt
     p[0] += v[0] * dt + h * a0
@@ -97,19 +71,11 @@ def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd
     v[0] += a0 * dt
     v[1] += a1 * dt
     v[2] += a2 * dt
-    # q <- q (x) Exp(w dt), normalised (jacobians.quat_exp, quat_multiply_fast)
+    # q <- q (x) Exp(w dt), normalised
     px, py, pz = w0 * dt, w1 * dt, w2 * dt
-    _times_exp(q, px, py, pz)
-    # transition matrix blocks (jacobians.transition_matrix / _exp_and_jr)
-    a2s = px * px + py * py + pz * pz
-    if a2s < 1e-8:
-        s = 1.0 - a2s / 6.0
-        c = 0.5 - a2s / 24.0
-        e = 1.0 / 6.0 - a2s / 120.0
-    else:
-        aa = math.sqrt(a2s)
-        sa, ca = math.sin(aa), math.cos(aa)
-        s, c, e = sa / aa, (1.0 - ca) / a2s, (aa - sa) / (a2s * aa)
+    q[0], q[1], q[2], q[3] = FK.quat_times_exp_s(qw, qx, qy, qz, px, py, pz)
+    # transition matrix blocks (jacobians.transition_matrix / frames.so3_exp_and_right_jacobian)
+    s, c, e = FK.so3_coefficients_s(px * px + py * py + pz * pz)
     K = np.empty((3, 3))
     K[0, 0], K[0, 1], K[0, 2] = 0.0, -pz, py
     K[1, 0], K[1, 1], K[1, 2] = pz, 0.0, -px
@@ -119,9 +85,9 @@ def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd
     Sf[1, 0], Sf[1, 1], Sf[1, 2] = f2, 0.0, -f0
     Sf[2, 0], Sf[2, 1], Sf[2, 2] = -f1, f0, 0.0
     R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = r00, r01, r02
-    R[1, 0], R[1, 1], R[1, 2] = r10, r11, r12
-    R[2, 0], R[2, 1], R[2, 2] = r20, r21, r22
+    R[0, 0], R[0, 1], R[0, 2] = rot[0], rot[1], rot[2]
+    R[1, 0], R[1, 1], R[1, 2] = rot[3], rot[4], rot[5]
+    R[2, 0], R[2, 1], R[2, 2] = rot[6], rot[7], rot[8]
     for i in range(3):
         for j in range(3):
             k2 = K[i, 0] * K[0, j] + K[i, 1] * K[1, j] + K[i, 2] * K[2, j]
@@ -307,7 +273,7 @@ def joseph_update_inject(P, x, H, R, y, PHT, SI, p, v, q, bg, ba, d, K, IKH, T, 
         ba[i] += dx[12 + i]
         d[i] += dx[15 + i]
     tx, ty, tz = dx[6], dx[7], dx[8]
-    _times_exp(q, tx, ty, tz)
+    q[0], q[1], q[2], q[3] = FK.quat_times_exp_s(q[0], q[1], q[2], q[3], tx, ty, tz)
     # attitude reset G = I - [dth/2]x: P[6:9, :] = G P[6:9, :]; P[:, 6:9] = P[:, 6:9] G^T
     G = np.empty((3, 3))
     G[0, 0], G[0, 1], G[0, 2] = 1.0, 0.5 * tz, -0.5 * ty

@@ -33,8 +33,15 @@ from autopilot.configuration import load_config
 from autopilot.control.mixer import Mixer
 from autopilot.estimation import ErrorStateEkf
 from autopilot.estimation.alignment import air_start
-from autopilot.estimation.jacobians import quat_conj, quat_exp, quat_log, quat_multiply_fast
-from autopilot.frames import euler_to_quat, quat_to_euler, quat_to_rotation
+from autopilot.frames import (
+    euler_to_quat,
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_multiply,
+    quat_to_euler,
+    quat_to_rotation,
+)
 from autopilot.samples import HeadingSample, ImuSample, PositionSample, SensorFrame
 from sitl.plant import Plant
 
@@ -123,7 +130,7 @@ def fly(scenario="paper-nominal", seed=0, duration=10.0, overrides=(), tamper=No
         t.append(tr.t_us * 1e-6)
         ep.append(nav.pos_m - tr.pos_m)
         ev.append(nav.vel_m_s - tr.vel_m_s)
-        ea.append(quat_log(quat_multiply_fast(quat_conj(nav.quat_wxyz), tr.quat_wxyz)))
+        ea.append(quat_log(quat_multiply(quat_conj(nav.quat_wxyz), tr.quat_wxyz)))
         if k % 5 == 0:
             fl.P.append((k, ekf.covariance))
         if keep_states:
@@ -215,9 +222,9 @@ def test_converges_from_wrong_initial_state(axis) -> None:
     offset = rng.standard_normal(3)
     offset *= 1.0 / np.linalg.norm(offset)  # 1 m
     q_true = euler_to_quat(*ini.euler_rad)
-    q_wrong = quat_multiply_fast(q_true, quat_exp(0.3 * np.array(axis) / np.linalg.norm(axis)))
+    q_wrong = quat_multiply(q_true, quat_exp(0.3 * np.array(axis) / np.linalg.norm(axis)))
     pose = air_start(np.array(ini.position_m) + offset, quat_to_euler(q_wrong))
-    dq = quat_multiply_fast(quat_conj(q_true), euler_to_quat(*quat_to_euler(q_wrong)))
+    dq = quat_multiply(quat_conj(q_true), euler_to_quat(*quat_to_euler(q_wrong)))
     assert np.linalg.norm(pose.pos_m - ini.position_m) == pytest.approx(1.0)
     assert np.linalg.norm(quat_log(dq)) == pytest.approx(0.3)
     fl = fly("paper-nominal", 0, 5.0, known_pose=pose)

@@ -2,7 +2,10 @@
 
 ``ErrorStateEkf._fast`` selects the compiled path (``autopilot.estimation.kernels``); with it
 off the filter runs filterpy's ``ExtendedKalmanFilter.predict``-equivalent numpy products and
-``ExtendedKalmanFilter.update`` itself. Both must agree to rounding.
+``ExtendedKalmanFilter.update`` itself, and the error-state model's ``propagate_step`` /
+``transition_matrix`` / ``inject`` / ``reset_covariance`` (the functions test_ekf_jacobians.py
+checks against finite differences and exact motion). Both must agree to rounding; the kernels
+are also checked against those functions directly, without the filter around them.
 """
 
 from __future__ import annotations
@@ -157,3 +160,66 @@ def test_filter_flight_same_with_and_without_kernels() -> None:
     np.testing.assert_allclose(a.kf.P, b.kf.P, rtol=1e-9, atol=1e-15)
     assert {k: (s.accepted, s.rejected) for k, s in a.stats.items()} == \
         {k: (s.accepted, s.rejected) for k, s in b.stats.items()}
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_predict_kernel_is_propagate_step_and_transition_matrix(seed: int) -> None:
+    """What flies (the compiled predict) against the tested error-state model, no filter."""
+    rng = np.random.default_rng(200 + seed)
+    q = rng.standard_normal(4)
+    x = J.Nominal(rng.standard_normal(3), rng.standard_normal(3), q / np.linalg.norm(q),
+                  0.01 * rng.standard_normal(3), 0.1 * rng.standard_normal(3), np.zeros(3), 0.0)
+    gyro = rng.standard_normal(3) * (1e-7 if seed % 5 == 0 else 2.0)
+    accel = 9.81 * rng.standard_normal(3)
+    dt = float(rng.choice([0.004, 1e-4, 0.02]))
+    p, v, qk = x.p.copy(), x.v.copy(), x.q.copy()
+    P = _random_spd(rng)
+    P0 = P.copy()
+    F = np.eye(J.N_ERR)
+    Q = np.diag(rng.uniform(0, 1e-4, J.N_ERR))
+    ex = np.zeros(J.N_ERR)
+    K.predict_step(p, v, qk, x.bg, x.ba, gyro, accel, dt, 9.81, ex, P, Q, F, np.empty((J.N_ERR, J.N_ERR)),
+                   np.empty(J.N_ERR), 0.0)
+    ref = J.propagate_step(x, gyro, accel, dt, 9.81)
+    np.testing.assert_allclose(p, ref.x.p, rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(v, ref.x.v, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(qk, ref.x.q)  # the same frames scalar variants, compiled
+    F_ref = J.transition_matrix(ref.R, ref.f_body, ref.w_body, dt)
+    np.testing.assert_allclose(F, F_ref, rtol=1e-13, atol=1e-15)
+    P_ref = F_ref @ P0 @ F_ref.T + Q
+    np.testing.assert_allclose(P, 0.5 * (P_ref + P_ref.T), rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_update_kernel_is_filterpy_update_inject_and_reset(seed: int) -> None:
+    """What flies (the compiled update) against filterpy's update, ``J.inject`` and
+    ``J.reset_covariance``, no filter."""
+    rng = np.random.default_rng(300 + seed)
+    q = rng.standard_normal(4)
+    x = J.Nominal(rng.standard_normal(3), rng.standard_normal(3), q / np.linalg.norm(q),
+                  0.01 * rng.standard_normal(3), 0.1 * rng.standard_normal(3), rng.standard_normal(3),
+                  float(rng.standard_normal()))
+    P = _random_spd(rng)
+    m = 3 if seed % 2 else 1
+    H = rng.standard_normal((m, J.N_ERR)) * (rng.random((m, J.N_ERR)) < 0.3)
+    Rm = _random_spd(rng, m)
+    hx = rng.standard_normal(m)
+    z = hx + 0.1 * rng.standard_normal(m)
+    kf = ExtendedKalmanFilter(dim_x=J.N_ERR, dim_z=m)
+    kf.x, kf.P = np.zeros(J.N_ERR), P.copy()
+    kf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: hx, R=Rm)
+    dx = kf.x.copy()
+    x_ref = J.inject(x, dx)
+    P_ref = kf.P.copy()
+    J.reset_covariance(P_ref, dx[J.ITH])
+    p, v, qk, bg, ba, d = (a.copy() for a in x[:6])
+    y = z - hx
+    PHT, S, SI = np.empty((J.N_ERR, m)), np.empty((m, m)), np.empty((m, m))
+    Pk, ex = P.copy(), np.zeros(J.N_ERR)
+    K.gate(Pk, H, Rm, y, PHT, S, SI)
+    dbb = K.joseph_update_inject(Pk, ex, H, Rm, y, PHT, SI, p, v, qk, bg, ba, d, np.empty((J.N_ERR, m)),
+                                 np.empty((J.N_ERR, J.N_ERR)), np.empty((J.N_ERR, J.N_ERR)), np.empty(J.N_ERR))
+    for got, want in zip((p, v, qk, bg, ba, d, x.bb + dbb), x_ref):
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(Pk, P_ref, rtol=1e-10, atol=1e-12)
+    assert not np.any(ex)
