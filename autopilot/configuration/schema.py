@@ -250,7 +250,7 @@ class LinkConfig:
     listen_host: str = param("127.0.0.1", doc="host the plant listens on (loopback by default)")
     base_port: int = param(7447, lo=1024, hi=65000, doc="zenoh TCP port of instance 0; instance I uses base_port + I")
     key_prefix: str = param("quad", doc="key space root; keys are <key_prefix>/<instance>/...")
-    command_timeout_s: float = param(0.25, unit="s", lo=0.001, hi=60.0, doc="paced mode: cut motors after no command for this long")
+    command_timeout_s: float = param(0.25, unit="s", lo=0.001, hi=60.0, doc="free-running mode only (never lockstep): cut motors after no command for this long")
     lockstep_resend_s: float = param(0.2, unit="s", lo=0.001, hi=60.0, doc="lockstep: resend the sensor frame if unanswered this long")
     publish_truth: bool = param(True, doc="publish ground truth on <prefix>/<i>/truth")
     low_latency: bool = param(True, doc="zenoh low-latency unicast transport (both ends and any router must agree)")
