@@ -29,14 +29,21 @@ counter state is touched by one thread at a time.
 The achieved speed-up (simulated / wall time) is measured over each 1 s clock interval and
 published in CLOCK (``achieved_speedup``, with the requested one in ``speedup``); the status
 log line every 5 s prints both.
+
+Plant faults: a frame that cannot be encoded (a non-finite plant state: the link forbids NaN and
+infinity) or an unexpected error while handling a command stops the server loudly: an error log
+line naming the frame and the field, a last CLOCK with state stopping, exit code 1. The previous
+frame is never re-sent after it (that would stall the run silently: its answers would count as
+duplicates for ever).
+
+The codec is the plant link's (``autopilot.plant_link``, generated from its field tables), so
+the wire format is described once in the project.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import queue
-import struct
 import threading
 import time
 from dataclasses import dataclass, field
@@ -45,74 +52,23 @@ import numpy as np
 
 from autopilot import plant_link as pl
 from autopilot.configuration import Config
-from autopilot.samples import RotorCommand
+from autopilot.plant_link import codec
 
 log = logging.getLogger("sitl")
 
-# Whole-message formats (header + body) for the per-frame fast encoders below; they produce the
-# same bytes as ``pl.encode_sensor_frame`` / ``pl.encode_truth`` (tests/unit/test_plant.py checks).
-_SENSORS_MSG = struct.Struct(pl.HEADER.format + pl.SENSORS_BODY.format[1:])
-_TRUTH_MSG = struct.Struct(pl.HEADER.format + pl.TRUTH_BODY.format[1:])
-_isfinite = math.isfinite
-_COMMAND_MSG = struct.Struct(pl.HEADER.format + pl.COMMAND_BODY.format[1:])
-_COMMAND_SIZE = pl.SIZES[pl.MSG_COMMAND]
-_COMMAND_PREFIX = pl.MAGIC + bytes((pl.VERSION, pl.MSG_COMMAND))
-
-
-def decode_command_fast(payload: bytes, instance: int) -> pl.CommandMessage:
-    """``pl.decode_rotor_command`` for a well-formed command in one ``struct.unpack``; anything
-    else goes through it (so every rejection is exactly the protocol's)."""
-    if len(payload) == _COMMAND_SIZE and payload.startswith(_COMMAND_PREFIX):
-        v = _COMMAND_MSG.unpack(payload)
-        o = v[11:15]
-        if v[3] == instance and v[4] == _COMMAND_SIZE and _isfinite(o[0] + o[1] + o[2] + o[3]):
-            return pl.CommandMessage(v[6], v[3], v[7], v[8] & pl.COMMAND_FLAGS,
-                                     RotorCommand(v[9], v[10], np.array(o)))
-    return pl.decode_rotor_command(payload, instance=instance)
-
-
-def encode_sensor_frame_fast(frame, instance: int, epoch: int) -> bytes:
-    """``pl.encode_sensor_frame`` in one ``struct.pack`` (falls back to it for non-finite values)."""
-    imu = frame.imu
-    try:
-        g = imu.gyro_rad_s.tolist()
-        a = imu.accel_m_s2.tolist()
-    except AttributeError:  # not numpy arrays: the generic encoder
-        return pl.encode_sensor_frame(frame, instance=instance, epoch=epoch)
-    present = 0
-    pos = frame.position
-    if pos is not None:
-        present = pl.HAS_POSITION
-        p = np.asarray(pos.pos_m, dtype=float).tolist()
-        pt = pos.t_us
-    else:
-        p = (0.0, 0.0, 0.0)
-        pt = 0
-    h = frame.heading
-    if h is not None:
-        present |= pl.HAS_HEADING
-        ht, hv = h.t_us, float(h.psi_rad)
-    else:
-        ht, hv = 0, 0.0
-    b = frame.baro
-    if b is not None:
-        present |= pl.HAS_BARO
-        bt, bv = b.t_us, float(b.alt_m)
-    else:
-        bt, bv = 0, 0.0
-    if not _isfinite(g[0] + g[1] + g[2] + a[0] + a[1] + a[2] + p[0] + p[1] + p[2] + hv + bv) or len(g) != 3 \
-            or len(a) != 3 or len(p) != 3:
-        return pl.encode_sensor_frame(frame, instance=instance, epoch=epoch)  # raises NonFiniteValue
-    return _SENSORS_MSG.pack(pl.MAGIC, pl.VERSION, pl.MSG_SENSORS, instance, pl.SIZES[pl.MSG_SENSORS], 0, epoch,
-                             frame.frame, frame.t_us, present, 0, imu.t_us, *g, *a, pt, *p, ht, hv, bt, bv)
-
-
-def encode_truth_fast(values: tuple, t_us: int, on_ground: bool, frame: int, instance: int, epoch: int) -> bytes:
-    """TRUTH message from :meth:`sitl.plant.Plant.truth_values` (same bytes as ``pl.encode_truth``)."""
-    if not _isfinite(sum(values)) and not all(_isfinite(v) for v in values):
-        raise pl.NonFiniteValue(f"truth: non-finite value in {values!r}")
-    return _TRUTH_MSG.pack(pl.MAGIC, pl.VERSION, pl.MSG_TRUTH, instance, pl.SIZES[pl.MSG_TRUTH], 0, epoch,
-                           frame, t_us, pl.TRUTH_ON_GROUND if on_ground else 0, 0, *values)
+# The per-frame codec: generated from the plant link's field tables (autopilot/plant_link/
+# schema.py), like the link's public encoders and decoders, so the wire format is described once
+# in the project. These variants take positional arguments in the order this module (and the
+# benchmark) calls them: no keyword passing and no wrapper call, 250 times per simulated second.
+decode_command_fast = codec.make_decoder(pl.COMMAND_LAYOUT, "decode_command_fast", positional=("data", "instance"))
+"""``decode_command_fast(payload, instance)``: ``pl.decode_rotor_command``, positionally."""
+encode_sensor_frame_fast = codec.make_encoder(pl.SENSORS_LAYOUT, "encode_sensor_frame_fast",
+                                              positional=("frame", "instance", "epoch"))
+"""``encode_sensor_frame_fast(frame, instance, epoch)``: ``pl.encode_sensor_frame``, positionally."""
+encode_truth_fast = codec.make_flat_encoder(pl.TRUTH_LAYOUT, "encode_truth_fast",
+                                            positional=("values", "t_us", "on_ground", "frame", "instance", "epoch"))
+"""``encode_truth_fast(values, t_us, on_ground, frame, instance, epoch)``: TRUTH from
+:meth:`sitl.plant.Plant.truth_values` (``pl.encode_truth_values``, positionally)."""
 
 _STOP = object()  # sentinel put in the command queue to wake the main loop
 
@@ -127,10 +83,10 @@ class LinkCounters:
     malformed: int = 0        # bad magic/version/size/type/instance or non-finite values
     resends: int = 0          # lockstep re-publications of an unanswered frame
     hellos: int = 0
-    motor_cuts: int = 0       # paced: command timeouts that cut the motors
+    motor_cuts: int = 0       # free-running only: command timeouts that cut spinning motors
     restarts: int = 0         # plant resets requested by the autopilot
     peer_restarts: int = 0    # autopilot epoch changes seen on accepted commands
-    overruns: int = 0         # paced: the plant fell behind wall clock and re-anchored
+    overruns: int = 0         # paced lockstep or free-running: > 0.2 s behind wall clock, re-anchored
     malformed_reasons: dict = field(default_factory=dict)
 
     @property
@@ -203,8 +159,10 @@ class PlantServer:
         self._pubs: dict = {}
         self._publish_truth = bool(self.link.publish_truth)
         self._put_sensors = self._put_truth = None  # bound publisher.put methods, set in _open
-        self._frame = None            # last published SensorFrame
+        self._frame = None            # current SensorFrame (paced lockstep: possibly not due yet)
+        self._published = None        # last published SensorFrame
         self._frame_bytes = b""       # its encoding (re-published as is)
+        self.fault: str | None = None  # set on a plant fault (the server stops, run() returns 1)
         self._last_clock = 0.0
         self._last_status = 0.0
         self._lock = threading.Lock()
@@ -255,7 +213,13 @@ class PlantServer:
         if self._direct:
             with self._lock:
                 if self._direct and not self._stop.is_set():
-                    self._lockstep_command(payload)
+                    try:
+                        self._lockstep_command(payload)
+                    except Exception as exc:
+                        # zenoh would swallow it and the plant would stall at this frame with
+                        # no error: stop loudly instead (malformed input never gets here).
+                        log.exception("error handling a command in lockstep")
+                        self._plant_fault(self._frame, f"{type(exc).__name__}: {exc}")
                     return
             if self._closing or self._stop.is_set():
                 return
@@ -277,25 +241,55 @@ class PlantServer:
             log.info("zenoh session closed")
 
     # -- publishing -----------------------------------------------------------------------------
-    def _publish_frame(self, frame) -> None:
-        self._frame = frame
-        self._frame_bytes = data = encode_sensor_frame_fast(frame, self.instance, self.epoch)
+    def _publish_frame(self, frame) -> bool:
+        """Encode and publish ``frame`` and its truth; False (and the server stopping) on a plant
+        fault, i.e. a frame that cannot be encoded (a non-finite plant state)."""
+        try:
+            data = encode_sensor_frame_fast(frame, self.instance, self.epoch)
+        except ValueError as exc:  # NonFiniteValue (or a wrong shape): never publish it
+            self._plant_fault(frame, f"{exc} (frame not published)")
+            return False
+        # Only a frame that encoded becomes the current one: re-sends repeat these bytes and
+        # commands are classified against it.
+        self._frame = self._published = frame
+        self._frame_bytes = data
         self._put_sensors(data)
         # Truth only when someone needs it (publish_truth or the truth log).
         if self._publish_truth:
             plant = self.plant
-            self._put_truth(encode_truth_fast(plant.truth_values(), plant.t_us, plant.on_ground, frame.frame,
-                                              self.instance, self.epoch))
+            try:
+                truth = encode_truth_fast(plant.truth_values(), plant.t_us, plant.on_ground, frame.frame,
+                                          self.instance, self.epoch)
+            except ValueError as exc:
+                self._plant_fault(frame, f"{exc} (its sensor frame went out, its truth did not)")
+                return False
+            self._put_truth(truth)
         if self.truth_log is not None:
             self.truth_log.write(self.plant.truth())
+        return True
+
+    def _plant_fault(self, frame, reason: str) -> None:
+        """The plant produced something it cannot publish (docs/plant-link.md "The sitl process",
+        plant faults): stop serving instead of re-sending the previous frame for ever (the
+        autopilot would take its answers for duplicates and the run would stall silently). The
+        last CLOCK says stopping, the process exits with code 1, the autopilot sees the link lost."""
+        if self.fault is None:
+            where = "" if frame is None else f" at frame {frame.frame} (t={frame.t_us / 1e6:.3f} s)"
+            self.fault = f"plant fault{where}: {reason}"
+            log.error("%s; stopping: last published frame %d, exit code 1", self.fault,
+                      -1 if self._published is None else self._published.frame)
+        self.request_stop("plant fault")
 
     def _republish(self) -> None:
-        self._pubs["sensors"].put(self._frame_bytes)
+        if self.fault is None:  # never re-send the frame before a fault as if nothing happened
+            self._pubs["sensors"].put(self._frame_bytes)
 
     def clock_status(self) -> pl.ClockStatus:
         c = self.counters
+        shown = self._published  # "the last one published" (paced lockstep may have computed the next)
+        frame, t_us = (self.plant.frame, self.plant.t_us) if shown is None else (shown.frame, shown.t_us)
         return pl.ClockStatus(
-            frame=self.plant.frame, t_us=self.plant.t_us, frame_period_us=self.plant.frame_period_us,
+            frame=frame, t_us=t_us, frame_period_us=self.plant.frame_period_us,
             mode=self.mode, state=self.state, speedup=self.speedup,
             peer_epoch=self.peer_epoch, commands_accepted=c.commands_accepted, commands_ignored=c.ignored,
             malformed=c.malformed, resends=c.resends, motor_cuts=c.motor_cuts, restarts=c.restarts,
@@ -440,7 +434,7 @@ class PlantServer:
                 self._run_lockstep()
             else:
                 self._run_free()
-            return 0
+            return 1 if self.fault is not None else 0
         finally:
             self.state = pl.PlantState.STOPPING
             try:
@@ -483,6 +477,8 @@ class PlantServer:
             while not self._done():
                 self._wake.clear()
                 with self._lock:
+                    if self._stop.is_set():   # e.g. a plant fault in the callback thread meanwhile
+                        break
                     now = time.monotonic()
                     pending = self._pending
                     if pending is not None and now >= pending[1]:

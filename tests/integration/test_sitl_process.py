@@ -1,5 +1,5 @@
 """The ``sitl`` process over real zenoh: lockstep (unpaced and paced), robustness to bad commands,
-SIGTERM, free-running cut-off.
+SIGTERM, free-running cut-off, a plant fault (non-finite state) stopping loudly.
 
 Each test starts a real ``python -m sitl`` on a free localhost port and talks to it with
 :class:`autopilot.plant_link.PlantLinkClient` (a real zenoh peer). Everything is time-bounded and
@@ -9,6 +9,7 @@ the processes are killed by the ``processes`` fixture whatever happens.
 from __future__ import annotations
 
 import queue
+import re
 import struct
 import time
 
@@ -394,3 +395,43 @@ def test_plant_crash_and_restart_is_seen_as_a_new_epoch(processes, free_port):
         assert _next_new_frame(client, 0).frame.frame == 1
     finally:
         client.close()
+
+
+def test_non_finite_plant_state_stops_sitl_loudly_instead_of_stalling(processes):
+    """A plant whose state goes non-finite (a 100 m/s wind on a quadratic drag of
+    100 N s^2/m^2 overflows the integration within a few frames). It used to stall silently:
+    the bad frame became current, its encoding raised inside the zenoh callback, the last good
+    frame was re-sent for ever and every answer to it was ignored as a duplicate. Now sitl logs
+    the cause, publishes a last CLOCK with state stopping, re-sends nothing and exits with 1."""
+    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal",
+                                    "--set", "scenario.wind.mean_m_s=[100,0,0]",
+                                    "--set", "scenario.wind.drag.quadratic_n_s2_m2=[100,100,100]")
+    client = _client(ep)
+    try:
+        msg = client.sensors.get(timeout=15)
+        frames = [msg.frame.frame]
+        for _ in range(100):                  # answer every frame (and re-send) until sitl stops
+            if not sitl.running():
+                break
+            client.send_command(msg, [OMEGA_HOVER] * 4)
+            try:
+                msg = client.sensors.get(timeout=0.5)
+            except queue.Empty:
+                continue                      # nothing new: answer again (or sitl has stopped)
+            frames.append(msg.frame.frame)
+        assert not sitl.running(), f"sitl stalled, frames seen {frames[:20]}...\n{sitl.stderr()[-2000:]}"
+        rc = sitl.wait(timeout=5.0)
+        stopping = _clock_where(client, lambda s: s.state == pl.PlantState.STOPPING, timeout=2.0)
+        late = _drain(client.sensors)
+    finally:
+        client.close()
+    err = sitl.stderr()
+    assert rc == 1, sitl.output()
+    m = re.search(r"plant fault at frame (\d+) \(t=[\d.]+ s\): .*non-finite value \S+ in (imu|truth)", err)
+    assert m, err[-3000:]
+    bad = int(m.group(1))
+    assert max(frames) == bad - 1 and stopping.frame == bad - 1, (frames, stopping)
+    assert client.malformed == 0, "nothing non-finite was published"
+    assert all(x.frame.frame == bad - 1 for x in late)
+    after = err[m.start():]
+    assert "re-publishing" not in after and "ignored duplicate" not in err, err[-3000:]
