@@ -497,6 +497,18 @@ class AutopilotProcess:
             self.core.step(frame, truth)
         except ValueError as exc:  # e.g. flying on truth and no truth for this frame
             self._report_core_error(frame.t_us, exc)
+        # The answer goes out first: the commander, the reports and the MAVLink service below run
+        # while the plant integrates the next frame (in lockstep they were on the critical path).
+        # A commander decision of this frame (e.g. a disarm) so reaches the rotors one frame (one
+        # inner period) later, as an asynchronous commander's does on a real autopilot.
+        if c.motors_enabled:
+            omega = np.asarray(self.core.omega_rad_s, float)
+        else:
+            omega = np.zeros(4)
+            self.core.u[0] = 0.0
+        link.send_command(msg, omega)
+        self._last_answer = (msg.epoch, frame.frame, omega)
+        self.stats.frames += 1
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
         c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
@@ -510,14 +522,8 @@ class AutopilotProcess:
         if not c.armed and self._was_armed and self._rebuild_pending:
             self._rebuild_core()
         self._was_armed = c.armed
-        if c.motors_enabled:
-            omega = np.asarray(self.core.omega_rad_s, float)
-        else:
-            omega = np.zeros(4)
-            self.core.u[0] = 0.0
-        link.send_command(msg, omega)
-        self._last_answer = (msg.epoch, frame.frame, omega)
-        self.stats.frames += 1
+        if not c.motors_enabled:
+            self.core.u[0] = 0.0  # what the estimator will see as commanded from the next frame on
         # the snapshot is built only if a message arrived or telemetry is due (most frames: not)
         self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
                                                    self._decode_truth(truth_raw)),
