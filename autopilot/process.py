@@ -10,11 +10,13 @@ One loop, driven by the plant's sensor frames (``autopilot.plant_link``):
    estimator only, the newest is controlled (``autopilot.loop_timing``); the skipped frames are
    overruns, reported and, when sustained, a failsafe (``Commander``);
 3. flight core step (EKF update, outer/inner MPC, mixer) on the commander's reference;
-4. commander step (modes, landing detection, failsafes) on the frame time;
-5. rotor command out (zeros while the motors are disabled);
+4. rotor command out (zeros while the motors are disabled): in lockstep the plant integrates
+   the next frame from here on, while this loop finishes the pass;
+5. commander step (modes, landing detection, failsafes) on the frame time; its decisions reach
+   the rotors at the next frame;
 6. MAVLink service (received messages, protocol timers, telemetry, events).
 
-When no frame arrives, steps 4 and 6 still run on the wall clock, so heartbeats continue and the
+When no frame arrives, steps 5 and 6 still run on the wall clock, so heartbeats continue and the
 plant-link failsafe fires (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
