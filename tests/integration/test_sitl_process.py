@@ -397,15 +397,19 @@ def test_plant_crash_and_restart_is_seen_as_a_new_epoch(processes, free_port):
         client.close()
 
 
-def test_non_finite_plant_state_stops_sitl_loudly_instead_of_stalling(processes):
+DIVERGING = ("--scenario", "paper-nominal", "--set", "scenario.wind.mean_m_s=[100,0,0]",
+             "--set", "scenario.wind.drag.quadratic_n_s2_m2=[100,100,100]")
+
+
+@pytest.mark.parametrize("mode", [("--lockstep",), ("--speedup", "1")], ids=["unpaced", "paced-x1"])
+def test_non_finite_plant_state_stops_sitl_loudly_instead_of_stalling(processes, mode):
     """A plant whose state goes non-finite (a 100 m/s wind on a quadratic drag of
-    100 N s^2/m^2 overflows the integration within a few frames). It used to stall silently:
-    the bad frame became current, its encoding raised inside the zenoh callback, the last good
-    frame was re-sent for ever and every answer to it was ignored as a duplicate. Now sitl logs
-    the cause, publishes a last CLOCK with state stopping, re-sends nothing and exits with 1."""
-    sitl, ep = processes.start_sitl("--lockstep", "--scenario", "paper-nominal",
-                                    "--set", "scenario.wind.mean_m_s=[100,0,0]",
-                                    "--set", "scenario.wind.drag.quadratic_n_s2_m2=[100,100,100]")
+    100 N s^2/m^2 overflows the integration within a few frames). It used to stall silently
+    whenever the frame was published from the zenoh callback (always when unpaced): the bad
+    frame became current, its encoding raised inside the callback, the last good frame was
+    re-sent for ever and every answer to it was ignored as a duplicate. Now sitl logs the cause,
+    publishes a last CLOCK with state stopping, re-sends nothing and exits with 1."""
+    sitl, ep = processes.start_sitl(*mode, *DIVERGING)
     client = _client(ep)
     try:
         msg = client.sensors.get(timeout=15)
@@ -435,3 +439,13 @@ def test_non_finite_plant_state_stops_sitl_loudly_instead_of_stalling(processes)
     assert all(x.frame.frame == bad - 1 for x in late)
     after = err[m.start():]
     assert "re-publishing" not in after and "ignored duplicate" not in err, err[-3000:]
+
+
+def test_non_finite_plant_state_free_running_exits_1_naming_the_field(processes):
+    """Free-running: the same fault in the main loop; logged with its cause, exit code 1."""
+    sitl, _ep = processes.start_sitl("--free-running", *DIVERGING)
+    rc = sitl.wait(timeout=30.0)
+    err = sitl.stderr()
+    assert rc == 1, sitl.output()
+    assert re.search(r"plant fault at frame \d+ \(t=[\d.]+ s\): .*non-finite value \S+ in (imu|truth)", err), err
+    assert "zenoh session closed" in err
