@@ -30,6 +30,7 @@ import argparse  # noqa: E402
 import csv  # noqa: E402
 import math  # noqa: E402
 import multiprocessing  # noqa: E402
+import signal  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
@@ -196,6 +197,21 @@ def _fmt(v: Any) -> Any:
 # ---- backends ----------------------------------------------------------------------------------
 
 
+def _worker_init() -> None:
+    """A pool worker: ignores SIGINT (a terminal's Ctrl-C reaches the campaign process, which
+    stops the pool) and gets SIGTERM when the campaign process dies (Linux PR_SET_PDEATHSIG), so
+    no worker outlives an interrupted or killed campaign."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() == 1:  # the parent died before the death signal was armed
+        os._exit(1)
+
+
 def run_local(tasks: list[RunTask], workers: int, on_row: Callable[[dict], None]) -> None:
     """Fly ``tasks`` on a local process pool of ``workers`` (1: in this process)."""
     if workers <= 1:
@@ -203,20 +219,32 @@ def run_local(tasks: list[RunTask], workers: int, on_row: Callable[[dict], None]
             on_row(fly(t))
         return
     # spawn: workers start clean (no inherited threads or locks); each loads the kernels once
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_worker_init) as pool:
         pending = set()
         it = iter(tasks)
         for t in it:  # keep the pool a little ahead, not the whole campaign queued
             pending.add(pool.submit(fly, t))
             if len(pending) >= 2 * workers:
                 break
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                on_row(f.result())
-                nxt = next(it, None)
-                if nxt is not None:
-                    pending.add(pool.submit(fly, nxt))
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    on_row(f.result())
+                    nxt = next(it, None)
+                    if nxt is not None:
+                        pending.add(pool.submit(fly, nxt))
+        except KeyboardInterrupt:
+            # Stop now: queued runs are dropped, the runs in flight are abandoned (they are not
+            # in results.csv, so a rerun flies them again) and the workers are ended.
+            for f in pending:
+                f.cancel()
+            procs = list(getattr(pool, "_processes", {}).values())  # the pool has no public kill
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+            raise
 
 
 def run_dask(tasks: list[RunTask], scheduler: str, on_row: Callable[[dict], None]) -> None:
@@ -317,6 +345,10 @@ def _run(campaign: Campaign, results_path: Path, draws: range | None, args: argp
             print(f"draw {row['draw']} {row['arm']}: {row['outcome']} RMS {100 * rms:.2f} cm "
                   f"{row['reason']}", flush=True)
 
+    def _terminate(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt  # SIGTERM stops the campaign like Ctrl-C: finished runs are kept
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
     t0 = time.monotonic()
     try:
         if args.scheduler:
@@ -328,6 +360,7 @@ def _run(campaign: Campaign, results_path: Path, draws: range | None, args: argp
               file=sys.stderr)
         return 130
     finally:
+        signal.signal(signal.SIGTERM, previous)
         writer.close()
         if bar is not None:
             bar.close()

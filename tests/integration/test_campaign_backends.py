@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shlex
+from pathlib import Path
 import subprocess
 import sys
 
@@ -63,3 +64,32 @@ def test_local_and_dask_results_are_identical(processes, tmp_path) -> None:
                          check=True, executable=sys.executable if row["command"].startswith("python ") else None)
     alone = json.loads(res.stdout)
     assert alone["rms_error_m"] == row["rms_error_m"] and alone["max_error_m"] == row["max_error_m"]
+
+
+def test_a_terminated_campaign_keeps_its_rows_leaves_no_worker_and_resumes(tmp_path) -> None:
+    out = tmp_path / "camp"
+    args = [sys.executable, "-m", "sitl.campaign", "quick", "--set", "campaign.draws=6", "--set",
+            "campaign.duration_s=7.0", "--workers", "2", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(args, cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_until(lambda: len(camp.read_results(out / "results.csv")) >= 2, 300, interval=0.2,
+                   message="the first finished runs")
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert children, "no worker processes"
+        proc.terminate()
+        assert proc.wait(60) == 130, proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    kept = camp.read_results(out / "results.csv")
+    assert 2 <= len(kept) < 12
+    for pid in children:  # every worker gone
+        wait_until(lambda pid=pid: not Path(f"/proc/{pid}").exists() or
+                   Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] == "Z", 30, interval=0.2,
+                   message=f"worker {pid} to exit")
+    assert camp.main(["quick", "--set", "campaign.draws=6", "--set", "campaign.duration_s=7.0", "--workers", "2",
+                      "--no-progress", "--out", str(out)]) == 0
+    rows = camp.read_results(out / "results.csv")
+    assert sorted((r["draw"], r["arm"]) for r in rows) == sorted((k, a) for k in range(6) for a in ("ours", "paper"))
+    by = {(r["draw"], r["arm"]): r["wall_s"] for r in rows}
+    assert all(by[(r["draw"], r["arm"])] == r["wall_s"] for r in kept)  # kept rows not flown again
