@@ -10,7 +10,9 @@ from the page alone that the real autopilot flies.
   message (each layout described once), key names, epochs;
 - :mod:`~autopilot.plant_link.codec`: encoders and decoders generated from those tables
   (validation "never half-decoded");
-- :mod:`~autopilot.plant_link.transport`: zenoh configurations and :class:`PlantLinkClient`.
+- :mod:`~autopilot.plant_link.transport`: zenoh configurations and :class:`PlantLinkClient`;
+- :mod:`~autopilot.plant_link.sim_settings`: the SIM settings (run-time failures and weather,
+  ``docs/failures.md``): names, units, ranges, scenario starting values, validation.
 
 Every name is re-exported here (``from autopilot import plant_link as pl``; ``pl.encode_truth``).
 
@@ -104,6 +106,15 @@ from autopilot.plant_link.schema import (
     link_keys,
     new_epoch,
 )
+from autopilot.plant_link.sim_settings import (
+    SIM_BY_NAME,
+    SIM_NAME_MAX,
+    SIM_NAMES,
+    SIM_SETTINGS,
+    SimSetting,
+    scenario_values,
+    validate,
+)
 from autopilot.plant_link.transport import (
     PlantLinkClient,
     _zenoh_config_dict,  # noqa: F401  (tests inspect the configuration as a dict)
@@ -123,4 +134,5 @@ __all__ = [
     "decode_clock", "decode_rotor_command", "decode_sensor_frame", "decode_truth", "encode_clock",
     "encode_rotor_command", "encode_sensor_frame", "encode_truth", "encode_truth_values", "link_keys",
     "new_epoch", "peek_header", "plant_endpoint", "plant_zenoh_config", "truth_frame",
+    "SIM_BY_NAME", "SIM_NAMES", "SIM_NAME_MAX", "SIM_SETTINGS", "SimSetting", "scenario_values", "validate",
 ]
