@@ -27,6 +27,7 @@ key                        direction  message
 ``<prefix>/<I>/command``   -> plant   :data:`MSG_COMMAND` (answers a frame)
 ``<prefix>/<I>/truth``     plant ->   :data:`MSG_TRUTH` (one per frame, optional)
 ``<prefix>/<I>/clock``     plant ->   :data:`MSG_CLOCK` (at start, 1 Hz, on change)
+``<prefix>/<I>/sim``       -> plant   :data:`MSG_SIM` (one SIM setting, on change)
 =========================  =========  ==========================================
 
 Every message is ``HEADER`` (16 bytes) followed by a fixed-size body; all fields little-endian,
@@ -48,10 +49,13 @@ from autopilot.plant_link.codec import (
     decode_clock,
     decode_rotor_command,
     decode_sensor_frame,
+    decode_sim,
     decode_truth,
     encode_clock,
     encode_rotor_command,
     encode_sensor_frame,
+    encode_sim,
+    encode_sim_setting,
     encode_truth,
     encode_truth_values,
     peek_header,
@@ -76,15 +80,20 @@ from autopilot.plant_link.schema import (
     MSG_CLOCK,
     MSG_COMMAND,
     MSG_SENSORS,
+    MSG_SIM,
     MSG_TRUTH,
     SENSORS_BODY,
     SENSORS_LAYOUT,
+    SIM_BODY,
+    SIM_LAYOUT,
+    SIM_NAME_BYTES,
     SIZES,
     TRUTH_BODY,
     TRUTH_LAYOUT,
     TRUTH_ON_GROUND,
     VERSION,
     BadMagic,
+    BadText,
     ClockMessage,
     ClockStatus,
     CommandMessage,
@@ -98,6 +107,8 @@ from autopilot.plant_link.schema import (
     NonFiniteValue,
     PlantState,
     SensorMessage,
+    SimMessage,
+    SimValue,
     TruthMessage,
     UnsupportedVersion,
     WrongInstance,
@@ -134,5 +145,6 @@ __all__ = [
     "decode_clock", "decode_rotor_command", "decode_sensor_frame", "decode_truth", "encode_clock",
     "encode_rotor_command", "encode_sensor_frame", "encode_truth", "encode_truth_values", "link_keys",
     "new_epoch", "peek_header", "plant_endpoint", "plant_zenoh_config", "truth_frame",
-    "SIM_BY_NAME", "SIM_NAMES", "SIM_NAME_MAX", "SIM_SETTINGS", "SimSetting", "scenario_values", "validate",
+    "BadText", "MSG_SIM", "SIM_BODY", "SIM_LAYOUT", "SIM_NAME_BYTES", "SimMessage", "SimValue", "decode_sim",
+    "encode_sim", "encode_sim_setting", "SIM_BY_NAME", "SIM_NAMES", "SIM_NAME_MAX", "SIM_SETTINGS", "SimSetting", "scenario_values", "validate",
 ]

@@ -17,7 +17,8 @@ type prefix, size, instance, the sum of all floats finite, enum values); anythin
 error, naming the field for a non-finite value.
 
 Encoding refuses what a receiver would reject: a non-finite float raises
-:class:`~autopilot.plant_link.schema.NonFiniteValue` naming the field, a wrong vector length,
+:class:`~autopilot.plant_link.schema.NonFiniteValue` naming the field, a text that is not 1..N
+visible ASCII characters :class:`~autopilot.plant_link.schema.BadText`, a wrong vector length,
 an undefined flag or an integer out of its field's range raises ``ValueError`` naming the field.
 """
 
@@ -41,10 +42,12 @@ from autopilot.plant_link.schema import (
     MAGIC,
     MESSAGE_NAMES,
     SENSORS_LAYOUT,
+    SIM_LAYOUT,
     SIZES,
     TRUTH_LAYOUT,
     VERSION,
     BadMagic,
+    BadText,
     ClockMessage,
     ClockStatus,
     CommandMessage,
@@ -53,6 +56,8 @@ from autopilot.plant_link.schema import (
     MalformedMessage,
     NonFiniteValue,
     SensorMessage,
+    SimMessage,
+    SimValue,
     TruthMessage,
     UnsupportedVersion,
     WrongInstance,
@@ -85,10 +90,43 @@ def _vec(values) -> list:
         return [float(v) for v in values]
 
 
+_VISIBLE = bytes(range(0x21, 0x7F))
+"""The bytes a ``char`` field's text may hold (visible ASCII, no space)."""
+
+
+def _text_ok(raw: bytes) -> bool:
+    """A ``char`` field's bytes are 1..N visible ASCII characters followed only by NULs."""
+    text = raw.rstrip(b"\0")
+    return bool(text) and not text.translate(None, _VISIBLE)
+
+
+def _untext(raw: bytes) -> str:
+    """The text of a ``char`` field that passed :func:`_text_ok`."""
+    return raw.rstrip(b"\0").decode("ascii")
+
+
+def _text(value, n: int, where: str) -> bytes:
+    """``value`` (a str of 1..n visible ASCII characters) as bytes (``struct`` NUL-pads them);
+    raises BadText naming the field otherwise (``struct`` would silently truncate)."""
+    raw = value.encode("ascii", "replace") if isinstance(value, str) else None
+    if raw is None or not (1 <= len(raw) <= n) or raw.translate(None, _VISIBLE):
+        raise BadText(f"{where}: {value!r} is not 1..{n} visible ASCII characters")
+    return raw
+
+
+def _bad_text(lay: Layout, v: tuple) -> None:
+    """Raise BadText naming the first ``char`` field of ``lay`` whose bytes in the unpacked
+    items ``v`` are not a valid text."""
+    for f in lay.fields:
+        if f.is_text and not _text_ok(v[lay.index[f.name]]):
+            raise BadText(f"{lay.label}: {f.name} = {v[lay.index[f.name]]!r} is not 1..{f.count} visible "
+                          "ASCII characters, NUL-padded")
+
+
 def _bad_lengths(lay: Layout, values: Sequence) -> None:
     """Raise ValueError naming the first vector field of ``lay`` whose value in ``values`` (one
     per vector field, wire order) has the wrong length."""
-    for f, v in zip((f for f in lay.fields if f.count > 1 and f.type != "bytes" and f.role == "value"), values):
+    for f, v in zip((f for f in lay.fields if f.is_vector and f.role == "value"), values):
         if len(v) != f.count:
             raise ValueError(f"{lay.label}: {f.name}: expected {f.count} values, got {len(v)}")
 
@@ -171,6 +209,7 @@ def _validate(lay: Layout, data: bytes, instance: int | None) -> tuple:
             x = v[lay.index[f.name]]
             if x not in f.enum._value2member_map_:
                 raise MalformedMessage(f"{lay.name} message: {x} is not a valid {f.enum.__name__}")
+    _bad_text(lay, v)
     return v
 
 
@@ -210,7 +249,7 @@ def _pack_items(lay: Layout) -> list[str]:
             out += ["0"] * f.items
         elif f.role == "presence":
             out.append("present")
-        elif f.count > 1:
+        elif f.is_vector:
             out.append(f"*{_var(f)}")
         else:
             out.append(_var(f))
@@ -278,8 +317,10 @@ def _encoder_source(lay: Layout, fname: str, positional: Sequence[str] | None = 
         v = _var(f)
         if f.role == "value":
             src.append(f"{ind}{v} = {obj}.{f.attr}")
-            if f.count > 1:  # a numpy array in one C call, anything else through _vec
+            if f.is_vector:  # a numpy array in one C call, anything else through _vec
                 src.append(f"{ind}{v} = {v}.tolist() if {v}.__class__ is _ndarray else _vec({v})")
+            elif f.is_text:
+                src.append(f"{ind}{v} = _text({v}, {f.count}, {lay.label + ': ' + f.name!r})")
         elif f.role == "arg":
             src.append(f"{ind}{v} = {f.name}")
             if f.mask is not None:
@@ -288,7 +329,7 @@ def _encoder_source(lay: Layout, fname: str, positional: Sequence[str] | None = 
         elif f.role == "bits":
             terms = " | ".join(f"({bit} if _r.{a} else 0)" for a, bit in f.bits)
             src.append(f"{ind}{v} = {terms}")
-    vectors = [f for f in lay.fields if f.count > 1 and f.type != "bytes" and f.role == "value"]
+    vectors = [f for f in lay.fields if f.is_vector and f.role == "value"]
     if vectors:
         src.append(f"    if {' or '.join(f'len({_var(f)}) != {f.count}' for f in vectors)}:")
         src.append(f"        _bad_lengths(_LAYOUT, ({', '.join(_var(f) for f in vectors)},))")
@@ -389,6 +430,8 @@ def _decoder_source(lay: Layout, fname: str, names: dict[str, object], positiona
         if f.enum is not None:
             names[f"_E_{f.attr}"] = dict(f.enum._value2member_map_)
             cond.append(f"v[{ix[f.name]}] in _E_{f.attr}")
+        if f.is_text:
+            cond.append(f"_text_ok(v[{ix[f.name]}])")
     src = [f"def {fname}({_signature(['data'], [('instance', None)], positional)}):",
            "    if data.__class__ is not bytes:",
            "        data = _as_bytes(data)",
@@ -403,6 +446,8 @@ def _decoder_source(lay: Layout, fname: str, names: dict[str, object], positiona
         i = ix[f.name]
         if f.enum is not None:
             return f"_E_{f.attr}[v[{i}]]"
+        if f.is_text:
+            return f"_untext(v[{i}])"
         if f.count > 1:
             return f"_array(v[{i}:{i + f.count}])"
         return f"v[{i}]"
@@ -459,6 +504,7 @@ def _compile(lay: Layout, fname: str, source: str, extra: dict[str, object] | No
         "_bad_lengths": _bad_lengths, "_as_bytes": _as_bytes,
         "_validate": _validate, "_non_finite": _non_finite, "_non_finite_flat": _non_finite_flat,
         "_pack_error": _pack_error, "_struct_error": struct.error,
+        "_text": _text, "_text_ok": _text_ok, "_untext": _untext,
     }
     names.update(extra or {})
     filename = f"<plant_link codec {fname}>"
@@ -500,11 +546,13 @@ _encode_rotor_command = make_encoder(COMMAND_LAYOUT, "encode_rotor_command")
 _encode_truth = make_encoder(TRUTH_LAYOUT, "encode_truth")
 _encode_clock = make_encoder(CLOCK_LAYOUT, "encode_clock")
 _encode_truth_values = make_flat_encoder(TRUTH_LAYOUT, "encode_truth_values")
+_encode_sim_setting = make_encoder(SIM_LAYOUT, "encode_sim_setting")
 
 _decode_sensor_frame = make_decoder(SENSORS_LAYOUT, "decode_sensor_frame")
 _decode_rotor_command = make_decoder(COMMAND_LAYOUT, "decode_rotor_command")
 _decode_truth = make_decoder(TRUTH_LAYOUT, "decode_truth")
 _decode_clock = make_decoder(CLOCK_LAYOUT, "decode_clock")
+_decode_sim = make_decoder(SIM_LAYOUT, "decode_sim")
 
 
 def _generated(fn: Callable) -> Callable:
@@ -592,6 +640,42 @@ def decode_clock(data: bytes, *, instance: int | None = None) -> ClockMessage:
     ``mode`` or ``state`` outside :class:`Mode` / :class:`PlantState`)."""
 
 
+@_generated(_encode_sim_setting)
+def encode_sim_setting(setting: SimValue, *, instance: int, epoch: int) -> bytes:
+    """Encode one SIM setting of the autopilot session ``epoch`` (SIM, 40 bytes).
+
+    Structural checks only (the receiving plant checks the name and range against
+    :mod:`autopilot.plant_link.sim_settings`; :func:`encode_sim` checks them first).
+
+    Raises:
+        BadText: ``setting.name`` is not 1..16 visible ASCII characters; NonFiniteValue.
+    """
+
+
+def encode_sim(name: str, value: float, *, instance: int, epoch: int) -> bytes:
+    """Encode the SIM message setting ``name`` to ``value`` (its unit), after checking both
+    against :mod:`autopilot.plant_link.sim_settings` (what a plant would reject is not sent).
+
+    Raises:
+        ValueError: unknown name, value not finite, not whole for an integer setting, or out of
+        range (the reason in the message).
+    """
+    from autopilot.plant_link.sim_settings import validate
+
+    reason = validate(name, value)
+    if reason is not None:
+        raise ValueError(reason)
+    return _encode_sim_setting(SimValue(name, float(value)), instance=instance, epoch=epoch)
+
+
+@_generated(_decode_sim)
+def decode_sim(data: bytes, *, instance: int | None = None) -> SimMessage:
+    """Decode a SIM message completely or raise :class:`MalformedMessage` (:class:`BadText` for
+    a ``name`` that is not 1..16 visible ASCII characters, NUL-padded). Whether the name is a
+    known setting and the value in its range is the receiver's check
+    (:func:`autopilot.plant_link.sim_settings.validate`)."""
+
+
 _TRUTH_FRAME = struct.Struct("<" + next(f.code for f in TRUTH_LAYOUT.fields if f.name == "frame"))
 _TRUTH_FRAME_OFFSET = TRUTH_LAYOUT.offsets["frame"]
 
@@ -605,6 +689,7 @@ _DECODERS = {
     COMMAND_LAYOUT.msg_type: _decode_rotor_command,
     TRUTH_LAYOUT.msg_type: _decode_truth,
     CLOCK_LAYOUT.msg_type: _decode_clock,
+    SIM_LAYOUT.msg_type: _decode_sim,
 }
 if set(_DECODERS) != set(LAYOUTS):
     raise ImportError("plant link: a message type without a decoder")
@@ -612,7 +697,7 @@ if set(_DECODERS) != set(LAYOUTS):
 
 def decode(data, *, instance: int | None = None):
     """Decode any plant-link message by its header type (a :class:`SensorMessage`,
-    :class:`CommandMessage`, :class:`TruthMessage` or :class:`ClockMessage`)."""
+    :class:`CommandMessage`, :class:`TruthMessage`, :class:`ClockMessage` or :class:`SimMessage`)."""
     data = _as_bytes(data)
     h = peek_header(data, None, instance)
     return _DECODERS[h.msg_type](data, instance=instance)
@@ -621,7 +706,8 @@ def decode(data, *, instance: int | None = None):
 GENERATED = {
     name: globals()[name] for name in ("encode_sensor_frame", "decode_sensor_frame", "encode_rotor_command",
                                        "decode_rotor_command", "encode_truth", "encode_truth_values",
-                                       "decode_truth", "encode_clock", "decode_clock")
+                                       "decode_truth", "encode_clock", "decode_clock", "encode_sim_setting",
+                                       "decode_sim")
 }
 """The generated functions by name (each has its source in ``__source__``)."""
 

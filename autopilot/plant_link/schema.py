@@ -20,6 +20,11 @@ Field roles (:class:`Field` ``role``):
   group's fields are written as zeros and decoded as ``None``;
 - ``bits``: boolean attributes of the root object packed as bits (TRUTH ``flags``: on_ground).
 
+Wire type ``char`` (count N): a text of 1..N visible ASCII characters (0x21..0x7E), NUL-padded
+to N bytes (no NUL terminator needed when it is N long); the attribute is a ``str``. The encoder
+rejects anything else, the decoder rejects a text with other bytes or bytes after the padding
+(:class:`BadText`). SIM ``name`` is one.
+
 Units and frames are those of the page (SI, world ENU, body FLU, times in integer microseconds
 of simulated time); each row carries its unit.
 """
@@ -54,14 +59,18 @@ VERSION = 2
 
 2: CLOCK ``speedup`` is the requested speed-up in both modes (0 = unpaced lockstep; lockstep can
 be paced), the former reserved u32 at offset 52 carries ``achieved_speedup`` (f32), mode 1 is
-called free-running."""
+called free-running. The SIM message (type 5) was added in version 2 without a version change:
+it is a new message type on a new key (older receivers do not subscribe to it, and drop it as an
+unknown type if they receive it); no existing layout or meaning changed."""
 
 MSG_SENSORS = 1
 MSG_COMMAND = 2
 MSG_TRUTH = 3
 MSG_CLOCK = 4
+MSG_SIM = 5
 
-MESSAGE_NAMES = {MSG_SENSORS: "sensors", MSG_COMMAND: "command", MSG_TRUTH: "truth", MSG_CLOCK: "clock"}
+MESSAGE_NAMES = {MSG_SENSORS: "sensors", MSG_COMMAND: "command", MSG_TRUTH: "truth", MSG_CLOCK: "clock",
+                 MSG_SIM: "sim"}
 
 # Command flags.
 FLAG_HELLO = 0x1
@@ -136,6 +145,10 @@ class WrongInstance(MalformedMessage):
 
 class NonFiniteValue(MalformedMessage):
     pass
+
+
+class BadText(MalformedMessage):
+    """A ``char`` field (SIM ``name``) that is not 1..N visible ASCII characters, NUL-padded."""
 
 
 # ------------------------------------------------------------------------------------------------
@@ -220,12 +233,36 @@ class ClockMessage:
     status: ClockStatus
 
 
+@dataclass(frozen=True, slots=True)
+class SimValue:
+    """One SIM setting: ``name`` (ASCII, <= 16 characters, e.g. ``SIM_WIND_SPD``) and its value in
+    the setting's unit (``autopilot.plant_link.sim_settings``; integer settings as whole
+    numbers)."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class SimMessage:
+    """A decoded SIM message: ``epoch`` is the sender's (the autopilot's) session id."""
+
+    epoch: int
+    instance: int
+    setting: SimValue
+
+
 # ------------------------------------------------------------------------------------------------
 # Field tables
 # ------------------------------------------------------------------------------------------------
 
-WIRE_TYPES = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q", "i64": "q", "f32": "f", "f64": "d", "bytes": "s"}
-"""Wire type (as written on the page) -> ``struct`` code; all little-endian, no padding."""
+WIRE_TYPES = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q", "i64": "q", "f32": "f", "f64": "d", "bytes": "s",
+              "char": "s"}
+"""Wire type (as written on the page) -> ``struct`` code; all little-endian, no padding.
+``char`` with count N is an ASCII text of at most N characters, NUL-padded (module docstring)."""
+
+TEXT_TYPES = frozenset({"bytes", "char"})
+"""Wire types ``struct`` packs as one byte string (one item whatever the count)."""
 
 FLOAT_TYPES = frozenset({"f32", "f64"})
 ROLES = frozenset({"value", "arg", "reserved", "presence", "bits"})
@@ -237,7 +274,8 @@ class Field:
 
     Args:
         name: the field name on the page; dotted for a field of a group (``imu.t_us``).
-        type: wire type, one of :data:`WIRE_TYPES` (``bytes`` with ``count`` is one byte string).
+        type: wire type, one of :data:`WIRE_TYPES` (``bytes`` with ``count`` is one byte string,
+            ``char`` with ``count`` one NUL-padded ASCII text, decoded as ``str``).
         count: number of elements (3 for a vector of 3 f64).
         unit: unit and frame (documentation; checked against nothing).
         doc: meaning, short.
@@ -276,7 +314,7 @@ class Field:
     @property
     def items(self) -> int:
         """How many items ``struct`` unpacks for this field (a byte string is one)."""
-        return 1 if self.type == "bytes" else self.count
+        return 1 if self.type in TEXT_TYPES else self.count
 
     @property
     def size(self) -> int:
@@ -286,6 +324,16 @@ class Field:
     @property
     def is_float(self) -> bool:
         return self.type in FLOAT_TYPES
+
+    @property
+    def is_text(self) -> bool:
+        """A ``char`` field (an ASCII ``str`` attribute)."""
+        return self.type == "char"
+
+    @property
+    def is_vector(self) -> bool:
+        """A field of ``count`` numbers (an array attribute); byte strings and texts are not."""
+        return self.count > 1 and self.type not in TEXT_TYPES
 
     @property
     def group(self) -> str | None:
@@ -314,7 +362,7 @@ class Group:
 HEADER_FIELDS: tuple[Field, ...] = (
     Field("magic", "bytes", 4, doc="ASCII QPLK"),
     Field("version", "u8", doc="protocol version"),
-    Field("msg_type", "u8", doc="1 SENSORS, 2 COMMAND, 3 TRUTH, 4 CLOCK"),
+    Field("msg_type", "u8", doc="1 SENSORS, 2 COMMAND, 3 TRUTH, 4 CLOCK, 5 SIM"),
     Field("instance", "u16", doc="vehicle instance (= <I> of the key)"),
     Field("size", "u16", unit="bytes", doc="total message size, header included"),
     Field("reserved", "u16", role="reserved"),
@@ -397,6 +445,8 @@ class Layout:
                 raise ValueError(f"{self.name}: {f.role} field {f.name} cannot belong to a group")
             if f.is_float and f.role != "value" and f.role != "arg":
                 raise ValueError(f"{self.name}: float field {f.name} must be a value")
+            if f.is_text and f.role != "value":
+                raise ValueError(f"{self.name}: char field {f.name} must be a value")
         if any(g.bit for g in self.groups) != any(f.role == "presence" for f in self.fields):
             raise ValueError(f"{self.name}: optional groups need exactly one presence field and vice versa")
         fed_root = {f.attr for f in self.fields if f.role == "value" and f.group is None}
@@ -501,13 +551,26 @@ CLOCK_LAYOUT = Layout(
     ),
 )
 
-LAYOUTS: dict[int, Layout] = {lay.msg_type: lay for lay in (SENSORS_LAYOUT, COMMAND_LAYOUT, TRUTH_LAYOUT, CLOCK_LAYOUT)}
+SIM_NAME_BYTES = 16
+"""Size of SIM ``name`` (the MAVLink param_id length: SIM_ parameters are named alike)."""
+
+SIM_LAYOUT = Layout(
+    "sim", "sim setting", MSG_SIM, SimMessage, "setting", SimValue,
+    fields=(
+        Field("name", "char", SIM_NAME_BYTES, doc="setting name, ASCII, NUL-padded (e.g. SIM_WIND_SPD)"),
+        Field("value", "f64", unit="the setting's unit", doc="new value (integer settings: a whole number)"),
+    ),
+)
+
+LAYOUTS: dict[int, Layout] = {lay.msg_type: lay for lay in (SENSORS_LAYOUT, COMMAND_LAYOUT, TRUTH_LAYOUT, CLOCK_LAYOUT,
+                                                            SIM_LAYOUT)}
 """Every message type's layout, by header ``msg_type``."""
 
 SENSORS_BODY = SENSORS_LAYOUT.body
 COMMAND_BODY = COMMAND_LAYOUT.body
 TRUTH_BODY = TRUTH_LAYOUT.body
 CLOCK_BODY = CLOCK_LAYOUT.body
+SIM_BODY = SIM_LAYOUT.body
 
 SIZES = {t: lay.size for t, lay in LAYOUTS.items()}
 """Total size in bytes of each message type (header included)."""
@@ -523,12 +586,13 @@ class LinkKeys:
     command: str
     truth: str
     clock: str
+    sim: str
 
 
 def link_keys(prefix: str = "quad", instance: int = 0) -> LinkKeys:
-    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock``."""
+    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock|sim``."""
     base = f"{prefix}/{int(instance)}"
-    return LinkKeys(f"{base}/sensors", f"{base}/command", f"{base}/truth", f"{base}/clock")
+    return LinkKeys(f"{base}/sensors", f"{base}/command", f"{base}/truth", f"{base}/clock", f"{base}/sim")
 
 
 def new_epoch() -> int:

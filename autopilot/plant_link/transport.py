@@ -22,6 +22,7 @@ from autopilot.plant_link.codec import (
     decode_sensor_frame,
     decode_truth,
     encode_rotor_command,
+    encode_sim,
     peek_header,
     truth_frame,
 )
@@ -105,7 +106,7 @@ class PlantLinkClient:
     """The autopilot end of the link (also used by tests and tools).
 
     Opens a zenoh peer session, subscribes to the sensor frames (and optionally truth and clock)
-    of one instance, and publishes rotor commands. Received sensor frames go to ``on_sensors``
+    of one instance, and publishes rotor commands and SIM settings (:meth:`send_sim`). Received sensor frames go to ``on_sensors``
     (called in a zenoh thread) if given, else into the bounded queue :attr:`sensors`
     (oldest dropped when full). Malformed messages are dropped, logged and counted in
     :attr:`malformed`.
@@ -163,6 +164,7 @@ class PlantLinkClient:
         self._lock = threading.Lock()
         self._session = None
         self._publisher = None
+        self._sim_publisher = None
         self._subs: list = []
 
     # -- lifetime -------------------------------------------------------------------------------
@@ -173,6 +175,9 @@ class PlantLinkClient:
                                                           self._low_latency))
         self._publisher = self._session.declare_publisher(
             self.keys.command, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        # SIM settings are rare and must not be lost: reliable, blocking, like commands.
+        self._sim_publisher = self._session.declare_publisher(
+            self.keys.sim, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self._subs.append(self._session.declare_subscriber(self.keys.sensors, self._sensor_cb))
         if self._subscribe_truth:
             self._subs.append(self._session.declare_subscriber(self.keys.truth, self._truth_cb))
@@ -187,6 +192,7 @@ class PlantLinkClient:
             finally:
                 self._session = None
                 self._publisher = None
+                self._sim_publisher = None
                 self._subs.clear()
 
     def __enter__(self) -> "PlantLinkClient":
@@ -290,6 +296,24 @@ class PlantLinkClient:
         cmd = RotorCommand(0, 0, np.zeros(4))
         self.publish_raw(encode_rotor_command(cmd, instance=self.instance, epoch=self.epoch,
                                               plant_epoch=self.plant_epoch or 0, flags=flags))
+
+    def send_sim(self, name: str, value: float) -> None:
+        """Publish one SIM setting (``docs/failures.md``: e.g. ``send_sim("SIM_WIND_SPD", 5.0)``,
+        m/s) on ``<prefix>/<I>/sim``; the plant applies it at its next frame.
+
+        Raises:
+            ValueError: unknown name, or a value the plant would reject (not finite, out of the
+                setting's range, a fraction for an integer setting); nothing is sent.
+            RuntimeError: the client is not open.
+        """
+        payload = encode_sim(name, value, instance=self.instance, epoch=self.epoch)
+        self.publish_sim_raw(payload)
+
+    def publish_sim_raw(self, payload: bytes) -> None:
+        """Publish bytes on the sim key as they are (tests use this for rejected settings)."""
+        if self._sim_publisher is None:
+            raise RuntimeError("PlantLinkClient is not open")
+        self._sim_publisher.put(payload)
 
     def publish_raw(self, payload: bytes) -> None:
         """Publish bytes on the command key as they are (tests use this for malformed messages)."""

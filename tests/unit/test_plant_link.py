@@ -43,7 +43,8 @@ def _truth() -> TruthState:
 
 def test_sizes_are_fixed_and_documented():
     assert pl.HEADER.size == 16
-    assert pl.SIZES == {pl.MSG_SENSORS: 160, pl.MSG_COMMAND: 72, pl.MSG_TRUTH: 272, pl.MSG_CLOCK: 112}
+    assert pl.SIZES == {pl.MSG_SENSORS: 160, pl.MSG_COMMAND: 72, pl.MSG_TRUTH: 272, pl.MSG_CLOCK: 112,
+                        pl.MSG_SIM: 40}
 
 
 def test_header_layout_is_little_endian_with_magic_first():

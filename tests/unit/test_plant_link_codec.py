@@ -28,6 +28,8 @@ def _field_value(f: pl.Field, k: int):
     """A distinct value for field number ``k`` (a list for a vector)."""
     if f.enum is not None:
         return f.enum(1)
+    if f.is_text:
+        return f"F{k}_TEXT"
     if f.is_float:
         vals = [k + 0.5 + i / 8 for i in range(f.count)]  # exact in f32 and f64
     else:
@@ -59,10 +61,10 @@ def _build(lay: pl.Layout, override: dict | None = None):
             v = override.get(f.name, 1 if f.mask is not None else v)   # a defined flag
             args[f.name] = v
         elif f.group is None:
-            root_kw[f.attr] = _python_value(f, v)
+            root_kw[f.attr] = v if f.is_text else _python_value(f, v)
         else:
             group_kw.setdefault(f.group, {})[f.attr] = _python_value(f, v)
-        wire[f.name] = v
+        wire[f.name] = v.encode("ascii").ljust(f.count, b"\0") if f.is_text else v
     present = 0
     for g in lay.groups:
         root_kw[g.name] = g.cls(**group_kw[g.name])
@@ -74,13 +76,13 @@ def _build(lay: pl.Layout, override: dict | None = None):
 
 def _encode(lay: pl.Layout, root, args) -> bytes:
     enc = {pl.MSG_SENSORS: pl.encode_sensor_frame, pl.MSG_COMMAND: pl.encode_rotor_command,
-           pl.MSG_TRUTH: pl.encode_truth, pl.MSG_CLOCK: pl.encode_clock}[lay.msg_type]
+           pl.MSG_TRUTH: pl.encode_truth, pl.MSG_CLOCK: pl.encode_clock, pl.MSG_SIM: pl.encode_sim_setting}[lay.msg_type]
     return enc(root, instance=INSTANCE, epoch=EPOCH, **args)
 
 
 def _decode(lay: pl.Layout, data: bytes):
     dec = {pl.MSG_SENSORS: pl.decode_sensor_frame, pl.MSG_COMMAND: pl.decode_rotor_command,
-           pl.MSG_TRUTH: pl.decode_truth, pl.MSG_CLOCK: pl.decode_clock}[lay.msg_type]
+           pl.MSG_TRUTH: pl.decode_truth, pl.MSG_CLOCK: pl.decode_clock, pl.MSG_SIM: pl.decode_sim}[lay.msg_type]
     return dec(data, instance=INSTANCE)
 
 
@@ -99,7 +101,7 @@ def test_every_field_lands_at_its_table_offset_and_decodes_back(lay):
     for f in lay.fields:
         got = struct.unpack_from("<" + f.code, data, lay.offsets[f.name])
         want = wire[f.name]
-        assert list(got) == (list(want) if f.count > 1 else [want]), f.name
+        assert list(got) == (list(want) if f.is_vector else [want]), f.name
     msg = _decode(lay, data)
     assert (msg.epoch, msg.instance) == (EPOCH, INSTANCE)
     decoded_root = getattr(msg, lay.root)
@@ -111,7 +113,9 @@ def test_every_field_lands_at_its_table_offset_and_decodes_back(lay):
                 assert getattr(decoded_root, attr) is True, attr
             continue
         got = getattr(msg, f.name) if f.role == "arg" else _attr(decoded_root, f.name)
-        if f.count > 1:
+        if f.is_text:
+            assert isinstance(got, str) and got.encode("ascii").ljust(f.count, b"\0") == wire[f.name], f.name
+        elif f.count > 1:
             assert isinstance(got, np.ndarray) and got.tolist() == wire[f.name], f.name
         else:
             assert got == wire[f.name], f.name

@@ -21,6 +21,7 @@ SECTIONS = {  # the page's section title prefix -> the layout it specifies
     "### COMMAND (type 2, 72 bytes)": pl.COMMAND_LAYOUT,
     "### TRUTH (type 3, 272 bytes)": pl.TRUTH_LAYOUT,
     "### CLOCK (type 4, 112 bytes)": pl.CLOCK_LAYOUT,
+    "### SIM (type 5, 40 bytes)": pl.SIM_LAYOUT,
 }
 
 
@@ -44,6 +45,8 @@ def _doc_type(f: pl.Field) -> str:
     """How the page writes the field's type."""
     if f.type == "bytes":
         return f"{f.count} bytes"
+    if f.type == "char":
+        return f"char[{f.count}]"
     return f"{f.count} x {f.type}" if f.count > 1 else f.type
 
 
@@ -89,9 +92,9 @@ def test_struct_format_summary_matches_the_tables():
 def test_header_message_types_and_sizes_match_the_page():
     (row,) = [r for r in _section_rows("### Header (16 bytes)") if r[2] == "size"]
     sizes = [int(s) for s in re.search(r"\(([\d, ]+)\)", row[4]).group(1).split(",")]
-    assert sizes == [pl.SIZES[t] for t in (pl.MSG_SENSORS, pl.MSG_COMMAND, pl.MSG_TRUTH, pl.MSG_CLOCK)]
+    assert sizes == [pl.SIZES[t] for t in (pl.MSG_SENSORS, pl.MSG_COMMAND, pl.MSG_TRUTH, pl.MSG_CLOCK, pl.MSG_SIM)]
     (row,) = [r for r in _section_rows("### Header (16 bytes)") if r[2] == "msg_type"]
-    assert row[4] == "1 SENSORS, 2 COMMAND, 3 TRUTH, 4 CLOCK"
+    assert row[4] == "1 SENSORS, 2 COMMAND, 3 TRUTH, 4 CLOCK, 5 SIM"
     assert {lay.msg_type: lay.name for lay in pl.LAYOUTS.values()} == pl.MESSAGE_NAMES
 
 
