@@ -11,7 +11,7 @@ would have to cut words:
 
 1. The first segment becomes a prefix: ``controller`` -> ``MPC``, ``estimator`` -> ``EKF``,
    ``navigation`` -> ``NAV``, ``failsafe`` -> ``FS``, ``vehicle`` -> ``VEH``, ``home`` ->
-   ``HOME``.
+   ``HOME``, ``failure`` -> ``SYS_FAILURE`` (PX4's failure-injection prefix).
 2. Each inner section segment is shortened to its first three letters, or to ``SECTION_ABBREV``
    where listed (``inner`` -> ``IN``, ``outer`` -> ``OUT``).
 3. The leaf name loses its trailing unit words (``rate_hz`` -> ``rate``, ``mass_kg`` -> ``mass``)
@@ -30,6 +30,18 @@ Each parameter has a ``safe_in_flight`` flag: settings that change the size or s
 controller or estimator (rates, horizons, model choice), the nominal vehicle model and home are
 refused while flying (``UNSAFE_IN_FLIGHT_PATTERNS``); everything else (weights, limits, speeds,
 failsafe settings) may be changed in flight.
+
+The SIM_ group
+--------------
+The ``SIM_`` parameters are the plant's run-time weather and failures (``docs/failures.md``). They
+are not configuration keys: the one table of them is
+:data:`autopilot.plant_link.sim_settings.SIM_SETTINGS` (name, unit, range, integer or float,
+meaning), from which this module builds a frozen section dataclass (:data:`SimParams`, held by
+the registry as the section ``sim``; field ``wind_spd`` is ``SIM_WIND_SPD``) whose starting values
+are the loaded scenario's (:func:`~autopilot.plant_link.sim_settings.scenario_values`). So they
+are listed, range-checked, refused and subscribed to like every other section; the ids are the
+table's names (``SIM_PARAM_IDS``), never the rule's. Every SIM_ parameter may change in flight.
+The autopilot process forwards changes to the plant (:mod:`autopilot.process`).
 
 Ownership
 ---------
@@ -55,10 +67,11 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-from autopilot.configuration.loader import ConfigError, iter_leaves
+from autopilot.configuration.loader import ConfigError, iter_leaves, param
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig
+from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
 
 log = logging.getLogger("autopilot.parameters")
 
@@ -72,6 +85,8 @@ SECTION_PREFIX: dict[str, str] = {
     "failsafe": "FS",
     "vehicle": "VEH",
     "home": "HOME",
+    "failure": "SYS_FAILURE",
+    "sim": "SIM",
 }
 
 #: Sections the autopilot owns even if ``Config`` does not (yet) have a field for them; their
@@ -198,7 +213,48 @@ PARAM_ID_OVERRIDES: dict[str, str] = {
     "failsafe.overrun_max_frac": "FS_OVR_FRAC",
     "failsafe.overrun_timeout_s": "FS_OVR_TIMEOUT",
     "failsafe.overrun_hold_s": "FS_OVR_HOLD",
+    # -- failure injection (PX4's SYS_FAILURE_EN; SYS_FAILURE_SIG_S would be 17 characters) --
+    "failure.enabled": "SYS_FAILURE_EN",
+    "failure.signal_loss_s": "SYS_FAILURE_SIG",
 }
+
+
+# ---- the SIM_ group (built from the plant link's table) -------------------------------------
+
+def sim_field(name: str) -> str:
+    """The field of :data:`SimParams` that holds SIM setting ``name`` (``SIM_WIND_SPD`` ->
+    ``wind_spd``)."""
+    return name[len("SIM_"):].lower() if name.startswith("SIM_") else name.lower()
+
+
+#: The frozen ``sim`` section: one field per SIM setting, typed (int for the integer ones),
+#: ranged and documented from the table. Field defaults are the table's; a registry holds the
+#: scenario's values (:func:`sim_section`).
+SimParams = dataclasses.make_dataclass(
+    "SimParams",
+    [(sim_field(s.name), int if s.integer else float,
+      param(int(s.default) if s.integer else float(s.default), unit="" if s.unit == "-" else s.unit,
+            lo=int(s.lo) if s.integer else s.lo, hi=int(s.hi) if s.integer else s.hi, doc=s.doc))
+     for s in SIM_SETTINGS],
+    frozen=True,
+)
+SimParams.__doc__ = ("The plant's SIM_ settings (autopilot.plant_link.sim_settings): weather and failures "
+                     "changed at run time, forwarded to the plant.")
+
+#: dotted key -> parameter id of the SIM group: the table's names, as given.
+SIM_PARAM_IDS: dict[str, str] = {f"sim.{sim_field(s.name)}": s.name for s in SIM_SETTINGS}
+
+
+def sim_section(config: Config) -> Any:
+    """The ``sim`` section with the starting values of ``config``'s scenario."""
+    values = scenario_values(config)
+    return SimParams(**{sim_field(s.name): int(round(values[s.name])) if s.integer else float(values[s.name])
+                        for s in SIM_SETTINGS})
+
+
+def sim_values(section: Any) -> dict[str, float]:
+    """Every SIM setting of a ``sim`` section as ``{name: value}`` (floats)."""
+    return {s.name: float(getattr(section, sim_field(s.name))) for s in SIM_SETTINGS}
 
 #: Keys (fnmatch patterns on the dotted key) refused while flying.
 UNSAFE_IN_FLIGHT_PATTERNS: tuple[str, ...] = (
@@ -251,7 +307,9 @@ class ParamSpec:
             rng = f" [{'' if self.lo is None else f'{self.lo:g}'}, {'' if self.hi is None else f'{self.hi:g}'}]"
         extra = f" choices {list(self.choices)}" if self.choices else ""
         flight = "" if self.safe_in_flight else " (not in flight)"
-        return f"{self.param_id} = {self.default:g} {self.unit}{rng}{extra}{flight}: {self.doc} ({self.key})"
+        # a SIM_ parameter is no configuration key: it is the plant's, starting from the scenario
+        where = "plant setting, starts from the scenario" if self.path[0] == "sim" else self.key
+        return f"{self.param_id} = {self.default:g} {self.unit}{rng}{extra}{flight}: {self.doc} ({where})"
 
 
 def _words(name: str) -> list[str]:
@@ -309,6 +367,8 @@ def full_word_id(key: str) -> str | None:
 
 def param_id_for(key: str) -> str:
     """The parameter id of a dotted key (``[i]`` suffix for tuple elements)."""
+    if key in SIM_PARAM_IDS:
+        return SIM_PARAM_IDS[key]
     if key in PARAM_ID_OVERRIDES:
         return PARAM_ID_OVERRIDES[key]
     m = re.fullmatch(r"(.*)\[(\d+)\]", key)
@@ -410,7 +470,8 @@ class ParameterRegistry:
     """Current parameter values over a frozen Config.
 
     ``config`` is the current Config; sections in ``EXTRA_SECTIONS`` that the Config has no field
-    for are held here and read with :meth:`section`. ``version`` increments on every successful
+    for, and the ``sim`` section (the SIM_ group, starting from ``config``'s scenario), are held
+    here and read with :meth:`section`. ``version`` increments on every successful
     set, so consumers can cheaply notice a change.
     """
 
@@ -418,6 +479,8 @@ class ParameterRegistry:
         self._config = config
         self._extras = {k: v for k, v in (EXTRA_SECTIONS if extras is None else extras).items()
                         if getattr(config, k, None) is None}
+        # the SIM_ group is no configuration key: it starts from the scenario (module docstring)
+        self._extras.setdefault("sim", sim_section(config))
         self._specs = build_specs(config, self._extras)
         self._by_id = {s.param_id: s for s in self._specs}
         self._index = {s.param_id: i for i, s in enumerate(self._specs)}

@@ -38,7 +38,14 @@ parameter takes effect everywhere it matters or nowhere:
 - ``controller``, ``estimator``, ``vehicle``: the flight core (estimator, outer/inner MPC,
   mixer). The new core is built when the change is proposed, so a value that cannot work is
   refused at once (also ``estimator.kind = truth`` while the plant publishes no truth); it is
-  installed at once when disarmed, else at the next disarm (a STATUSTEXT says so).
+  installed at once when disarmed, else at the next disarm (a STATUSTEXT says so);
+- ``sim`` (the SIM_ group, ``docs/failures.md``): the plant, through :class:`SimForwarder` --
+  each value is checked against the table (``plant_link.sim_settings.validate``) and every
+  committed change is sent to the plant (plant link message SIM) at once; with no plant yet, and
+  after a plant restart (a new plant epoch: the plant starts from the scenario again), every
+  value that differs from the scenario's is sent at the first frame, so it survives;
+- ``failure`` (``SYS_FAILURE_*``): read by the MAVLink server's failure injector when a
+  MAV_CMD_INJECT_FAILURE arrives (nothing to apply).
 """
 
 from __future__ import annotations
@@ -71,7 +78,8 @@ from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
-from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.parameters import ParameterRegistry, sim_section, sim_values  # noqa: E402
+from autopilot.plant_link import sim_settings  # noqa: E402
 
 log = logging.getLogger("autopilot")
 
@@ -112,6 +120,74 @@ class LoopStats:
         return text
 
 
+#: SIM settings whose every set is an event, forwarded even when the value is the one in force
+#: (``SIM_GUST_SPD``: each set > 0 starts a gust, docs/failures.md).
+SIM_EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
+
+
+class SimForwarder:
+    """Owner of the registry's ``sim`` section (the SIM_ parameters): the plant's settings.
+
+    ``check`` refuses a value the table refuses (:func:`autopilot.plant_link.sim_settings.validate`);
+    ``apply`` sends every changed value to the plant (``send_sim`` of the plant link, message SIM)
+    while one is connected; :meth:`plant_connected` (the first frame of every plant epoch) sends
+    every value that differs from the scenario's, which is where a restarted plant starts from,
+    so values set before the plant came up, or before it restarted, reach it. Send errors are
+    logged and counted (``send_errors``), never raised: the parameter stays set and is re-sent
+    to the next plant epoch.
+    """
+
+    def __init__(self, registry: ParameterRegistry) -> None:
+        self.scenario: dict[str, float] = sim_values(sim_section(registry.config))
+        self.values: dict[str, float] = sim_values(registry.section("sim"))
+        self.link: Any = None  # the plant link, from the first sensor frame on
+        self.sent: list[tuple[str, float]] = []  # the last sends (name, value), newest last
+        self.send_errors = 0
+        registry.subscribe("sim", self.apply, check=self.check, owner="plant (SIM)")
+
+    def check(self, new: Any) -> str | None:
+        """Refusal text for a proposed ``sim`` section (None: accepted)."""
+        for name, value in sim_values(new).items():
+            if value != self.values.get(name):
+                why = sim_settings.validate(name, value)
+                if why:
+                    return why
+        return None
+
+    def apply(self, new: Any) -> None:
+        """The committed ``sim`` section: send what changed."""
+        values = sim_values(new)
+        changed = [(n, v) for n, v in values.items() if v != self.values.get(n)]
+        self.values = values
+        for name, value in changed:
+            self._send(name, value)
+
+    def set_again(self, spec: Any, value: float) -> None:
+        """A PARAM_SET of the value in force: an event setting is forwarded anyway."""
+        if spec.param_id in SIM_EVENT_SETTINGS and value > 0.0:
+            self._send(spec.param_id, value)
+
+    def plant_connected(self, link: Any) -> None:
+        """The first frame of a plant epoch: send every value that differs from the scenario's."""
+        self.link = link
+        for name, value in self.values.items():
+            if value != self.scenario[name]:
+                self._send(name, value)
+
+    def _send(self, name: str, value: float) -> None:
+        if self.link is None:
+            return  # no plant yet: plant_connected sends it
+        try:
+            self.link.send_sim(name, float(value))
+        except Exception:  # a link problem must not undo the parameter or break the loop
+            self.send_errors += 1
+            log.exception("SIM %s=%g could not be sent to the plant", name, value)
+            return
+        log.info("SIM %s=%g sent to the plant", name, value)
+        self.sent.append((name, float(value)))
+        del self.sent[:-64]
+
+
 class AutopilotProcess:
     """Everything of one vehicle instance (see the module docstring)."""
 
@@ -140,8 +216,9 @@ class AutopilotProcess:
             endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1)
         self.endpoint = endpoint
         # the server subscribes itself and the mission store (home, navigation) to the registry
+        self.sim = SimForwarder(self.registry)
         self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.frame,
-                                    on_calibrate=self._calibrate)
+                                    on_calibrate=self._calibrate, on_param_same_value=self.sim.set_again)
         link = config.link
         self.connect = connect or [plant_endpoint(link.listen_host, link.base_port, self.instance)]
         self.listen = listen or []
@@ -414,7 +491,9 @@ class AutopilotProcess:
                 self._last_pos_t_us = self._last_head_t_us = None
                 self.overruns.reset()
                 fresh.clear()  # frames of the old session are void
-            self._plant_epoch = msg.epoch
+            if msg.epoch != self._plant_epoch:  # the first plant, or a restarted one
+                self._plant_epoch = msg.epoch
+                self.sim.plant_connected(link)
             last = self._last_answer
             if last is not None and last[0] == msg.epoch and msg.frame.frame <= last[1]:
                 if msg.frame.frame == last[1]:

@@ -7,6 +7,7 @@ One frozen dataclass per section. Units are SI and carried in the field names. F
 - ``config/controller.toml`` -> ``[controller]``  (cascade MPC rates, horizons, weights)
 - ``config/estimator.toml``  -> ``[estimator]``   (EKF noise and gates)
 - ``config/link.toml``       -> ``[link]``        (zenoh plant link)
+- ``config/failsafe.toml``   -> ``[failsafe]``, ``[failure]`` (failsafes; failure injection)
 - ``config/scenarios/NAME.toml`` -> ``[scenario]`` (plant model, initial state, wind,
   parameter uncertainty); a scenario file may also override keys of any other section.
 
@@ -238,6 +239,17 @@ class ScenarioConfig:
     uncertainty: UncertaintyConfig = UncertaintyConfig()
 
 
+@dataclass(frozen=True)
+class FailureConfig:
+    """Failure injection over MAVLink (``MAV_CMD_INJECT_FAILURE``, ``docs/failures.md``);
+    parameters ``SYS_FAILURE_EN``, ``SYS_FAILURE_SIG`` (PX4's SYS_FAILURE_EN)."""
+
+    enabled: bool = param(False, doc="accept MAV_CMD_INJECT_FAILURE (off: every injection is DENIED)")
+    signal_loss_s: float = param(30.0, unit="s", lo=0.0, hi=3600.0,
+                                 doc="a MAVLink-signal failure clears itself after this much wall time "
+                                     "(0: lasts until the autopilot restarts)")
+
+
 # --------------------------------------------------------------------------------------------
 # Link
 # --------------------------------------------------------------------------------------------
@@ -452,6 +464,7 @@ class Config:
     estimator: EstimatorConfig = EstimatorConfig()
     navigation: NavigationConfig = NavigationConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
+    failure: FailureConfig = FailureConfig()
 
     def validate(self) -> None:
         plant_hz = self.scenario.plant.integration_rate_hz

@@ -35,12 +35,19 @@ another system or component, our own messages echoed back and (when ``accept_typ
 the server does) message types the vehicle does not handle are counted in :class:`EndpointStats`
 and dropped in the I/O thread, before they are queued. Heartbeats from ground stations (MAV_TYPE_GCS) are tracked
 per channel (:meth:`MavlinkEndpoint.gcs_seen`).
+
+Receive mute (the MAVLink-signal failure of ``MAV_CMD_INJECT_FAILURE``, ``docs/failures.md``):
+:meth:`MavlinkEndpoint.mute_rx` makes the vehicle deaf for a while of wall time: every message
+that arrives (and every one still queued) is dropped and counted in ``rx_muted``, before the GCS
+heartbeat tracking, so :meth:`~MavlinkEndpoint.gcs_seen` stops advancing and the GCS-loss failsafe
+runs as on a real link loss. Sending is unaffected (telemetry still goes out).
 """
 
 from __future__ import annotations
 
 import collections
 import errno
+import math
 import os
 import select
 import socket
@@ -111,6 +118,7 @@ class EndpointStats:
     rx_dropped: int = 0  # receive queue full (the oldest message dropped)
     unhandled_types: int = 0  # valid, for us, but a type the vehicle does not handle (accept_types)
     rx_paused: int = 0  # times a socket was left unread for its receive budget
+    rx_muted: int = 0  # dropped while the receive side was muted (mute_rx: injected signal loss)
     tx_messages: int = 0
     tx_dropped: int = 0  # TCP backlog full or socket error
     tcp_accepted: int = 0
@@ -198,6 +206,7 @@ class MavlinkEndpoint:
         self._wake_w.setblocking(False)
         self.bound_addresses: dict[str, tuple[str, int]] = {}
         self._gcs_last_wall_s: float | None = None
+        self._muted_until = -math.inf  # wall time (self.clock) until which inbound is dropped
 
     # ---- lifecycle ----------------------------------------------------------------------
     def start(self) -> "MavlinkEndpoint":
@@ -272,10 +281,32 @@ class MavlinkEndpoint:
         self.close()
 
     # ---- public API (caller's thread) ---------------------------------------------------
+    def mute_rx(self, duration_s: float) -> None:
+        """Drop every inbound message for ``duration_s`` of wall time from now (``math.inf``:
+        until :meth:`unmute_rx` or the process ends); messages already queued are dropped too.
+        Counted in ``stats.rx_muted``; sending is unaffected."""
+        self._muted_until = self.clock() + max(0.0, float(duration_s))
+
+    def unmute_rx(self) -> None:
+        """End a receive mute now."""
+        self._muted_until = -math.inf
+
+    def rx_muted(self, now: float | None = None) -> bool:
+        """True while inbound messages are being dropped (:meth:`mute_rx`)."""
+        return (self.clock() if now is None else now) < self._muted_until
+
     def poll(self, max_messages: int = 500) -> list[Received]:
         """Received messages, at most ``max_messages``, taken round-robin over the channels
-        (oldest first within a channel); never blocks."""
+        (oldest first within a channel); never blocks. While muted, whatever is queued is
+        dropped (counted) and nothing is returned."""
         out: list[Received] = []
+        if self.rx_muted():
+            for c in list(self._orphans) + self.channels():
+                n = len(c.rx)
+                if n:
+                    c.rx.clear()
+                    self.stats.rx_muted += n
+            return out
         while self._orphans and not self._orphans[0].rx:
             self._orphans.popleft()
         queues = [c.rx for c in list(self._orphans) + self.channels() if c.rx]
@@ -410,6 +441,10 @@ class MavlinkEndpoint:
             src_sys, src_comp = m.get_srcSystem(), m.get_srcComponent()
             if src_sys == self.system_id and src_comp == self.component_id:
                 self.stats.own_echo += 1
+                continue
+            if now < self._muted_until:
+                # injected signal loss: dropped before the GCS tracking, so gcs_seen() ages
+                self.stats.rx_muted += 1
                 continue
             ts, tc = _target_of(m)
             if (ts not in (None, 0, self.system_id)) or (tc not in (None, 0, self.component_id, mavlink.MAV_COMP_ID_ALL)):

@@ -11,6 +11,9 @@
   validation, refused by the consumer that owns the section -- e.g. home while armed) is answered
   with PARAM_VALUE of the unchanged value (what QGC and MAVProxy expect) plus a STATUSTEXT saying
   why.
+* A setting the vehicle itself changes the way a PARAM_SET would (``MAV_CMD_INJECT_FAILURE``
+  setting SIM_ parameters) goes through :meth:`ParamProtocol.set_values`: the same registry set,
+  the same subscribers, the same PARAM_VALUE broadcast.
 
 Ids are sent as 16 bytes, not NUL-terminated when 16 long (pymavlink pads and strips).
 """
@@ -44,6 +47,9 @@ class ParamProtocol:
         flying: returns True while the vehicle is airborne (unsafe sets refused).
         on_changed: called with the ParamSpec after a successful set (the section's subscribers
             have applied it already; for logging or extra reactions).
+        on_same_value: called with the ParamSpec and the value after an accepted PARAM_SET of
+            the value already in force (the registry notified no subscriber): for settings whose
+            every set is an event (``SIM_GUST_SPD`` starts a gust at each set).
         statustext: ``statustext(severity, text)``.
     """
 
@@ -56,6 +62,7 @@ class ParamProtocol:
         *,
         flying: Callable[[], bool] = lambda: False,
         on_changed: Callable[[Any], None] = lambda spec: None,
+        on_same_value: Callable[[Any, float], None] = lambda spec, value: None,
         statustext: Callable[[int, str], None] = lambda sev, text: None,
     ) -> None:
         self.registry = registry
@@ -63,6 +70,7 @@ class ParamProtocol:
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.flying = flying
         self.on_changed = on_changed
+        self.on_same_value = on_same_value
         self.statustext = statustext
         self._pending: dict[int, deque[int]] = {}  # link -> indices still to send
         self.counters: dict[str, int] = {}
@@ -112,6 +120,7 @@ class ParamProtocol:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {pid}")
             return
         index = self.registry.index_of(pid)
+        version = self.registry.version
         try:
             self.registry.set(pid, float(msg.param_value), flying=bool(self.flying()))
         except ParameterError as exc:
@@ -119,8 +128,37 @@ class ParamProtocol:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"PARAM {exc}"[:200])
             self._send(self.value_msg(index), link_id)
             return
-        self.on_changed(self.registry.spec(pid))
+        spec = self.registry.spec(pid)
+        self.on_changed(spec)
+        if self.registry.version == version:  # the value in force: nobody was notified
+            self.on_same_value(spec, self.registry.get(pid))
         self._send(self.value_msg(index), None)
+
+    def set_values(self, values: dict[str, float]) -> None:
+        """Set several parameters as PARAM_SETs would (the vehicle's own changes, e.g. an
+        injected failure): each is checked first, then set through the registry (its
+        subscribers apply it), then PARAM_VALUE goes out on every link. All or nothing: if one
+        set is refused, those already made are set back and the ParameterError is raised."""
+        flying = bool(self.flying())
+        for pid, value in values.items():
+            self.registry.check(pid, value, flying=flying)  # raises ParameterError
+        done: list[tuple[str, float]] = []
+        try:
+            for pid, value in values.items():
+                before = self.registry.get(pid)
+                self.registry.set(pid, value, flying=flying)
+                done.append((pid, before))
+        except ParameterError:
+            for pid, before in reversed(done):
+                try:
+                    self.registry.set(pid, before, flying=flying)
+                except ParameterError:  # pragma: no cover - the old value was accepted before
+                    pass
+            raise
+        for pid in values:
+            self._count("set_by_vehicle")
+            self.on_changed(self.registry.spec(pid))
+        self.broadcast(values)
 
     def broadcast(self, param_ids: Iterable[str]) -> None:
         """PARAM_VALUE of each id on every link (values changed by the vehicle, not by a SET)."""

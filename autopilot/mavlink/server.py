@@ -17,6 +17,10 @@ Messages handled besides the protocols: HEARTBEAT (GCS tracking), SET_MODE (id 1
 custom_mode), REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_NED and
 LOCAL_OFFSET_NED, position targets) and SET_POSITION_TARGET_GLOBAL_INT (GLOBAL_INT,
 GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` and dropped.
+
+MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.commands.FailureInjector` (its SIM_
+settings are set through the parameter protocol, :meth:`ParamProtocol.set_values`; the
+MAVLink-signal failure mutes the endpoint's receive side, :meth:`MavlinkEndpoint.mute_rx`).
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from autopilot.mavlink.commands import (  # noqa: E402
     UNSUPPORTED,
     Command,
     CommandDispatcher,
+    FailureInjector,
     Outcome,
 )
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
@@ -146,6 +151,8 @@ class MavlinkServer:
         local_frame: home geodesy (replaced when the home parameters change).
         on_param_changed: ``callback(spec)`` after a PARAM_SET took effect (every subscriber has
             applied it by then).
+        on_param_same_value: ``callback(spec, value)`` after an accepted PARAM_SET of the value
+            already in force (no subscriber was notified): settings whose every set is an event.
         on_calibrate: starts an estimator re-alignment (None: calibration unsupported).
         wall_clock / unix_clock: injectable clocks (MAVLink timeouts use the wall clock).
     """
@@ -153,6 +160,7 @@ class MavlinkServer:
     def __init__(self, endpoint: MavlinkEndpoint, commander: Commander, mission_store: MissionStore,
                  registry: ParameterRegistry, local_frame: LocalFrame, *,
                  on_param_changed: Callable[[Any], None] = lambda spec: None,
+                 on_param_same_value: Callable[[Any, float], None] = lambda spec, value: None,
                  on_calibrate: Callable[[], None] | None = None,
                  wall_clock: Callable[[], float] = time.monotonic,
                  unix_clock: Callable[[], float] = time.time) -> None:
@@ -180,7 +188,13 @@ class MavlinkServer:
             mission_current=lambda: self.mav.mission_current_encode(*self._mc_fields()),
         )
         self.params = ParamProtocol(registry, self._send, sysid, compid, flying=lambda: commander.flying,
-                                    on_changed=on_param_changed, statustext=self.statustext)
+                                    on_changed=on_param_changed, on_same_value=on_param_same_value,
+                                    statustext=self.statustext)
+        self.failures = FailureInjector(
+            lambda: registry.section("failure"), registry.get, self.params.set_values,
+            mute=getattr(endpoint, "mute_rx", None), unmute=getattr(endpoint, "unmute_rx", lambda: None),
+            muted=getattr(endpoint, "rx_muted", lambda: False), statustext=self.statustext,
+            wall_clock=wall_clock)
         # the server and the mission store it serves own their parameter sections (home,
         # navigation): a change re-homes / re-validates both or is refused
         mission_store.subscribe(registry, mission_flying=lambda: commander.mission_flying,
@@ -297,6 +311,7 @@ class MavlinkServer:
                                     f"MAVLink {rx.msg.get_type()} handler error: {type(exc).__name__}")
         self.missions.tick(wall)
         self.commands.tick(wall)
+        self.failures.tick()
         self.params.service()
         self.forward_events()
         self._send_telemetry(sim, wall)
@@ -569,6 +584,8 @@ class MavlinkServer:
             # home is the origin of the local frame: it moves only by parameter, disarmed
             return Outcome(DENIED, "DO_SET_HOME not supported: set HOME_LAT, HOME_LON, HOME_ALT (disarmed)",
                            mavlink.MAV_SEVERITY_WARNING)
+        if n == mavlink.MAV_CMD_INJECT_FAILURE:
+            return self.failures.execute(cmd)
         if n == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             if self.on_calibrate is None:
                 return Outcome(UNSUPPORTED)
