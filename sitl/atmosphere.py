@@ -34,6 +34,13 @@ Gusts: ``v(t) = peak/2 (1 - cos(2 pi (t - start) / duration))`` along the unit d
 Drag on the air-relative velocity ``v_rel = v_vehicle - w`` (world frame), per axis::
 
     F_i = -(c_lin_i v_rel_i + c_quad_i |v_rel_i| v_rel_i)
+
+Run-time changes (the plant's SIM settings, ``docs/failures.md``): :meth:`Atmosphere.set_mean_horizontal`
+(mean wind), :meth:`Atmosphere.set_turbulence_sigma` (one Dryden sigma on every axis; the
+filter states are kept, so the turbulence stays continuous in time: the output scales with the
+new sigma, and a filter that was off starts from its current state), :meth:`Atmosphere.add_gust`
+(a 1-cosine gust from a given time), :meth:`Atmosphere.set_linear_drag` (one coefficient on every
+axis).
 """
 
 from __future__ import annotations
@@ -209,6 +216,32 @@ class DrydenTurbulence:
             return (0.0, 0.0, 0.0)
         return (self._u.output(), self._v.output(), self._w.output())
 
+    @property
+    def sigma_m_s(self) -> tuple[float, float, float]:
+        """Current intensity per world axis (m/s); zeros when off."""
+        if not self.enabled:
+            return (0.0, 0.0, 0.0)
+        return (self._u.sigma, self._v.sigma, self._w.sigma)
+
+    def set_sigma(self, sigma_m_s: float) -> None:
+        """One intensity (m/s, >= 0) on every axis from now on; 0 turns the turbulence off.
+
+        The filter states are kept (no re-draw): the second-order states are normalised, so
+        their output scales with the new sigma; the first-order state (m/s) is rescaled the same
+        way. A state that never ran (sigma 0 so far) starts from 0 and builds up over L / V.
+        Off, the states are frozen and no noise is drawn; on again, they continue.
+        """
+        s = float(sigma_m_s)
+        if not s > 0.0:
+            self.enabled = False
+            return
+        u = self._u
+        u.x = u.x * (s / u.sigma) if u.sigma > 0.0 else 0.0
+        u.sigma = self._v.sigma = self._w.sigma = s
+        self.enabled = True
+        v = self.airspeed_m_s if math.isfinite(self.airspeed_m_s) else self.cfg.min_airspeed_m_s
+        self.set_airspeed(v, force=True)  # the first-order input gain depends on sigma
+
 
 def drag_force(cfg: DragConfig, v_rel: Sequence[float]) -> tuple[float, float, float]:
     """World drag force (N) on the air-relative velocity ``v_rel`` (m/s), per axis."""
@@ -241,6 +274,31 @@ class Atmosphere:
         dx, dy, dz = vel_m_s[0] - m[0], vel_m_s[1] - m[1], vel_m_s[2] - m[2]
         self.turbulence.set_airspeed(math.sqrt(dx * dx + dy * dy + dz * dz))
         self._turb = self.turbulence.step()
+
+    def set_mean_horizontal(self, east_m_s: float, north_m_s: float) -> None:
+        """Replace the horizontal mean wind (world ENU, m/s); its vertical part is kept."""
+        self.mean = (float(east_m_s), float(north_m_s), self.mean[2])
+
+    def set_turbulence_sigma(self, sigma_m_s: float) -> None:
+        """Dryden intensity (m/s) on every axis from now on (see :meth:`DrydenTurbulence.set_sigma`)."""
+        self.turbulence.set_sigma(sigma_m_s)
+        self._turb = self.turbulence.velocity()  # off: no stale turbulence left in the wind
+
+    def add_gust(self, start_s: float, duration_s: float, peak_m_s: float,
+                 direction: Sequence[float]) -> None:
+        """Add a 1-cosine gust of ``peak_m_s`` (m/s) along ``direction`` (world ENU, any length
+        > 0) from ``start_s`` for ``duration_s`` (s of simulated time). Gusts that ended before
+        ``start_s`` are dropped (time only moves on; a reset rebuilds the scenario's)."""
+        gust = GustConfig(start_s=float(start_s), duration_s=float(duration_s), peak_m_s=float(peak_m_s),
+                          direction=tuple(float(c) for c in direction))
+        kept = tuple(g for g, (_t0, t1) in zip(self.gusts.gusts, self.gusts._windows) if t1 >= start_s)
+        self.gusts = Gusts(kept + (gust,))
+
+    def set_linear_drag(self, c_n_s_m: float) -> None:
+        """Linear drag coefficient (N s/m, >= 0) on every axis from now on."""
+        c = float(c_n_s_m)
+        self._cl = (c, c, c)
+        self.has_drag = c > 0.0 or any(q > 0.0 for q in self._cq)
 
     def wind(self, t_s: float) -> tuple[float, float, float]:
         """Total wind (world ENU, m/s) at time ``t_s`` with the current turbulence state."""

@@ -7,10 +7,33 @@ next :class:`~autopilot.samples.SensorFrame`.
 Time: ``t_us`` is ``frame * frame_period_us``; integration step ``n`` ends at
 ``n * frame_period_us / steps_per_frame`` (rounded to whole microseconds for sample stamps).
 
-Randomness: ``numpy.random.SeedSequence(seed).spawn(6)`` gives independent streams for, in order,
-the parameter draw, the turbulence, the IMU, the position fix, the heading and the barometer. The
-same seed reproduces a run exactly (also after :meth:`Plant.reset`); adding draws to one component
-does not change the others.
+Randomness: ``numpy.random.SeedSequence(seed).spawn(7)`` gives independent streams for, in order,
+the parameter draw, the turbulence, the IMU, the position fix, the heading, the barometer and the
+IMU's garbage failure (``SIM_IMU_FAIL`` 3; the first six are those of ``spawn(6)``). The same seed
+reproduces a run exactly (also after :meth:`Plant.reset`); adding draws to one component does not
+change the others.
+
+Run-time settings (SIM, ``docs/failures.md``, names and ranges in
+:mod:`autopilot.plant_link.sim_settings`): :meth:`Plant.set_sim` validates and queues a setting;
+the queued settings take effect at the start of the next :meth:`Plant.advance` (the frame it
+returns is the first one computed with them; :attr:`Plant.sim_event` names them for the truth
+log) and are kept across :meth:`Plant.reset`. Effects:
+
+- ``SIM_WIND_SPD`` / ``SIM_WIND_DIR``: the horizontal mean wind, ``SPD`` m/s coming from ``DIR``
+  degrees clockwise from north (wind from 0 deg blows towards -y, ENU); its vertical part stays
+  the scenario's. ``SIM_WIND_TURB``: one Dryden sigma on every axis (filter states kept).
+  ``SIM_GUST_SPD`` > 0: a 1-cosine gust of that peak starting at the frame start, from
+  ``SIM_GUST_DIR``, lasting ``SIM_GUST_LEN`` s. ``SIM_DRAG_LIN``: the linear drag on every axis.
+- ``SIM_ENGINE_MUL`` on the rotors of the ``SIM_ENGINE_FAIL`` mask (bit 0 = rotor 1): those
+  rotors' speed commands are scaled by sqrt(MUL) after clipping, so in steady state their thrust
+  b Omega^2 and drag torque d Omega^2 are MUL times the commanded ones (0: the motor stops, through
+  the motor lag as a real one spins down; the truth shows the actual rotor speeds).
+- ``SIM_MASS_SCALE`` / ``SIM_INERTIA_SCL``: factors on the scenario's (after uncertainty) mass and
+  Ixx, Iyy, Izz (``Plant.vehicle`` keeps the scenario's values).
+- ``SIM_GPS_DISABLE`` / ``SIM_MAG_DISABLE`` / ``SIM_BARO_DISABLE``: frames stop carrying position /
+  heading / baro samples (presence bit clear); the sensors keep measuring (random streams aligned).
+- ``SIM_IMU_FAIL``, ``SIM_IMU_NOISE``, ``SIM_GYR_BIAS_*``, ``SIM_ACC_BIAS_*``: see
+  :class:`sitl.sensors.ImuSensor`.
 
 Parameter uncertainty (``scenario.uncertainty``): ``scale`` multiplies m, l, b, d, Ixx, Iyy, Izz,
 J by the given factors; ``random`` draws each factor uniformly in [1 - p, 1 + p] (p =
@@ -42,6 +65,7 @@ from dataclasses import replace
 import numpy as np
 
 from autopilot.configuration.schema import Config, UncertaintyScale, VehicleParams
+from autopilot.plant_link import sim_settings
 from autopilot.samples import SensorFrame, TruthState
 from sitl import kernels
 from sitl.atmosphere import Atmosphere
@@ -50,7 +74,18 @@ from sitl.sensors import BaroSensor, HeadingSensor, ImuSensor, PositionSensor
 
 _rb_frame = kernels.rb_frame
 _UNCERTAINTY_FIELDS = ("mass", "arm_length", "thrust_coeff", "drag_coeff", "ixx", "iyy", "izz", "rotor_inertia")
-_N_STREAMS = 6
+_N_STREAMS = 7
+_IMU_BIAS = {"SIM_GYR_BIAS_X": ("added_gyro_bias", 0), "SIM_GYR_BIAS_Y": ("added_gyro_bias", 1),
+             "SIM_GYR_BIAS_Z": ("added_gyro_bias", 2), "SIM_ACC_BIAS_X": ("added_accel_bias", 0),
+             "SIM_ACC_BIAS_Y": ("added_accel_bias", 1), "SIM_ACC_BIAS_Z": ("added_accel_bias", 2)}
+_NOT_REPEATED_ON_RESET = frozenset({"SIM_GUST_SPD"})  # an event, not a state
+
+
+def sim_value_text(value: float) -> str:
+    """A SIM value as the truth log writes it: whole numbers without a fraction, others in
+    Python's shortest round-trip form."""
+    v = float(value)
+    return str(int(v)) if v.is_integer() else repr(v)
 
 
 def uncertainty_factors(config: Config, rng: np.random.Generator) -> UncertaintyScale:
@@ -91,6 +126,16 @@ class Plant:
         self.rejected_commands = 0
         self.use_kernel = kernels.AVAILABLE and isinstance(self.model, RigidBodyModel)
         self.kernel_load_s = kernels.warm_up() if self.use_kernel else 0.0
+        m = self.model
+        self._base_mass = (m.m, m.ixx, m.iyy, m.izz)  # the scenario's; SIM scales act on these
+        self.sim_values: dict[str, float] = sim_settings.scenario_values(config)
+        """The current value of every SIM setting (the scenario's until set)."""
+        self._sim_applied: dict[str, float] = {}    # settings applied so far (kept across resets)
+        self._sim_pending: list[tuple[str, float]] = []
+        self.sim_event = ""
+        """The SIM settings that took effect in the frame last returned (``NAME=VALUE;...``), or ''."""
+        self._motor_gain: tuple | None = None       # per-rotor speed factor (SIM_ENGINE_*), None: all 1
+        self._no_position = self._no_heading = self._no_baro = False
         self.reset()
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -103,10 +148,16 @@ class Plant:
         rngs = [np.random.default_rng(s) for s in streams]
         frame_dt = self.frame_period_us * 1e-6
         self.atmosphere = Atmosphere(sc.wind, frame_dt, rngs[1])
-        self.imu = ImuSensor(cfg.sensors.imu, self.plant_rate_hz, rngs[2])
+        self.imu = ImuSensor(cfg.sensors.imu, self.plant_rate_hz, rngs[2], garbage_rng=rngs[6])
         self.position_sensor = PositionSensor(cfg.sensors.position, self.plant_rate_hz, rngs[3])
         self.heading_sensor = HeadingSensor(cfg.sensors.heading, self.plant_rate_hz, rngs[4])
         self.baro = BaroSensor(cfg.sensors.baro, self.plant_rate_hz, rngs[5]) if cfg.sensors.baro.enabled else None
+        # SIM settings survive a reset (the simulated world's, not the session's); pending ones
+        # still wait for the next frame. Frame 0's truth-log row names the kept ones.
+        kept = [(k, v) for k, v in self._sim_applied.items() if k not in _NOT_REPEATED_ON_RESET]
+        for name, value in kept:
+            self._apply_sim(name, value, 0.0)
+        self.sim_event = ";".join(f"{k}={sim_value_text(v)}" for k, v in kept)
 
         init = sc.initial
         w0 = self.vehicle.omega_hover_rad_s if init.rotors_spinning else 0.0
@@ -134,6 +185,70 @@ class Plant:
         """Frame 0 at t = 0, before any command (the same object until the next reset)."""
         return self._frame0
 
+    # ---- SIM settings ---------------------------------------------------------------------
+
+    def set_sim(self, name: str, value: float) -> str | None:
+        """Queue SIM setting ``name`` = ``value`` (its unit, ``docs/failures.md``) for the next
+        :meth:`advance`. Returns None if queued, else why it was refused (unknown name, not
+        finite, not whole for an integer setting, out of range); a refused one changes nothing."""
+        reason = sim_settings.validate(name, value)
+        if reason is None:
+            self._sim_pending.append((name, float(value)))
+        return reason
+
+    def _apply_pending_sim(self) -> None:
+        """Apply the queued SIM settings at the start of a frame (in arrival order)."""
+        pending, self._sim_pending = self._sim_pending, []
+        t_s = self.step_count * self.dt_s   # the frame start: a gust starts here
+        for name, value in pending:
+            self._apply_sim(name, value, t_s, start_gust=True)
+        self.sim_event = ";".join(f"{k}={sim_value_text(v)}" for k, v in pending)
+
+    def _apply_sim(self, name: str, value: float, t_s: float, start_gust: bool = False) -> None:
+        """Set one validated SIM setting now (``t_s``: simulated time, s, for a gust)."""
+        sv = self.sim_values
+        sv[name] = value
+        self._sim_applied[name] = value
+        atm, imu = self.atmosphere, self.imu
+        if name in ("SIM_WIND_SPD", "SIM_WIND_DIR"):
+            atm.set_mean_horizontal(*sim_settings.wind_vector_enu(sv["SIM_WIND_SPD"], sv["SIM_WIND_DIR"]))
+        elif name == "SIM_WIND_TURB":
+            atm.set_turbulence_sigma(value)
+        elif name == "SIM_GUST_SPD":
+            if start_gust and value > 0.0:
+                e, n = sim_settings.wind_vector_enu(1.0, sv["SIM_GUST_DIR"])
+                atm.add_gust(t_s, sv["SIM_GUST_LEN"], value, (e, n, 0.0))
+        elif name == "SIM_DRAG_LIN":
+            atm.set_linear_drag(value)
+        elif name in ("SIM_ENGINE_MUL", "SIM_ENGINE_FAIL"):
+            mask, mul = int(sv["SIM_ENGINE_FAIL"]), sv["SIM_ENGINE_MUL"]
+            g = math.sqrt(mul)  # speed factor: thrust and drag torque go with Omega^2
+            gains = tuple(g if mask & (1 << i) else 1.0 for i in range(4))
+            self._motor_gain = None if gains == (1.0, 1.0, 1.0, 1.0) else gains
+        elif name in ("SIM_MASS_SCALE", "SIM_INERTIA_SCL"):
+            m0, ixx, iyy, izz = self._base_mass
+            ks, ki = sv["SIM_MASS_SCALE"], sv["SIM_INERTIA_SCL"]
+            model = self.model
+            model.m = m0 * ks
+            model.ixx, model.iyy, model.izz = ixx * ki, iyy * ki, izz * ki
+        elif name == "SIM_GPS_DISABLE":
+            self._no_position = value != 0.0
+        elif name == "SIM_MAG_DISABLE":
+            self._no_heading = value != 0.0
+        elif name == "SIM_BARO_DISABLE":
+            self._no_baro = value != 0.0
+        elif name == "SIM_IMU_FAIL":
+            imu.fail = int(value)
+        elif name == "SIM_IMU_NOISE":
+            imu.set_noise_scale(value)
+        elif name in _IMU_BIAS:
+            attr, i = _IMU_BIAS[name]
+            getattr(imu, attr)[i] = value
+        # SIM_GUST_DIR, SIM_GUST_LEN: used by the next gust only.
+        if self.use_kernel and hasattr(self, "_kP"):  # the compiled loop reads copies: refresh them
+            self._kP = kernels.params_vector(self.model, atm, self.config.scenario.plant.ground_enabled)
+            self._kG = kernels.gust_table(atm.gusts)
+
     # ---- stepping -------------------------------------------------------------------------
 
     def _update_aero(self) -> None:
@@ -160,8 +275,9 @@ class Plant:
         dyn = self.dynamics
         imu = self.imu.measure(self.t_us, self.model.body_rates(dyn.x), dyn.specific_force_body(self.aero_force_n))
         pos = self.position_sensor.deliver(self.step_count)
-        frame = SensorFrame(frame=self.frame, t_us=self.t_us, imu=imu, position=pos,
-                            heading=self._pending_heading, baro=self._pending_baro)
+        frame = SensorFrame(frame=self.frame, t_us=self.t_us, imu=imu, position=None if self._no_position else pos,
+                            heading=None if self._no_heading else self._pending_heading,
+                            baro=None if self._no_baro else self._pending_baro)
         self._pending_heading = None
         self._pending_baro = None
         return frame
@@ -170,8 +286,13 @@ class Plant:
         """Hold ``omega_cmd_rad_s`` (4 rotor speeds, rad/s) for one frame period; return the next frame.
 
         The command is clipped to [0, omega_max]; non-finite entries become 0 and the command is
-        counted in ``rejected_commands``.
+        counted in ``rejected_commands``. Queued SIM settings take effect first (:meth:`set_sim`);
+        a failed motor's command is then scaled (``SIM_ENGINE_*``).
         """
+        if self._sim_pending:
+            self._apply_pending_sim()
+        elif self.sim_event:
+            self.sim_event = ""
         cmd = np.asarray(omega_cmd_rad_s, dtype=float).reshape(-1)
         if cmd.shape != (4,):
             raise ValueError(f"rotor command must have 4 entries, got shape {np.shape(omega_cmd_rad_s)}")
@@ -179,6 +300,9 @@ class Plant:
         if not math.isfinite(vals[0] + vals[1] + vals[2] + vals[3]) and not all(math.isfinite(v) for v in vals):
             self.rejected_commands += 1
         self.command = self.model.clip_command(vals)
+        if self._motor_gain is not None:  # SIM_ENGINE_MUL on the SIM_ENGINE_FAIL rotors
+            g, c = self._motor_gain, self.command
+            self.command = (c[0] * g[0], c[1] * g[1], c[2] * g[2], c[3] * g[3])
 
         if self.use_kernel:
             return self._advance_kernel()
@@ -241,7 +365,13 @@ class Plant:
         self.frame += 1
         self.t_us += self.frame_period_us
         imu = self.imu.measure(self.t_us, (xn[10], xn[11], xn[12]), (w[30], w[31], w[32]))
-        frame = SensorFrame(self.frame, self.t_us, imu, ps.deliver(n1), self._pending_heading, self._pending_baro)
+        pos = ps.deliver(n1)
+        if self._no_position or self._no_heading or self._no_baro:  # SIM_*_DISABLE
+            frame = SensorFrame(self.frame, self.t_us, imu, None if self._no_position else pos,
+                                None if self._no_heading else self._pending_heading,
+                                None if self._no_baro else self._pending_baro)
+        else:
+            frame = SensorFrame(self.frame, self.t_us, imu, pos, self._pending_heading, self._pending_baro)
         self._pending_heading = None
         self._pending_baro = None
         return frame

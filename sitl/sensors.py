@@ -14,6 +14,14 @@ rate; the configuration validates that). The plant calls :meth:`measure` on the 
 - Heading (``HeadingSensor``): psi + N(0, noise), wrapped to (-pi, pi].
 - Barometer (``BaroSensor``): z + bias + N(0, noise), the bias random-walks per sample; starts at 0
   (altitude relative to the start ground level).
+
+IMU run-time failures (the plant's SIM settings, ``docs/failures.md``): :meth:`ImuSensor.set_noise_scale`
+(a factor on both white-noise sigmas), :attr:`ImuSensor.added_gyro_bias` / ``added_accel_bias``
+(constant biases on top of the drawn ones, body FLU), :attr:`ImuSensor.fail` (0 ok, 1 off:
+gyro and accelerometer read exactly 0, 2 stuck: the last good sample repeated with the current
+``t_us``, 3 garbage: uniform in +-range per axis from ``garbage_rng``). A failed IMU still draws
+its noise and walks its biases, so the other values of a run stay those of a run without the
+failure.
 """
 
 from __future__ import annotations
@@ -41,7 +49,8 @@ def _clip(v: float, lim: float) -> float:
 class ImuSensor:
     """Gyro + accelerometer with white noise, random-walk bias and saturation."""
 
-    def __init__(self, cfg: ImuConfig, plant_rate_hz: float, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: ImuConfig, plant_rate_hz: float, rng: np.random.Generator,
+                 garbage_rng: np.random.Generator | None = None) -> None:
         self.cfg = cfg
         self.rng = rng
         self.divider = divider_for(cfg.rate_hz, plant_rate_hz)
@@ -53,6 +62,20 @@ class ImuSensor:
         self._ni = 0
         self.gyro_bias = b[:3] * cfg.gyro_bias_initial_rad_s
         self.accel_bias = b[3:] * cfg.accel_bias_initial_m_s2
+        self._gs, self._as = cfg.gyro_noise_rad_s, cfg.accel_noise_m_s2
+        self.added_gyro_bias = [0.0, 0.0, 0.0]
+        """Constant gyro bias (rad/s, body FLU) added to every sample (SIM_GYR_BIAS_X/Y/Z)."""
+        self.added_accel_bias = [0.0, 0.0, 0.0]
+        """Constant accelerometer bias (m/s^2, body FLU) added to every sample (SIM_ACC_BIAS_X/Y/Z)."""
+        self.fail = 0
+        """0 ok, 1 off (zeros), 2 stuck (last good sample), 3 garbage (SIM_IMU_FAIL)."""
+        self.garbage_rng = garbage_rng if garbage_rng is not None else np.random.default_rng(0)
+        self._last_good: ImuSample | None = None
+
+    def set_noise_scale(self, factor: float) -> None:
+        """Multiply both white-noise sigmas of the configuration by ``factor`` (>= 0)."""
+        f = float(factor)
+        self._gs, self._as = self.cfg.gyro_noise_rad_s * f, self.cfg.accel_noise_m_s2 * f
 
     _BLOCK = 12 * 512  # noise drawn in blocks: the same sequence as 12 draws per sample
 
@@ -65,24 +88,46 @@ class ImuSensor:
         return self._nblock[i:i + 12]
 
     def measure(self, t_us: int, gyro_true: Sequence[float], accel_true: Sequence[float]) -> ImuSample:
-        """One sample of the true body rates and specific force; then the biases walk one step."""
+        """One sample of the true body rates (rad/s) and specific force (m/s^2), body FLU; then
+        the biases walk one step. A failed IMU (:attr:`fail`) returns its failure's sample."""
         cfg = self.cfg
         n = self._noise12()
         gb, ab = self._gb, self._ab
-        gs, as_ = cfg.gyro_noise_rad_s, cfg.accel_noise_m_s2
+        gx, ax = self.added_gyro_bias, self.added_accel_bias
+        gs, as_ = self._gs, self._as
         gl, al = cfg.gyro_range_rad_s, cfg.accel_range_m_s2
-        g0 = gyro_true[0] + gb[0] + gs * n[0]
-        g1 = gyro_true[1] + gb[1] + gs * n[1]
-        g2 = gyro_true[2] + gb[2] + gs * n[2]
-        a0 = accel_true[0] + ab[0] + as_ * n[3]
-        a1 = accel_true[1] + ab[1] + as_ * n[4]
-        a2 = accel_true[2] + ab[2] + as_ * n[5]
+        # (true + bias) + 0.0 is exact: without added biases the sums are those of before.
+        g0 = gyro_true[0] + gb[0] + gx[0] + gs * n[0]
+        g1 = gyro_true[1] + gb[1] + gx[1] + gs * n[1]
+        g2 = gyro_true[2] + gb[2] + gx[2] + gs * n[2]
+        a0 = accel_true[0] + ab[0] + ax[0] + as_ * n[3]
+        a1 = accel_true[1] + ab[1] + ax[1] + as_ * n[4]
+        a2 = accel_true[2] + ab[2] + ax[2] + as_ * n[5]
         gyro = np.array((_clip(g0, gl), _clip(g1, gl), _clip(g2, gl)))
         accel = np.array((_clip(a0, al), _clip(a1, al), _clip(a2, al)))
         gw, aw = self._gw, self._aw
         self._gb = [gb[0] + gw * n[6], gb[1] + gw * n[7], gb[2] + gw * n[8]]
         self._ab = [ab[0] + aw * n[9], ab[1] + aw * n[10], ab[2] + aw * n[11]]
-        return ImuSample(t_us=t_us, gyro_rad_s=gyro, accel_m_s2=accel)
+        sample = ImuSample(t_us=t_us, gyro_rad_s=gyro, accel_m_s2=accel)
+        if self.fail:
+            return self._failed(sample)
+        self._last_good = sample
+        return sample
+
+    def _failed(self, sample: ImuSample) -> ImuSample:
+        """What a failed IMU reads instead of ``sample`` (same ``t_us``)."""
+        t_us = sample.t_us
+        if self.fail == 1:    # off: a dead sensor reads exactly zero
+            return ImuSample(t_us=t_us, gyro_rad_s=np.zeros(3), accel_m_s2=np.zeros(3))
+        if self.fail == 2:    # stuck: the last good sample, again and again
+            if self._last_good is None:  # failed from the start (e.g. kept across a reset)
+                self._last_good = sample
+            last = self._last_good
+            return ImuSample(t_us=t_us, gyro_rad_s=last.gyro_rad_s.copy(), accel_m_s2=last.accel_m_s2.copy())
+        # garbage: uniform within the sensor ranges (values a real IMU could report)
+        cfg = self.cfg
+        r = self.garbage_rng.uniform(-1.0, 1.0, 6)
+        return ImuSample(t_us=t_us, gyro_rad_s=r[:3] * cfg.gyro_range_rad_s, accel_m_s2=r[3:] * cfg.accel_range_m_s2)
 
     @property
     def gyro_bias(self) -> np.ndarray:

@@ -36,6 +36,14 @@ line naming the frame and the field, a last CLOCK with state stopping, exit code
 frame is never re-sent after it (that would stall the run silently: its answers would count as
 duplicates for ever).
 
+SIM settings (``docs/failures.md``, message SIM on ``<prefix>/<I>/sim``): each one is decoded and
+checked (:func:`autopilot.plant_link.sim_settings.validate`) and handed to the plant
+(:meth:`sitl.plant.Plant.set_sim`) in the thread and under the lock that steps the plant (the
+zenoh callback thread in lockstep, the main loop when free-running), so it takes effect at the
+plant's next frame; the truth log's ``sim_event`` column names it on that frame. A malformed SIM
+message, an unknown name or a value out of range is logged, counted in ``malformed`` (CLOCK; the
+log line and the status line say which) and never applied; the plant goes on.
+
 The codec is the plant link's (``autopilot.plant_link``, generated from its field tables), so
 the wire format is described once in the project.
 """
@@ -73,6 +81,10 @@ encode_truth_fast = codec.make_flat_encoder(pl.TRUTH_LAYOUT, "encode_truth_fast"
 _STOP = object()  # sentinel put in the command queue to wake the main loop
 
 
+class _SimPayload(bytes):
+    """A SIM message's bytes in the command queue (free-running: handled by the main loop)."""
+
+
 @dataclass
 class LinkCounters:
     commands_accepted: int = 0
@@ -87,6 +99,8 @@ class LinkCounters:
     restarts: int = 0         # plant resets requested by the autopilot
     peer_restarts: int = 0    # autopilot epoch changes seen on accepted commands
     overruns: int = 0         # paced lockstep or free-running: > 0.2 s behind wall clock, re-anchored
+    sim_settings: int = 0     # SIM settings handed to the plant
+    sim_rejected: int = 0     # SIM settings refused (unknown name, out of range); also in malformed
     malformed_reasons: dict = field(default_factory=dict)
 
     @property
@@ -97,7 +111,8 @@ class LinkCounters:
         return (f"accepted={self.commands_accepted} duplicate={self.duplicate} stale={self.stale} "
                 f"future={self.future} wrong_epoch={self.wrong_epoch} malformed={self.malformed} "
                 f"resends={self.resends} motor_cuts={self.motor_cuts} restarts={self.restarts} "
-                f"peer_restarts={self.peer_restarts} overruns={self.overruns}")
+                f"peer_restarts={self.peer_restarts} overruns={self.overruns} sim={self.sim_settings} "
+                f"sim_rejected={self.sim_rejected}")
 
 
 class PlantServer:
@@ -201,12 +216,13 @@ class PlantServer:
         self._put_sensors = self._pubs["sensors"].put
         self._put_truth = self._pubs["truth"].put
         self._cmd_sub = self._session.declare_subscriber(self.keys.command, self._on_command_sample)
+        self._sim_sub = self._session.declare_subscriber(self.keys.sim, self._on_sim_sample)
         try:
             self._matching = self._pubs["sensors"].declare_matching_listener(self._on_matching)
         except Exception:  # pragma: no cover - optional diagnostics
             self._matching = None
-        log.info("keys: %s (out), %s (in), %s, %s", self.keys.sensors, self.keys.command, self.keys.truth,
-                 self.keys.clock)
+        log.info("keys: %s (out), %s (in), %s, %s, %s (in)", self.keys.sensors, self.keys.command, self.keys.truth,
+                 self.keys.clock, self.keys.sim)
 
     def _on_command_sample(self, sample) -> None:
         payload = sample.payload.to_bytes()
@@ -224,6 +240,45 @@ class PlantServer:
             if self._closing or self._stop.is_set():
                 return
         self._commands.put(payload)
+
+    def _on_sim_sample(self, sample) -> None:
+        payload = _SimPayload(sample.payload.to_bytes())
+        if self._direct:
+            with self._lock:   # the plant is stepped under this lock in lockstep
+                if self._direct and not self._stop.is_set():
+                    try:
+                        self._handle_sim(payload)
+                    except Exception:  # never let a setting stop the plant: log, count, go on
+                        log.exception("error handling a SIM message")
+                    return
+            if self._closing or self._stop.is_set():
+                return
+        self._commands.put(payload)
+
+    def _handle_sim(self, payload: bytes) -> None:
+        """Decode and check one SIM message and queue it in the plant for its next frame;
+        malformed or refused ones are logged and counted (``malformed``), never applied."""
+        c = self.counters
+        try:
+            msg = pl.decode_sim(payload, instance=self.instance)
+        except pl.MalformedMessage as exc:
+            c.malformed += 1
+            reason = type(exc).__name__
+            c.malformed_reasons[reason] = c.malformed_reasons.get(reason, 0) + 1
+            log.error("dropped malformed sim message (%d malformed so far): %s", c.malformed, exc)
+            return
+        name, value = msg.setting.name, msg.setting.value
+        set_sim = getattr(self.plant, "set_sim", None)
+        why = set_sim(name, value) if set_sim is not None else "this plant has no SIM settings"
+        if why is not None:
+            c.malformed += 1
+            c.sim_rejected += 1
+            c.malformed_reasons["SimRejected"] = c.malformed_reasons.get("SimRejected", 0) + 1
+            log.error("rejected SIM setting %s=%r from epoch %08x (%d rejected): %s", name, value, msg.epoch,
+                      c.sim_rejected, why)
+            return
+        c.sim_settings += 1
+        log.info("SIM %s=%r from epoch %08x: takes effect at frame %d", name, value, msg.epoch, self.plant.frame + 1)
 
     def _on_matching(self, status) -> None:
         if status.matching:
@@ -265,7 +320,7 @@ class PlantServer:
                 return False
             self._put_truth(truth)
         if self.truth_log is not None:
-            self.truth_log.write(self.plant.truth())
+            self.truth_log.write(self.plant.truth(), sim_event=getattr(self.plant, "sim_event", ""))
         return True
 
     def _plant_fault(self, frame, reason: str) -> None:
@@ -471,7 +526,9 @@ class PlantServer:
                     item = self._commands.get_nowait()
                 except queue.Empty:
                     break
-                if item is not _STOP:
+                if item.__class__ is _SimPayload:
+                    self._handle_sim(item)
+                elif item is not _STOP:
                     self._lockstep_command(item)
         try:
             while not self._done():
@@ -583,6 +640,9 @@ class PlantServer:
                     item = None
                 if item is _STOP:
                     break
+                if item.__class__ is _SimPayload:
+                    self._handle_sim(item)
+                    continue
                 if item is not None:
                     self._free_command(item)
                     continue

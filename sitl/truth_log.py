@@ -5,10 +5,12 @@ evaluator adds references, estimates, errors, ...)::
 
     t_s, x_m, y_m, z_m, vx_m_s, vy_m_s, vz_m_s, phi_rad, theta_rad, psi_rad,
     p_rad_s, q_rad_s, r_rad_s, omega1_rad_s, omega2_rad_s, omega3_rad_s, omega4_rad_s,
-    wind_x_m_s, wind_y_m_s, wind_z_m_s
+    wind_x_m_s, wind_y_m_s, wind_z_m_s, sim_event
 
 ``t_s`` is simulated time (``t_us / 1e6``, printed exactly to the microsecond); (p, q, r) are body
-rates; omega1..4 the actual rotor speeds (after motor lag); wind the air velocity at the vehicle.
+rates; omega1..4 the actual rotor speeds (after motor lag); wind the air velocity at the vehicle;
+``sim_event`` (text) the SIM settings that took effect in that frame, ``NAME=VALUE;NAME=VALUE``
+(``docs/failures.md``), empty on most rows.
 Floats are written with Python's shortest round-trip repr, so reading the CSV back gives the exact
 values. The file is flushed whenever one simulated second or one wall-clock second has passed since
 the last flush (and on :meth:`TruthLogWriter.flush`/``close``), so a crash loses at most one
@@ -37,11 +39,16 @@ TRUTH_COLUMNS: tuple[str, ...] = (
     "p_rad_s", "q_rad_s", "r_rad_s",
     "omega1_rad_s", "omega2_rad_s", "omega3_rad_s", "omega4_rad_s",
     "wind_x_m_s", "wind_y_m_s", "wind_z_m_s",
+    "sim_event",
 )
+
+TEXT_COLUMNS = frozenset({"sim_event"})
+"""Columns holding text, not numbers (:func:`read_truth_log` keeps them as ``str``)."""
 
 
 def truth_row(truth: TruthState) -> list[float]:
-    """The :data:`TRUTH_COLUMNS` values of one truth state (``t_s`` first)."""
+    """The numeric :data:`TRUTH_COLUMNS` values of one truth state (``t_s`` first; the text
+    column ``sim_event`` is not part of the state)."""
     return [
         truth.t_us / 1e6,
         *(float(v) for v in truth.pos_m),
@@ -91,13 +98,15 @@ class TruthLogWriter:
         self._last_flush_wall = time.monotonic()
         self._last_flush_t_us: int | None = None
 
-    def write(self, truth: TruthState, extra: Sequence | Mapping | None = None) -> None:
+    def write(self, truth: TruthState, extra: Sequence | Mapping | None = None, sim_event: str = "") -> None:
         """Append the row of ``truth``; ``extra`` gives the extra columns (sequence in declared
-        order, or a mapping by name; missing names are written empty)."""
+        order, or a mapping by name; missing names are written empty); ``sim_event`` the SIM
+        settings that took effect in this frame (``NAME=VALUE;...``, empty if none)."""
         if self._fh is None:
             raise ValueError("truth log is closed")
         values = [_fmt(v) for v in truth_row(truth)]
         values[0] = f"{truth.t_us / 1e6:.6f}"
+        values.append(_fmt(str(sim_event)) if sim_event else "")
         if self.extra_columns:
             if extra is None:
                 values += [""] * len(self.extra_columns)
@@ -150,9 +159,14 @@ class TruthLogWriter:
         self.close()
 
 
-def read_truth_log(path: str | Path) -> tuple[list[str], list[list[float]]]:
-    """Read a truth log back: (column names, rows of floats). Empty cells become NaN."""
-    with open(path, encoding="utf-8") as fh:
-        header = fh.readline().rstrip("\n").split(",")
-        rows = [[float(c) if c else math.nan for c in line.rstrip("\n").split(",")] for line in fh if line.strip()]
+def read_truth_log(path: str | Path) -> tuple[list[str], list[list]]:
+    """Read a truth log back: (column names, rows). Numeric cells become floats, empty numeric
+    cells NaN; the text columns (:data:`TEXT_COLUMNS`: ``sim_event``) stay ``str`` ('' if empty)."""
+    import csv
+
+    with open(path, encoding="utf-8", newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        text = [c in TEXT_COLUMNS for c in header]
+        rows = [[c if t else (float(c) if c else math.nan) for c, t in zip(line, text)] for line in reader if line]
     return header, rows
