@@ -108,7 +108,10 @@ def _untext(raw: bytes) -> str:
 def _text(value, n: int, where: str) -> bytes:
     """``value`` (a str of 1..n visible ASCII characters) as bytes (``struct`` NUL-pads them);
     raises BadText naming the field otherwise (``struct`` would silently truncate)."""
-    raw = value.encode("ascii", "replace") if isinstance(value, str) else None
+    try:
+        raw = value.encode("ascii") if isinstance(value, str) else None
+    except UnicodeEncodeError:
+        raw = None
     if raw is None or not (1 <= len(raw) <= n) or raw.translate(None, _VISIBLE):
         raise BadText(f"{where}: {value!r} is not 1..{n} visible ASCII characters")
     return raw
