@@ -146,5 +146,6 @@ __all__ = [
     "encode_rotor_command", "encode_sensor_frame", "encode_truth", "encode_truth_values", "link_keys",
     "new_epoch", "peek_header", "plant_endpoint", "plant_zenoh_config", "truth_frame",
     "BadText", "MSG_SIM", "SIM_BODY", "SIM_LAYOUT", "SIM_NAME_BYTES", "SimMessage", "SimValue", "decode_sim",
-    "encode_sim", "encode_sim_setting", "SIM_BY_NAME", "SIM_NAMES", "SIM_NAME_MAX", "SIM_SETTINGS", "SimSetting", "scenario_values", "validate",
+    "encode_sim", "encode_sim_setting", "SIM_BY_NAME", "SIM_NAMES", "SIM_NAME_MAX", "SIM_SETTINGS", "SimSetting",
+    "scenario_values", "validate",
 ]

@@ -106,10 +106,10 @@ class PlantLinkClient:
     """The autopilot end of the link (also used by tests and tools).
 
     Opens a zenoh peer session, subscribes to the sensor frames (and optionally truth and clock)
-    of one instance, and publishes rotor commands and SIM settings (:meth:`send_sim`). Received sensor frames go to ``on_sensors``
-    (called in a zenoh thread) if given, else into the bounded queue :attr:`sensors`
-    (oldest dropped when full). Malformed messages are dropped, logged and counted in
-    :attr:`malformed`.
+    of one instance, and publishes rotor commands and SIM settings (:meth:`send_sim`). Received
+    sensor frames go to ``on_sensors`` (called in a zenoh thread) if given, else into the bounded
+    queue :attr:`sensors` (oldest dropped when full). Malformed messages are dropped, logged and
+    counted in :attr:`malformed`.
 
     ``on_truth_raw`` (instead of ``on_truth``): called with ``(frame, payload bytes)`` of each
     truth message whose header is valid, without decoding the body; the receiver decodes only

@@ -76,7 +76,8 @@ def _build(lay: pl.Layout, override: dict | None = None):
 
 def _encode(lay: pl.Layout, root, args) -> bytes:
     enc = {pl.MSG_SENSORS: pl.encode_sensor_frame, pl.MSG_COMMAND: pl.encode_rotor_command,
-           pl.MSG_TRUTH: pl.encode_truth, pl.MSG_CLOCK: pl.encode_clock, pl.MSG_SIM: pl.encode_sim_setting}[lay.msg_type]
+           pl.MSG_TRUTH: pl.encode_truth, pl.MSG_CLOCK: pl.encode_clock,
+           pl.MSG_SIM: pl.encode_sim_setting}[lay.msg_type]
     return enc(root, instance=INSTANCE, epoch=EPOCH, **args)
 
 
