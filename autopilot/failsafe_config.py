@@ -16,6 +16,18 @@ Actions, in the order the commander checks them each step:
   the frames of a 1 s window skipped for ``overrun_timeout_s`` while flying -> ``overrun_action``
   (default: hold position in BRAKE, then LAND if the loop has not recovered after
   ``overrun_hold_s``). It only ever makes the vehicle stop and come down, never climb or fly on.
+* position fixes lost (the estimator's sensor timeout, ``EKF_SENS_TIMEOUT``): reported at once;
+  the vehicle dead-reckons on the IMU holding its reference for ``pos_timeout_s``, then
+  ``pos_act``: 0 report only, 1 LAND (default) with level attitude (no horizontal position
+  control: it descends where it is instead of chasing a drifting estimate), 2 hold the altitude
+  with level attitude (ALT_HOLD-like). Never a fly-away: without position the horizontal
+  references are not flown.
+* IMU failed (the estimator's input checks: dead, frozen or implausible samples) while flying ->
+  LAND with zero torques and level attitude; disarm on the ground (land detector, or the
+  landing timeout once the landing reference has reached its floor).
+* control saturation (mixer priority, tilt or thrust limit) sustained with a growing position
+  error (wind beyond what the rotors hold) -> ``wind_act``: 0 report only, 1 LAND; with a
+  growing attitude error (a motor lost) -> LAND.
 
 Speeds and the RTL altitude are navigation settings (``[navigation]``, ``NAV_*``).
 """
@@ -36,6 +48,16 @@ GCS_ACTION_LOITER = 3
 OVERRUN_ACTION_REPORT = 0
 OVERRUN_ACTION_HOLD_LAND = 1
 OVERRUN_ACTION_LAND = 2
+
+#: Values of ``pos_act`` (FS_POS_ACT): what to do once position fixes have been lost for
+#: ``pos_timeout_s``.
+POS_ACTION_REPORT = 0
+POS_ACTION_LAND = 1
+POS_ACTION_ALT_HOLD = 2
+
+#: Values of ``wind_act`` (FS_WIND_ACT): sustained saturation with a growing position error.
+WIND_ACTION_REPORT = 0
+WIND_ACTION_LAND = 1
 
 
 @dataclass(frozen=True)
@@ -77,3 +99,10 @@ class FailsafeConfig:
                                      doc="control loop failing this long (simulated time) while flying -> overrun_action")
     overrun_hold_s: float = param(3.0, unit="s", lo=0.0, hi=600.0,
                                   doc="overrun failsafe hold: still failing after this long -> LAND")
+    pos_timeout_s: float = param(5.0, unit="s", lo=0.0, hi=120.0,
+                            doc="position fixes lost: dead-reckon on the IMU this long before pos_act")
+    pos_act: int = param(POS_ACTION_LAND, lo=0, hi=2,
+                         doc="position lost for pos_timeout_s: 0 report only, 1 LAND level (descend in place), "
+                             "2 hold altitude level")
+    wind_act: int = param(WIND_ACTION_LAND, lo=0, hi=1,
+                          doc="control saturated with a growing position error (wind beyond limits): 0 report, 1 LAND")

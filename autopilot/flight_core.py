@@ -20,6 +20,21 @@ the ground or climbing faster than ``LIFTOFF_SPEED_M_S``) the disturbance estima
 learnt nor compensated (the ground reaction is not a disturbance). ``thrust_ratio`` (the
 commanded U1 over the hover thrust learnt in flight) feeds the commander's land detector.
 
+Failures (``docs/failures.md``): the estimator's :class:`~autopilot.estimation.health.AidingStatus`
+and the control limits are summarised for the commander by :meth:`FlightCore.sensor_health`.
+A reference that says ``level_attitude`` (the commander's position-loss failsafe: no position,
+so no horizontal reference may be chased) is flown on its altitude only: the outer MPC sees no
+horizontal error or velocity, so its attitude references are the trim that cancels the estimated
+disturbance (level in truth: the disturbance estimate carries the attitude estimate's own tilt
+error; yaw kept); with
+no vertical aid either (no position and no baro fix) the collective thrust is held at most at
+the learnt hover thrust, so a dead-reckoned altitude error can never make the vehicle climb
+away (it sinks onto the ground at the descent speed instead). A failed IMU (no attitude or rate
+measurement) flies with zero torques (equal rotors: no feedback can be trusted, so no torque is
+commanded) and at most ``IMU_FAILED_THRUST_FRACTION`` of the hover thrust: it comes down where it
+is within a couple of seconds (the hover thrust once it sinks faster than
+``IMU_FAILED_DESCENT_M_S``), since its tilt drifts and any more thrust would fly it sideways.
+
 Optional ``clock`` (a callable returning seconds, e.g. ``time.perf_counter``) only measures the
 per-step cost of each MPC (build plus solve) for the benchmark figures; it never influences a
 command.
@@ -28,7 +43,7 @@ command.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -39,6 +54,9 @@ from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
 from autopilot.navigation.reference import HelixReference, HoverReference, ReferenceSource
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
+
+if TYPE_CHECKING:
+    from autopilot.commander.types import SensorHealth
 
 
 @dataclass
@@ -92,6 +110,14 @@ SPOOL_MAX_S = 10.0
 #: Hover thrust learning: low-pass time constant (s), learnt above this height over the ground (m).
 HOVER_LEARN_TAU_S = 2.0
 HOVER_LEARN_MIN_HEIGHT_M = 0.3
+#: IMU failed: the collective thrust is held at most at this fraction of the learnt hover thrust
+#: (the vehicle comes down quickly: with no attitude measurement its tilt drifts, and more
+#: thrust would only turn into horizontal acceleration), at most the hover thrust once it
+#: descends faster than :data:`IMU_FAILED_DESCENT_M_S` (m/s, from the remaining fixes).
+IMU_FAILED_THRUST_FRACTION = 0.75
+IMU_FAILED_DESCENT_M_S = 2.0
+#: The outer MPC counts as at its tilt limit within this fraction of the angle limit.
+TILT_LIMIT_FRACTION = 0.98
 
 
 class FlightCore:
@@ -117,6 +143,7 @@ class FlightCore:
         self.outer_period_us = int(round(1e6 / c.outer_rate_hz))
         self.outer_dt_s = 1.0 / c.outer_rate_hz
         self._angle_limit = c.inner.angle_limit_rad
+        self._outer_angle_limit = float(self.outer.u_max[1])
         self._hover_u1 = v.mass_kg * v.gravity_m_s2
         self._on_ground = False
         self._motors_enabled = True
@@ -170,6 +197,10 @@ class FlightCore:
         self._spool_start_us = 0
         self._ground_z = 0.0
         self._last_t_us: int | None = None
+        self.aiding = None  # the estimator's AidingStatus at the last step (None: not reported)
+        self.mixer_saturated = False  # the mixer applied its priority at the last inner step
+        self.outer_saturated = False  # the outer MPC at its tilt or thrust limit at its last step
+        self.level_flight = False  # flying level on the altitude only (position lost / IMU failed)
 
     def set_vehicle_state(self, on_ground: bool, motors_enabled: bool = True, land_suspected: bool = False,
                           touchdown_expected: bool = False) -> None:
@@ -217,6 +248,7 @@ class FlightCore:
         self._last_inner_us = self._last_outer_us = None  # both run at the first frame after
         self.thrust_ratio = 0.0
         self.held = True
+        self.mixer_saturated = self.outer_saturated = False
         self.spooling = False
         if self._on_ground:
             self._ground_z = float(nav.pos_m[2])
@@ -243,7 +275,41 @@ class FlightCore:
             self._ground_contact(False, self.spooling)
             u1 = float(self.u[0])
         self.nav = nav = self.estimator.update(frame, u1, truth)
+        fn = getattr(self.estimator, "aiding", None)
+        self.aiding = fn() if fn is not None else None
         return nav
+
+    @property
+    def imu_failed(self) -> bool:
+        """The estimator declared its IMU failed (no attitude or rate measurement)."""
+        a = self.aiding
+        return a is not None and not a.imu_ok
+
+    def sensor_health(self, base: "SensorHealth | None" = None) -> "SensorHealth":
+        """The commander's :class:`SensorHealth` at the last step: ``base`` (the process's view,
+        e.g. fixes arriving) combined with the estimator's aiding and input checks and this
+        core's control limits."""
+        from autopilot.commander.types import SensorHealth  # the commander's vocabulary (no cycle)
+
+        b = base if base is not None else SensorHealth()
+        a = self.aiding
+        nav = self.nav
+        att_err = 0.0
+        if nav is not None and not self.held:
+            e = nav.euler_rad
+            r = self.attitude_ref_rad
+            att_err = max(abs(float(e[0]) - float(r[0])), abs(float(e[1]) - float(r[1])))
+        sat = self.mixer_saturated and not self.held
+        if a is None:
+            return SensorHealth(b.imu_ok, b.position_ok, b.heading_ok, b.baro_ok, b.imu_fault, b.estimator_ok,
+                                sat, sat or (self.outer_saturated and not self.held), att_err)
+        return SensorHealth(
+            imu_ok=b.imu_ok and a.imu_ok, position_ok=b.position_ok and a.position_ok,
+            heading_ok=b.heading_ok and a.heading_ok, baro_ok=b.baro_ok and a.baro_ok,
+            imu_fault=a.imu_fault or b.imu_fault, estimator_ok=a.core_ok,
+            mixer_saturated=sat, control_saturated=sat or (self.outer_saturated and not self.held),
+            attitude_error_rad=att_err,
+        )
 
     def step(self, frame: SensorFrame, truth: TruthState | None = None) -> RotorCommand:
         t_us = frame.t_us
@@ -276,7 +342,21 @@ class FlightCore:
         o = self.outer
         ref = self.reference.preview(t_s + self.outer_dt_s, self.outer_dt_s, o.hp)
         d = None if self.spooling else nav.disturbance_accel_m_s2  # not compensated on the ground
-        res = o.step(nav.pos_m, nav.vel_m_s, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2])
+        pos, vel = nav.pos_m, nav.vel_m_s
+        level = self.imu_failed or bool(getattr(self.reference, "level_attitude", False))
+        self.level_flight = level
+        if level:
+            # altitude only: no horizontal error or velocity to act on, so the MPC plans only
+            # the tilt that cancels the estimated disturbance. That trim is what "level" is: the
+            # disturbance estimate (from the accelerometer and the thrust model, no fixes needed)
+            # also carries the attitude estimate's own tilt error, and the hover attitude flown
+            # with fixes was this trim; an estimated-level attitude would drift off at g times
+            # that error.
+            ref = np.array(ref, dtype=float)
+            ref[:, 0] = float(pos[0])
+            ref[:, 1] = float(pos[1])
+            vel = np.array([0.0, 0.0, float(vel[2])])
+        res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2])
         if clock:
             self.timing.outer_us.append((clock() - t0) * 1e6)
         self.counters.outer_steps += 1
@@ -295,8 +375,25 @@ class FlightCore:
                 and abs(float(nav.vel_m_s[2])) < 1.0):
             self.hover_thrust_n += self.outer_dt_s / (HOVER_LEARN_TAU_S + self.outer_dt_s) * (
                 float(res.u[0]) - self.hover_thrust_n)
+        a = self.aiding
+        if self.imu_failed:
+            frac = 1.0 if float(nav.vel_m_s[2]) < -IMU_FAILED_DESCENT_M_S else IMU_FAILED_THRUST_FRACTION
+            self.u[0] = min(float(self.u[0]), frac * self.hover_thrust_n)
+            o.u_prev[0] = self.u[0]
+        elif level and a is not None and not a.position_ok and not (a.baro_ok and self.config.sensors.baro.enabled):
+            # nothing measures the altitude: never more than hover thrust, so an altitude
+            # error of the dead reckoning cannot make the vehicle climb (it sinks instead)
+            self.u[0] = min(float(self.u[0]), self.hover_thrust_n)
+            o.u_prev[0] = self.u[0]
         self.thrust_ratio = float(self.u[0]) / max(self.hover_thrust_n, 1e-6)  # as applied
-        if self._land_suspected or self.spooling:
+        lim = self._outer_angle_limit
+        self.outer_saturated = (float(res.u[0]) >= float(o.u_max[0]) * TILT_LIMIT_FRACTION
+                                or abs(float(res.u[1])) >= lim * TILT_LIMIT_FRACTION
+                                or abs(float(res.u[2])) >= lim * TILT_LIMIT_FRACTION)
+        if self.imu_failed:
+            self.attitude_ref_rad = np.array([0.0, 0.0, float(nav.euler_rad[2])])
+            o.u_prev[1:] = 0.0
+        elif self._land_suspected or self.spooling:
             # ground contact suspected / spool-up on the ground: level, nothing to integrate
             self.attitude_ref_rad = np.array([0.0, 0.0, float(nav.euler_rad[2])])
             o.u_prev[1:] = 0.0
@@ -311,6 +408,16 @@ class FlightCore:
         clock = self.clock
         t0 = clock() if clock else 0.0
         e = nav.euler_rad
+        if self.imu_failed:
+            # no attitude or rate measurement: any torque would be open loop, so none (the
+            # rotors turn equally, the vehicle keeps the attitude it had); thrust only
+            self.inner.reset()
+            self.counters.inner_steps += 1
+            self.u[1:] = 0.0
+            omega, saturated = self.mixer.mix(self.u)
+            self.mixer_saturated = saturated
+            self.omega_rad_s = omega
+            return
         w = self.omega_rad_s
         w_sum = float(w[0] - w[1] + w[2] - w[3])
         cmd = self.inner.step(e, nav.body_rates_rad_s, self.attitude_ref_rad, float(self.u[0]), w_sum)
@@ -323,6 +430,7 @@ class FlightCore:
         self.last_inner_result = res
         self.u[1:] = cmd.torques_nm
         omega, saturated = self.mixer.mix(self.u)
+        self.mixer_saturated = saturated
         if saturated:
             self.counters.mixer_saturations += 1
         self.omega_rad_s = omega

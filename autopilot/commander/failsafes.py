@@ -12,6 +12,23 @@
   while flying -> BRAKE (hold here), then LAND if it has not recovered after ``overrun_hold_s``
   (``overrun_action``; or LAND at once, or report only).
 
+* Sensors (:meth:`Failsafes.sensors`, on :class:`~autopilot.commander.types.SensorHealth`):
+  every loss and return of position fixes, heading fixes and the barometer is reported
+  ("EKF: position lost" ... "EKF: position restored"; a sensor never seen is not "lost"). Position
+  lost while flying: dead reckoning holding the reference for ``pos_timeout_s``, then ``pos_act``
+  (report / LAND level / hold altitude level: :class:`Level` makes the commander fly its
+  references on their altitude only). Heading lost: yaw from the gyro, no failsafe. IMU failed
+  (the estimator's input checks): "EKF: IMU failed (<fault>)"; flying -> LAND (the flight core
+  flies level with zero torques), armed on the ground -> disarm.
+* Control saturation (:meth:`Failsafes.saturation`): the share of control steps with the mixer
+  saturated, over :data:`SAT_TAU_S` (low-pass), above :data:`SAT_ON_FRACTION` -> "Motor
+  saturation" (every :data:`SAT_REPORT_INTERVAL_S` while it lasts; ``motors_ok`` false for
+  SYS_STATUS MOTOR_OUTPUTS); the mixer saturated with a roll/pitch error above
+  :data:`LOSS_OF_CONTROL_ATT_RAD` for :data:`LOSS_OF_CONTROL_S` (a motor lost) -> LAND; control
+  saturated (mixer, tilt or thrust limit) with a horizontal position error above
+  :data:`WIND_POS_ERR_M` that keeps growing, for :data:`WIND_SUSTAIN_S` -> "Wind beyond limits",
+  then ``wind_act`` (report / LAND).
+
 Each check reads the vehicle through :class:`FailsafeView` and returns the actions to take, in
 order (:class:`Say`, :class:`EnterMode`, :class:`Disarm`); the commander carries them out
 before the next check runs, so each check sees the previous one's effect.
@@ -20,12 +37,12 @@ before the next check runs, so each check sees the previous one's effect.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-from autopilot.commander.types import DisarmReason, LinkStatus, Severity
+from autopilot.commander.types import DisarmReason, LinkStatus, SensorHealth, Severity
 from autopilot.failsafe_config import (
     GCS_ACTION_LAND,
     GCS_ACTION_LOITER,
@@ -33,6 +50,9 @@ from autopilot.failsafe_config import (
     GCS_ACTION_RTL,
     OVERRUN_ACTION_LAND,
     OVERRUN_ACTION_REPORT,
+    POS_ACTION_ALT_HOLD,
+    POS_ACTION_REPORT,
+    WIND_ACTION_LAND,
     FailsafeConfig,
 )
 from autopilot.loop_timing import OverrunLevel, OverrunStatus
@@ -43,6 +63,24 @@ from autopilot.nav_state import NavState
 OVERRUN_REPORT_INTERVAL_S = 5.0
 #: Modes that already bring the vehicle down (a failsafe does not switch away from them).
 LANDING_MODES = frozenset({FlightMode.LAND, FlightMode.RTL})
+#: Control saturation: low-pass time constant of the share of saturated control steps (s), the
+#: share above which the mixer counts as saturated (and below which it is ok again), and the
+#: interval of the "Motor saturation" report while it lasts (simulated s).
+SAT_TAU_S = 0.5
+SAT_ON_FRACTION = 0.5
+SAT_OFF_FRACTION = 0.1
+SAT_REPORT_INTERVAL_S = 5.0
+#: Loss of control (a motor off): mixer saturated and roll/pitch error above this (rad) ...
+LOSS_OF_CONTROL_ATT_RAD = 0.35
+#: ... for this long (s) -> LAND.
+LOSS_OF_CONTROL_S = 0.3
+#: Wind beyond limits: control saturated with a horizontal position error above this (m) ...
+WIND_POS_ERR_M = 2.0
+#: ... growing by at least this much per second (m/s) ...
+WIND_POS_ERR_GROWTH_M_S = 0.1
+#: ... for this long (s).
+WIND_SUSTAIN_S = 2.0
+
 #: The mode each ``gcs_action`` switches to (unknown values: RTL).
 GCS_ACTION_MODE: dict[int, FlightMode] = {
     GCS_ACTION_RTL: FlightMode.RTL,
@@ -77,7 +115,15 @@ class Disarm:
     reason: DisarmReason
 
 
-FailsafeAction = Say | EnterMode | Disarm
+@dataclass(frozen=True, slots=True)
+class Level:
+    """Fly the references on their altitude only, with level attitude (``on``), or with
+    position control again (the commander re-plans the current mode from where it is)."""
+
+    on: bool
+
+
+FailsafeAction = Say | EnterMode | Disarm | Level
 
 
 class FailsafeView(Protocol):
@@ -109,6 +155,8 @@ class FailsafeView(Protocol):
 
     def reference_z_now(self) -> float: ...  # the reference's z now (m)
 
+    def reference_pos_now(self) -> np.ndarray: ...  # the reference's position now (world ENU, m)
+
 
 def fence_breached(cfg: FailsafeConfig, pos_m: np.ndarray) -> bool:
     """``pos_m`` (ENU, m, home at the origin) is above ``fence_alt_max_m`` or farther than
@@ -130,11 +178,49 @@ class FailsafeLatch:
     overrun_hold_since_s: float | None = None  # the failsafe's BRAKE hold started
 
 
+    pos_acted: bool = False  # pos_act was carried out for this loss (also "report only")
+    pos_triggered: bool = False  # ... and it flies level (LAND or hold altitude)
+    imu_triggered: bool = False  # the IMU failsafe acted (LAND or disarm)
+    wind_triggered: bool = False
+    loss_of_control_triggered: bool = False
+
+
+@dataclass
+class SensorLatch:
+    """What the vehicle has said about its sensors (kept across flights: a sensor's state is not
+    a flight's). ``*_seen``: the sensor was ok once (only then can it be "lost")."""
+
+    position_seen: bool = False
+    position_lost_since_s: float | None = None
+    heading_seen: bool = False
+    heading_lost: bool = False
+    baro_seen: bool = False
+    baro_lost: bool = False
+    imu_failed: bool = False
+
+
+@dataclass
+class SaturationState:
+    """Low-pass shares of saturated control steps and the timers of the saturation checks."""
+
+    mixer_fraction: float = 0.0
+    control_fraction: float = 0.0
+    mixer_saturated: bool = False  # mixer_fraction above SAT_ON_FRACTION (hysteresis)
+    reported_s: float | None = None
+    last_t_s: float | None = None
+    loc_since_s: float | None = None  # loss-of-control conditions hold since
+    wind_since_s: float | None = None  # wind conditions hold since
+    wind_reported: bool = False
+    err_hist: list = field(default_factory=list)  # (t_s, horizontal position error m)
+
+
 class Failsafes:
     """The failsafe checks and their latched state (see the module docstring)."""
 
     def __init__(self) -> None:
         self.latch = FailsafeLatch()
+        self.sensor_latch = SensorLatch()
+        self.sat = SaturationState()
         self.emergency = False  # the plant link was lost in flight (MAV_STATE_EMERGENCY)
         self.loop_ok = True  # the control loop serves every frame (SYS_STATUS control health)
         self.loop_status: OverrunStatus | None = None
@@ -142,12 +228,24 @@ class Failsafes:
     def rearm(self) -> None:
         """A new flight: every latch cleared but the plant link's (still lost or not)."""
         self.latch = FailsafeLatch(plant_triggered=self.latch.plant_triggered)
+        self.sat = SaturationState()
 
     @property
     def critical(self) -> bool:
         """A failsafe other than the plant link has fired (MAV_STATE_CRITICAL while armed)."""
         la = self.latch
-        return la.estimator_triggered or la.fence_triggered or la.gcs_triggered or la.overrun_triggered
+        return (la.estimator_triggered or la.fence_triggered or la.gcs_triggered or la.overrun_triggered
+                or la.pos_triggered or la.imu_triggered or la.wind_triggered or la.loss_of_control_triggered)
+
+    @property
+    def motors_ok(self) -> bool:
+        """The mixer is not saturated most of the time (SYS_STATUS MOTOR_OUTPUTS health)."""
+        return not self.sat.mixer_saturated
+
+    @property
+    def level(self) -> bool:
+        """The position-loss failsafe flies level (no horizontal position control)."""
+        return self.latch.pos_triggered
 
     def plant(self, v: FailsafeView) -> list[FailsafeAction]:
         latch = self.latch
@@ -169,9 +267,20 @@ class Failsafes:
             return [Say("Plant link restored", Severity.NOTICE)]
         return []
 
-    def estimator(self, v: FailsafeView, nav: NavState) -> list[FailsafeAction]:
+    def estimator(self, v: FailsafeView, nav: NavState, sensors: SensorHealth | None = None) -> list[FailsafeAction]:
+        """Estimator unhealthy for ``estimator_timeout_s`` while flying -> LAND. Lost fixes and
+        a failed IMU have failsafes of their own (:meth:`sensors`): with ``sensors`` the
+        estimate counts as bad only when it is unsound apart from them (``estimator_ok``; when
+        that is not known, an unhealthy estimate with a fix lost or the IMU failed is theirs)."""
         latch = self.latch
-        if nav.healthy:
+        s = sensors if sensors is not None else SensorHealth()
+        if not s.imu_ok:
+            ok = True  # the IMU failsafe has it (an estimate without IMU cannot be sound)
+        elif s.estimator_ok is not None:
+            ok = s.estimator_ok
+        else:
+            ok = nav.healthy or not (s.position_ok and s.heading_ok and s.imu_ok)
+        if ok:
             latch.estimator_bad_since_s = None
             latch.estimator_triggered = False
             return []
@@ -186,8 +295,174 @@ class Failsafes:
             # switching to LAND would change nothing but the mission state.
             return [Say("Estimator unhealthy while landing", Severity.WARNING)]
         actions: list[FailsafeAction] = [Say("Failsafe: estimator unhealthy -> LAND", Severity.CRITICAL)]
+        if not s.position_ok:
+            latch.pos_triggered = True
+            actions.append(Level(True))  # no position: descend where it is
         if v.mode != FlightMode.LAND:
             actions.append(EnterMode(FlightMode.LAND, "estimator failsafe"))
+        return actions
+
+    # ---- sensors ---------------------------------------------------------------------------
+
+    def sensors(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
+        """Report sensor losses and returns; act on position loss and IMU failure (module
+        docstring). Call every step with a navigation state, armed or not."""
+        return self._imu(v, s) + self._position(v, s) + self._heading_baro(s)
+
+    def _imu(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
+        sl, la = self.sensor_latch, self.latch
+        if s.imu_ok:
+            if sl.imu_failed:
+                sl.imu_failed = False
+                la.imu_triggered = False
+                return [Say("EKF: IMU restored", Severity.NOTICE)]
+            return []
+        actions: list[FailsafeAction] = []
+        if not sl.imu_failed:
+            sl.imu_failed = True
+            actions.append(Say(f"EKF: IMU failed ({s.imu_fault or 'unknown'})", Severity.CRITICAL))
+        if la.imu_triggered or not v.armed:
+            return actions
+        la.imu_triggered = True
+        if not v.flying:
+            # on the ground with no attitude measurement: do not take off, stop the rotors
+            return actions + [Disarm(DisarmReason.IMU_FAILED)]
+        if v.mode in LANDING_MODES and v.reference_z_now() <= 0.0:
+            return actions + [Say("Failsafe: IMU failed while landing", Severity.CRITICAL)]
+        actions.append(Say("Failsafe: IMU failed -> LAND (level, no torque)", Severity.CRITICAL))
+        if v.mode != FlightMode.LAND:
+            actions.append(EnterMode(FlightMode.LAND, "IMU failsafe"))
+        return actions
+
+    def _position(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
+        sl, la = self.sensor_latch, self.latch
+        cfg = v.fs
+        if s.position_ok:
+            sl.position_seen = True
+            if sl.position_lost_since_s is None:
+                return []
+            lost_s = v.t_s - sl.position_lost_since_s
+            sl.position_lost_since_s = None
+            actions: list[FailsafeAction] = [Say(f"EKF: position restored (lost {lost_s:.1f} s)", Severity.NOTICE)]
+            la.pos_acted = False
+            if la.pos_triggered:
+                la.pos_triggered = False
+                actions.append(Level(False))
+            return actions
+        if not sl.position_seen:
+            return []  # never had a fix (booting): nothing lost
+        actions = []
+        if sl.position_lost_since_s is None:
+            sl.position_lost_since_s = v.t_s
+            text = "EKF: position lost"
+            if v.flying:
+                text += f", dead reckoning ({float(cfg.pos_timeout_s):g} s)"
+            actions.append(Say(text, Severity.WARNING))
+        if not v.flying or la.pos_acted:
+            return actions
+        lost_s = v.t_s - sl.position_lost_since_s
+        if lost_s < float(cfg.pos_timeout_s):
+            return actions
+        la.pos_acted = True
+        action = int(cfg.pos_act)
+        if action == POS_ACTION_REPORT:
+            return actions + [Say(f"Failsafe: position lost for {lost_s:.1f} s (report only, dead reckoning on)",
+                                  Severity.CRITICAL)]
+        la.pos_triggered = True
+        if action == POS_ACTION_ALT_HOLD:
+            actions += [Say("Failsafe: position lost -> ALT_HOLD (level, holding altitude)", Severity.CRITICAL),
+                        Level(True)]
+            if v.mode != FlightMode.ALT_HOLD:
+                actions.append(EnterMode(FlightMode.ALT_HOLD, "position failsafe"))
+            return actions
+        actions += [Say("Failsafe: position lost -> LAND (level, descending in place)", Severity.CRITICAL), Level(True)]
+        if v.mode != FlightMode.LAND:
+            actions.append(EnterMode(FlightMode.LAND, "position failsafe"))
+        return actions
+
+    def _heading_baro(self, s: SensorHealth) -> list[FailsafeAction]:
+        sl = self.sensor_latch
+        actions: list[FailsafeAction] = []
+        if s.heading_ok:
+            sl.heading_seen = True
+            if sl.heading_lost:
+                sl.heading_lost = False
+                actions.append(Say("EKF: heading restored", Severity.NOTICE))
+        elif sl.heading_seen and not sl.heading_lost:
+            sl.heading_lost = True
+            actions.append(Say("EKF: heading lost, yaw from the gyro", Severity.WARNING))
+        if s.baro_ok:
+            sl.baro_seen = True
+            if sl.baro_lost:
+                sl.baro_lost = False
+                actions.append(Say("EKF: barometer restored", Severity.NOTICE))
+        elif sl.baro_seen and not sl.baro_lost:
+            sl.baro_lost = True
+            actions.append(Say("EKF: barometer lost, altitude from the position fixes", Severity.WARNING))
+        return actions
+
+    # ---- control saturation ----------------------------------------------------------------
+
+    def saturation(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
+        """Mixer / control saturation, loss of control and wind beyond limits (module
+        docstring). Call every control step with a navigation state while armed."""
+        st, la = self.sat, self.latch
+        t = v.t_s
+        dt = 0.0 if st.last_t_s is None else max(0.0, t - st.last_t_s)
+        st.last_t_s = t
+        k = min(1.0, dt / SAT_TAU_S)
+        st.mixer_fraction += k * ((1.0 if s.mixer_saturated else 0.0) - st.mixer_fraction)
+        st.control_fraction += k * ((1.0 if s.control_saturated else 0.0) - st.control_fraction)
+        actions: list[FailsafeAction] = []
+        if st.mixer_fraction >= SAT_ON_FRACTION:
+            st.mixer_saturated = True
+        elif st.mixer_fraction <= SAT_OFF_FRACTION:
+            st.mixer_saturated = False
+            st.reported_s = None
+        if st.mixer_saturated and (st.reported_s is None or t - st.reported_s >= SAT_REPORT_INTERVAL_S):
+            st.reported_s = t
+            actions.append(Say(f"Motor saturation ({100.0 * st.mixer_fraction:.0f} % of steps)", Severity.WARNING))
+        if not v.flying:
+            st.loc_since_s = st.wind_since_s = None
+            st.err_hist.clear()
+            return actions
+        # a motor lost: the mixer cannot give the torque and the attitude runs away
+        if st.mixer_saturated and s.attitude_error_rad > LOSS_OF_CONTROL_ATT_RAD:
+            if st.loc_since_s is None:
+                st.loc_since_s = t
+            if t - st.loc_since_s >= LOSS_OF_CONTROL_S and not la.loss_of_control_triggered:
+                la.loss_of_control_triggered = True
+                actions.append(Say(f"Failsafe: loss of attitude control (attitude error "
+                                   f"{s.attitude_error_rad:.2f} rad, motor?) -> LAND", Severity.CRITICAL))
+                if v.mode != FlightMode.LAND:
+                    actions.append(EnterMode(FlightMode.LAND, "loss of control"))
+        else:
+            st.loc_since_s = None
+        # wind beyond limits: saturated and drifting away from the reference
+        ref = v.reference_pos_now()
+        pos = v.pos_m
+        err = math.hypot(float(ref[0]) - float(pos[0]), float(ref[1]) - float(pos[1]))
+        st.err_hist.append((t, err))
+        while st.err_hist and t - st.err_hist[0][0] > 1.0:
+            st.err_hist.pop(0)
+        t0, e0 = st.err_hist[0]
+        growing = t - t0 >= 0.5 and (err - e0) / (t - t0) >= WIND_POS_ERR_GROWTH_M_S
+        if st.control_fraction >= SAT_ON_FRACTION and err > WIND_POS_ERR_M and growing and not self.level:
+            if st.wind_since_s is None:
+                st.wind_since_s = t
+            if t - st.wind_since_s >= WIND_SUSTAIN_S and not st.wind_reported:
+                st.wind_reported = True
+                land = int(v.fs.wind_act) == WIND_ACTION_LAND
+                actions.append(Say(f"Wind beyond limits: position error {err:.1f} m and growing"
+                                   + (" -> LAND" if land else ""), Severity.CRITICAL))
+                if land and not la.wind_triggered:
+                    la.wind_triggered = True
+                    if v.mode != FlightMode.LAND:
+                        actions.append(EnterMode(FlightMode.LAND, "wind failsafe"))
+        else:
+            st.wind_since_s = None
+            if err < WIND_POS_ERR_M:
+                st.wind_reported = False
         return actions
 
     def fence(self, v: FailsafeView) -> list[FailsafeAction]:

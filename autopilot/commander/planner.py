@@ -41,6 +41,38 @@ SPEED_NO_CHANGE = -1.0
 SPEED_DEFAULT = -2.0
 
 
+class LevelTrajectory:
+    """A trajectory flown on its altitude only, with level attitude (the position-loss failsafe:
+    without position fixes the horizontal estimate drifts, and chasing it would be a fly-away).
+
+    The flight core reads :attr:`level_attitude`; everything else is the wrapped trajectory's.
+    Its progress is fed with the vehicle on the reference horizontally (the horizontal estimate
+    means nothing here), so a landing descends where it is instead of waiting to arrive."""
+
+    level_attitude = True
+
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+
+    @property
+    def kind(self) -> TrajectoryKind:
+        return self.inner.kind
+
+    def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray:
+        return self.inner.preview(t_s, dt_s, n)
+
+    def yaw_rad(self, t_s: float) -> float:
+        return self.inner.yaw_rad(t_s)
+
+    def state(self, t_s: float) -> RefState:
+        return self.inner.state(t_s)
+
+    def update(self, t_s: float, nav: NavState, landed: bool) -> list[TrajectoryEvent]:
+        ref = np.asarray(self.inner.preview(t_s, 0.0, 1)[0], float)
+        pos = np.array([ref[0], ref[1], float(nav.pos_m[2])])
+        return self.inner.update(t_s, dataclasses.replace(nav, pos_m=pos), landed)
+
+
 class NavTrajectory:
     """A navigation source (HoldSource, GotoSource, MissionTrajectory) as a Trajectory."""
 

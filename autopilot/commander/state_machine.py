@@ -27,6 +27,14 @@ failsafes are described in ``arming``, ``land_detector`` and ``failsafes``:
 * Disarming in flight needs force (21196): the motors stop at once.
 * Upload while flying a mission: the flown trajectory continues; the new mission is used on the
   next AUTO entry (``mission_changed``).
+* Flying level (the position-loss failsafe, :class:`~autopilot.commander.failsafes.Level`):
+  every reference is wrapped in a :class:`~autopilot.commander.planner.LevelTrajectory` (the
+  flight core flies its altitude only, attitude level); GUIDED position targets are refused;
+  when the fixes return the current mode is re-planned from where the vehicle is.
+* A landing the estimator cannot see touch down (no position and no baro fix, or a failed IMU)
+  disarms :data:`BLIND_LAND_WAIT_S` after the landing reference has reached its floor, below
+  the ground (``navigation.land_floor_m``), if the land detector has not fired before
+  (``DisarmReason.LAND_TIMEOUT``).
 """
 
 from __future__ import annotations
@@ -38,9 +46,11 @@ from typing import Callable, Sequence
 import numpy as np
 
 from autopilot.commander.arming import ArmingFailure, first_failed_check
-from autopilot.commander.failsafes import LANDING_MODES, Disarm, EnterMode, FailsafeAction, Failsafes, Say, fence_breached
+from autopilot.commander.failsafes import (LANDING_MODES, Disarm, EnterMode, FailsafeAction, Failsafes, Level, Say,
+                                           fence_breached)
 from autopilot.commander.land_detector import DESCENT_INTENT_MARGIN_M, LandDetector, LandInputs
 from autopilot.commander.mission_run import MissionRun, mission_valid
+from autopilot.commander.planner import LevelTrajectory
 from autopilot.commander.types import (ACCEPT, FLYING_STATES, Decision, DisarmReason, Event, EventKind, LandedState,
                                        LinkStatus, MissionSource, MissionState, Planner, Result, SensorHealth, Severity,
                                        SystemState, Trajectory, TrajectoryEvent, TrajectoryEventKind)
@@ -53,6 +63,13 @@ from autopilot.navigation.mission import SpeedKind
 
 #: A new trajectory continues from the current reference state when the vehicle is this close (m).
 CONTINUITY_RADIUS_M = 1.0
+#: A landing that cannot see its touchdown disarms this long after its reference has reached
+#: the floor below the ground (s).
+BLIND_LAND_WAIT_S = 2.0
+#: The landing reference counts as at its floor: below the ground plane by this much (m) and no
+#: longer descending faster than :data:`FLOOR_SPEED_M_S` (m/s).
+FLOOR_DEPTH_M = 0.05
+FLOOR_SPEED_M_S = 0.01
 
 
 class Commander:
@@ -92,6 +109,8 @@ class Commander:
         self.run = MissionRun()
         self._guided_target: tuple[np.ndarray, float | None] | None = None
         self.thrust_ratio: float | None = None
+        self.level = False  # flying level: references on their altitude only (position lost)
+        self._floor_since_s: float | None = None  # a blind landing's reference at its floor since
 
     # ---- outputs and views --------------------------------------------------------------------
     def _emit(self, kind: EventKind, text: str = "", severity: Severity = Severity.INFO, seq: int = -1) -> None:
@@ -150,6 +169,15 @@ class Commander:
         """The estimated position (world ENU, m; a copy)."""
         return self._pos.copy()
 
+    @property
+    def motors_ok(self) -> bool:
+        """The mixer is not saturated most of the time (SYS_STATUS MOTOR_OUTPUTS health)."""
+        return self.failsafes.motors_ok
+
+    def reference_pos_now(self) -> np.ndarray:
+        """The reference's position (world ENU, m) at the current time."""
+        return np.asarray(self.reference.preview(self.t_s, 0.0, 1)[0], float)
+
     def reference_z_now(self) -> float:
         """The reference's z (world ENU, m) at the current time. A failing reference raises:
         it must not read as "on the ground" to the land detector and the failsafes."""
@@ -164,8 +192,25 @@ class Commander:
         return None if self.nav is None else np.asarray(self.nav.vel_m_s, float)
 
     def _set_reference(self, traj: Trajectory) -> None:
+        if self.level and not isinstance(traj, LevelTrajectory):
+            traj = LevelTrajectory(traj)
         self.reference = traj
         self._guided_target = None
+
+    def _set_level(self, on: bool) -> None:
+        """Fly level (no horizontal position control) or with position control again."""
+        if on == self.level:
+            return
+        self.level = on
+        if on:
+            self._set_reference(self.reference)
+            return
+        ref = self.reference
+        if isinstance(ref, LevelTrajectory):
+            self.reference = ref.inner
+        if self.armed and self.flying:
+            # the estimate jumped back onto the fixes: re-plan the mode from where it is
+            self._enter(self.mode, "position restored")
 
     def _start_state(self) -> tuple[np.ndarray, np.ndarray | None, float]:
         """Where a new trajectory starts: the current reference state (continuity) when armed
@@ -215,6 +260,8 @@ class Commander:
         self._took_off = False
         self.land_detector.reset()
         self.failsafes.rearm()
+        self.level = False  # a new flight: the position failsafe acts again if it must
+        self._floor_since_s = None
         forced = failure is not None
         self._emit(EventKind.ARMED, "Armed" + (" (forced)" if forced else ""), Severity.INFO)
         self.say("Armed" + (f" (forced: {failure.message})" if failure is not None else ""), Severity.INFO)
@@ -374,6 +421,8 @@ class Commander:
             return Decision(Result.DENIED, "target not finite")
         if self.mode != FlightMode.GUIDED:
             return Decision(Result.DENIED, "not in GUIDED")
+        if self.level:
+            return Decision(Result.DENIED, "no position estimate (flying level)")
         if self.fs.fence_enabled and fence_breached(self.fs, target):
             return Decision(Result.DENIED, "target outside the geofence")
         if not self.flying:
@@ -446,13 +495,38 @@ class Commander:
         self._apply(fsafe.plant(self))
         if loop is not None:
             self._apply(fsafe.overrun(self, loop))
+        if nav is not None:
+            self._apply(fsafe.sensors(self, self.sensors))
         if self.armed and nav is not None:
             self._progress(nav)
             self._detect_landing(nav)
-            self._apply(fsafe.estimator(self, nav))
+            if self.armed:
+                self._apply(fsafe.estimator(self, nav, self.sensors))
+                self._apply(fsafe.saturation(self, self.sensors))
+                self._check_blind_landing()
             self._apply(fsafe.fence(self))
             self._apply(fsafe.gcs(self))
         self._update_system_state()
+
+    def _check_blind_landing(self) -> None:
+        """Disarm a landing that cannot see its touchdown once its reference has waited at the
+        floor for ``BLIND_LAND_WAIT_S`` (see the module docstring)."""
+        s = self.sensors
+        blind = not s.imu_ok or (self.level and not s.position_ok)
+        if not (blind and self.flying and self.mode in LANDING_MODES):
+            self._floor_since_s = None
+            return
+        st = self.reference.state(self.t_s)
+        at_floor = (float(st.pos_enu_m[2]) < -FLOOR_DEPTH_M and float(st.vel_enu_m_s[2]) >= -FLOOR_SPEED_M_S)
+        if not at_floor:
+            self._floor_since_s = None
+            return
+        if self._floor_since_s is None:
+            self._floor_since_s = self.t_s
+        if self.t_s - self._floor_since_s >= BLIND_LAND_WAIT_S:
+            self._floor_since_s = None
+            self.say("Landing without touchdown detection: disarming at the landing timeout", Severity.WARNING)
+            self._do_disarm(DisarmReason.LAND_TIMEOUT)
 
     def _apply(self, actions: list[FailsafeAction]) -> None:
         """Carry out failsafe actions, in order."""
@@ -464,6 +538,8 @@ class Commander:
                     self._enter(mode, reason)
                 case Disarm(reason):
                     self._do_disarm(reason)
+                case Level(on):
+                    self._set_level(on)
 
     # -- trajectory progress --
     def _progress(self, nav: NavState) -> None:

@@ -133,12 +133,14 @@ class DisarmReason(enum.StrEnum):
     IDLE = "idle"  # armed on the ground without taking off for ``auto_disarm_idle_s``
     PLANT_LINK_LOST = "plant link lost"
     PLANT_RESTARTED = "plant restarted"
+    LAND_TIMEOUT = "landing timeout"  # a landing without the aiding to detect touchdown
+    IMU_FAILED = "IMU failed"  # armed on the ground when the IMU failed
 
     @property
     def known_on_ground(self) -> bool:
-        """The land detector decided it: the vehicle is on the ground (else a disarm in flight
-        leaves the landed state UNDEFINED)."""
-        return self in (DisarmReason.LANDED, DisarmReason.IDLE)
+        """The land detector (or a landing's timeout) decided it: the vehicle is on the ground
+        (else a disarm in flight leaves the landed state UNDEFINED)."""
+        return self in (DisarmReason.LANDED, DisarmReason.IDLE, DisarmReason.LAND_TIMEOUT)
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,9 +153,26 @@ class LinkStatus:
 
 @dataclass(frozen=True, slots=True)
 class SensorHealth:
+    """What the vehicle knows of its sensors and actuators at a control step (True = ok).
+
+    The process's view (fixes arriving) and the flight core's (the estimator's aiding and input
+    checks, the mixer and the controller limits: ``FlightCore.sensor_health``) combined.
+    ``estimator_ok``: the estimate is sound apart from lost fixes and a failed IMU (None: not
+    known, the commander then attributes an unhealthy estimate to lost fixes itself).
+    ``mixer_saturated``: the mixer had to apply its priority at the last inner step;
+    ``control_saturated``: that, or the outer MPC at its tilt or thrust limit;
+    ``attitude_error_rad``: the largest roll/pitch error to the attitude reference (rad).
+    """
+
     imu_ok: bool = True
     position_ok: bool = True
     heading_ok: bool = True
+    baro_ok: bool = True
+    imu_fault: str = ""
+    estimator_ok: bool | None = None
+    mixer_saturated: bool = False
+    control_saturated: bool = False
+    attitude_error_rad: float = 0.0
 
 
 # ---- trajectory interface ---------------------------------------------------------------------

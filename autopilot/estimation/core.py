@@ -184,7 +184,8 @@ class FilterCore:
         return Q
 
     def _predict(self, frame: SensorFrame) -> None:
-        """Predict to the frame's IMU time: an invalid sample is replaced by the last good one, a
+        """Predict to the frame's IMU time: an invalid sample is replaced by the last good one (by
+        the neutral sample once the IMU has failed), a
         gap longer than ``max_imu_gap_s`` is integrated in nominal steps and then bridged
         (:meth:`~autopilot.estimation.supervision.Supervision._bridge_gap`)."""
         dt = (frame.t_us - self.t_us) * 1e-6
@@ -196,7 +197,10 @@ class FilterCore:
         gyro_ok, accel_ok = self._imu_ok(imu)
         if not (gyro_ok and accel_ok):
             self.imu_nonfinite += 1
-            gyro, accel = self.last_gyro, self.last_accel  # hold the last good sample
+            if self.imu_failed:
+                gyro, accel = self._imu_substitute()  # no live IMU: fly on the neutral sample
+            else:
+                gyro, accel = self.last_gyro, self.last_accel  # hold the last good sample
         else:
             gyro = self.last_gyro = np.array(gyro, dtype=float)
             accel = self.last_accel = np.array(accel, dtype=float)
@@ -209,6 +213,8 @@ class FilterCore:
             self._bridge_gap(dt)
         else:
             self._predict_step(gyro, accel, dt)
+        if self.imu_failed:
+            self._inflate_imu_failed(dt)
 
     def _predict_step(self, gyro: np.ndarray, accel: np.ndarray, dt: float) -> None:
         """One IMU step of ``dt`` s: nominal state, F, Q, filterpy's predict() equations, the

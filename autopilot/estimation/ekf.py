@@ -110,7 +110,8 @@ class ErrorStateEkf(Supervision, DisturbanceFusion, SensorFusion, FilterCore):
                truth: TruthState | None = None) -> NavState:
         """Consume one sensor frame (predict to its IMU time, then apply its fixes); the
         commanded collective thrust (N) feeds the disturbance estimate. ``truth`` is unused."""
-        self._imu_checked = None  # validity of this frame's IMU sample, computed once
+        self._imu_checked = None
+        self._screen_imu(frame)  # validity of this frame's IMU sample (input checks), once
         if not self.aligned:
             if self.start_mode == "air":
                 self._initialize(self.known_pose, frame.t_us)
@@ -181,7 +182,9 @@ class ErrorStateEkf(Supervision, DisturbanceFusion, SensorFusion, FilterCore):
         self._update_converged(stds)
         ps, vs, _ = stds
         gyro = frame.imu.gyro_rad_s
-        if not self._imu_ok(frame.imu)[0]:
+        if self.imu_failed:
+            gyro = self.bg  # no rate measurement: report none rather than a held one
+        elif not self._imu_ok(frame.imu)[0]:
             gyro = self.last_gyro
         d = self.d
         d0, d1, d2 = d.tolist()

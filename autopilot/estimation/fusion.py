@@ -14,7 +14,8 @@ the position/velocity reset after a touchdown, heading and barometer.
   :data:`POSITION_RESET_REJECTIONS` consecutive rejected fixes the filter does what PX4's EKF2
   does when its aiding is rejected: position reset to the latest fix, the velocity uncertainty
   re-opened (so the next fixes pull the velocity in), attitude, biases and d kept; it stays
-  healthy (``position_resets``).
+  healthy (``position_resets``). Fixes that come back after the sensor timeout (dead
+  reckoning) and fail their gate reset the same way at once.
 
 :class:`SensorFusion` is one part of :class:`~autopilot.estimation.ekf.ErrorStateEkf` (a mixin:
 each update goes through the core's ``_gated_update``).
@@ -90,6 +91,9 @@ class SensorFusion:
     def _update_position(self, frame: SensorFrame) -> None:
         st = self.stats["position"]
         z = frame.position.pos_m
+        # the fixes come back after they stopped for the sensor timeout (not a run of rejections:
+        # a jump of the source is held off, then ends in the divergence reset)
+        lost = self.aligned and st.first_reject_us is None and not self._fresh("position")
         if not within(z, self.pos_limit_m):
             st.nonfinite += 1
             return
@@ -113,6 +117,12 @@ class SensorFusion:
             return
         # a run of rejections: small innovations count towards the reset; one large innovation
         # (a jump of the source) disables it for the rest of the run
+        if lost and self.ever_converged:
+            # back after dead reckoning: the drift is not a jump of the source, so reset onto the
+            # fixes now (PX4's EKF2 resets on GNSS regain) rather than reject them until the
+            # divergence reset
+            self._reset_position_velocity(z + age * self.v, st)
+            return
         small = float(np.linalg.norm(z - hx)) <= POSITION_RESET_MAX_INNOVATION_M
         self._pos_reject_run = self._pos_reject_run + 1 if small else -10**9
         if self.ever_converged and self._pos_reject_run >= POSITION_RESET_REJECTIONS:

@@ -51,6 +51,29 @@ class SensorHealth:
 
 
 @dataclass(frozen=True, slots=True)
+class AidingStatus:
+    """Which inputs the filter is working with now (what the vehicle reports and acts on).
+
+    ``position_ok`` / ``heading_ok`` / ``baro_ok``: a fix of that sensor was accepted within
+    ``EKF_SENS_TIMEOUT`` (``baro_ok`` is True when no barometer is configured: nothing to lose).
+    ``imu_ok``: the IMU input checks pass (``imu_fault`` names the failure: "off" for exact
+    zeros, "stuck" for a repeated sample, "implausible" for samples beyond the sensor ranges or
+    physics). ``core_ok``: the estimate is sound apart from lost fixes and a failed IMU (aligned,
+    not re-converging after a reset, position uncertainty finite and within bounds): lost fixes
+    have their own failsafes, so the estimator failsafe acts on this. ``position_lost_s``: time
+    since the last accepted position fix (s; 0 while fresh), i.e. how long it has dead-reckoned.
+    """
+
+    position_ok: bool = True
+    heading_ok: bool = True
+    baro_ok: bool = True
+    imu_ok: bool = True
+    imu_fault: str = ""
+    core_ok: bool = True
+    position_lost_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
 class EkfHealth:
     """Snapshot of the filter's health at ``t_us``."""
 
@@ -76,3 +99,4 @@ class EkfHealth:
     on_ground: bool = False      # ground-contact flag (ZUPT on, disturbance update off)
     imu_gap_resets: int = 0      # gaps too long to bridge (position/velocity re-initialised)
     last_imu_gap_s: float = 0.0  # length of the last IMU gap bridged (s)
+    aiding: AidingStatus = AidingStatus()  # inputs in use (position / heading / baro / IMU)

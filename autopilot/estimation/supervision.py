@@ -6,7 +6,18 @@ checks and resets, convergence and health.
   ``init_gate_scale`` times wider until the filter has first converged). ``innovation_log``
   (a list, when set) records every gated measurement.
 * Inputs: non-finite samples and samples beyond twice the sensor's full scale are refused (the
-  IMU's last good sample is held).
+  IMU's last good sample is held). IMU input checks (:meth:`Supervision._screen_imu`, every
+  frame): a sample that is exactly zero on all six axes (a dead sensor), exactly the previous
+  sample repeated (a stuck sensor; only with a noisy sensor configured, an ideal one may repeat
+  at rest), or that jumps from the last good sample by more than the airframe can turn or
+  accelerate in the time between them (:data:`IMU_GYRO_JUMP_RAD_S2`,
+  :data:`IMU_ACCEL_JUMP_M_S3`: garbage) is refused like a non-finite one. A leaky count of
+  refused samples (+1 bad, -1 per :data:`IMU_GOOD_TO_FORGIVE` good ones) reaching :data:`IMU_FAIL_SAMPLES` declares the IMU failed
+  (20 ms at 250 Hz for a dead or stuck IMU, a few more samples for garbage): latched until
+  :meth:`reset` (a reboot or a calibration), since attitude is lost. While failed the
+  prediction runs on a neutral sample (no rotation after the gyro bias, no acceleration) with
+  inflated velocity and attitude noise, so that position and baro fixes carry the velocity
+  and altitude for a landing, and the reported body rates are zero.
 * IMU gaps (frames the autopilot could not take in time, a stalled link): the held sample is
   integrated over the gap, the velocity and attitude covariances are inflated by
   (std * gap)^2 on top of the process noise, the disturbance pseudo-measurement is held for
@@ -30,8 +41,8 @@ from autopilot.configuration.schema import Config
 from autopilot.estimation import jacobians as J
 from autopilot.estimation import kernels as _K
 from autopilot.estimation.alignment import AlignmentResult, tilt_from_specific_force
-from autopilot.estimation.health import EkfHealth, SensorStats
-from autopilot.frames import euler_to_quat, quat_to_euler
+from autopilot.estimation.health import AidingStatus, EkfHealth, SensorStats
+from autopilot.frames import euler_to_quat, quat_to_euler, quat_to_rotation
 
 #: IMU gaps: the true motion may differ from the held sample by about this much over a gap, so
 #: the velocity and attitude covariances are inflated by (std * gap)^2.
@@ -43,6 +54,23 @@ GAP_DISTURBANCE_HOLD_S = 0.2
 #: A gap longer than this cannot be bridged: position and velocity are re-initialised from the
 #: next fixes and the estimate is unhealthy until then.
 IMU_GAP_RESET_S = 0.5
+
+#: IMU input checks: refused samples (leaky count) that declare the IMU failed.
+IMU_FAIL_SAMPLES = 5
+#: ... the count goes down by one per this many good samples in a row.
+IMU_GOOD_TO_FORGIVE = 5
+#: Garbage check: a gyro axis may change from the last good sample by at most this rate times
+#: the time between them (rad/s^2; 3x the nominal airframe's maximum torque / inertia, so a
+#: lighter SIM_INERTIA_SCALE still passes) plus :data:`IMU_GYRO_JUMP_FLOOR_RAD_S` (noise).
+IMU_GYRO_JUMP_RAD_S2 = 3000.0
+IMU_GYRO_JUMP_FLOOR_RAD_S = 1.0
+#: ... and an accelerometer axis by this rate (m/s^3: full thrust over the motor lag, 3x) plus
+#: :data:`IMU_ACCEL_JUMP_FLOOR_M_S2`.
+IMU_ACCEL_JUMP_M_S3 = 25000.0
+IMU_ACCEL_JUMP_FLOOR_M_S2 = 10.0
+#: While the IMU is failed: the neutral sample's uncertainty (velocity and attitude process noise).
+IMU_FAILED_ACCEL_STD_M_S2 = 3.0
+IMU_FAILED_GYRO_STD_RAD_S = 0.3
 
 SENSORS = ("position", "heading", "baro", "specific_force", "zero_velocity")
 
@@ -81,6 +109,9 @@ class Supervision:
         # plausibility limits: beyond twice the sensor's full scale a sample is invalid
         self.gyro_limit = 2.0 * s.imu.gyro_range_rad_s
         self.accel_limit = 2.0 * s.imu.accel_range_m_s2
+        # an ideal (noise-free) IMU may repeat a sample at rest: the stuck check needs noise
+        self._stuck_check = s.imu.gyro_noise_rad_s > 0.0 and s.imu.accel_noise_m_s2 > 0.0
+        self.baro_configured = bool(s.baro.enabled)
         self.reset_count = 0
         self.last_reset_reason = ""
         #: when a list, every gated measurement appends (sensor, t_us, nis, dof, accepted)
@@ -100,6 +131,14 @@ class Supervision:
         self._last_imu_dt_s = self.imu_dt_nominal
         self.imu_out_of_order = 0
         self._converged = False
+        self.imu_failed = False
+        self.imu_fault = ""
+        self.imu_fail_t_us: int | None = None
+        self.imu_refused = 0  # samples refused by the input checks (dead, stuck, implausible)
+        self._imu_bad_score = 0
+        self._imu_good_run = 0
+        self._imu_good_t_us: int | None = None
+        self._imu_prev_raw: tuple | None = None
 
     # ---- gating statistics -----------------------------------------------------------------
 
@@ -132,10 +171,80 @@ class Supervision:
         c = self._imu_checked
         if c is not None and c[0] is imu:
             return c[1], c[2]
+        if self.imu_failed:
+            return False, False
         g_ok = within(imu.gyro_rad_s, self.gyro_limit)
         a_ok = within(imu.accel_m_s2, self.accel_limit)
         self._imu_checked = (imu, g_ok, a_ok)
         return g_ok, a_ok
+
+    def _screen_imu(self, frame) -> None:
+        """The IMU input checks of this frame's sample (see the module docstring); sets what
+        :meth:`_imu_ok` returns for it and, after :data:`IMU_FAIL_SAMPLES`, ``imu_failed``."""
+        imu = frame.imu
+        g_ok = within(imu.gyro_rad_s, self.gyro_limit)
+        a_ok = within(imu.accel_m_s2, self.accel_limit)
+        fault = ""
+        if not (g_ok and a_ok):
+            fault = "implausible"
+        else:
+            gl = [float(x) for x in imu.gyro_rad_s]
+            al = [float(x) for x in imu.accel_m_s2]
+            prev = self._imu_prev_raw
+            if not any(gl) and not any(al):
+                fault = "off"  # six exact zeros: no live sensor reads that (gravity, noise)
+            elif self._stuck_check and prev is not None and prev[0] < frame.t_us and prev[1] == gl and prev[2] == al:
+                fault = "stuck"
+            elif self._imu_good_t_us is not None and frame.t_us > self._imu_good_t_us:
+                # the change allowed in one sample interval (not the time since the last good
+                # sample: refused samples in a row must not widen the check for the next ones)
+                dt = max(min(frame.t_us - self._imu_good_t_us,
+                             frame.t_us - (prev[0] if prev is not None else self._imu_good_t_us)) * 1e-6,
+                         self.imu_dt_nominal)
+                lg, la = self.last_gyro.tolist(), self.last_accel.tolist()
+                g_jump = max(abs(gl[0] - lg[0]), abs(gl[1] - lg[1]), abs(gl[2] - lg[2]))
+                a_jump = max(abs(al[0] - la[0]), abs(al[1] - la[1]), abs(al[2] - la[2]))
+                if (g_jump > IMU_GYRO_JUMP_RAD_S2 * dt + IMU_GYRO_JUMP_FLOOR_RAD_S
+                        or a_jump > IMU_ACCEL_JUMP_M_S3 * dt + IMU_ACCEL_JUMP_FLOOR_M_S2):
+                    fault = "implausible"
+            self._imu_prev_raw = (frame.t_us, gl, al)
+        if fault:
+            self.imu_refused += 1
+            self._imu_bad_score += 1
+            self._imu_good_run = 0
+            g_ok = a_ok = False
+            if not self.imu_failed and self._imu_bad_score >= IMU_FAIL_SAMPLES:
+                self.imu_failed = True
+                self.imu_fault = fault
+                self.imu_fail_t_us = frame.t_us
+        else:
+            # the count decays one per IMU_GOOD_TO_FORGIVE good samples (a failing sensor may
+            # let a plausible-looking sample through now and then)
+            self._imu_good_run += 1
+            if self._imu_good_run >= IMU_GOOD_TO_FORGIVE:
+                self._imu_good_run = 0
+                self._imu_bad_score = max(self._imu_bad_score - 1, 0)
+            self._imu_good_t_us = frame.t_us
+            if not self.imu_failed:  # the reference of the next jump check (also while aligning)
+                self.last_gyro = np.array(imu.gyro_rad_s, dtype=float)
+                self.last_accel = np.array(imu.accel_m_s2, dtype=float)
+        if self.imu_failed:
+            g_ok = a_ok = False  # latched: attitude is lost, later samples are not trusted
+        self._imu_checked = (imu, g_ok, a_ok)
+
+    def _imu_substitute(self) -> tuple[np.ndarray, np.ndarray]:
+        """The neutral sample flown on while the IMU is failed: gyro = estimated bias (no
+        rotation), accelerometer = gravity in the body frame plus its bias (no acceleration)."""
+        R = quat_to_rotation(self.q)
+        return self.bg.copy(), self.g * R[2, :] + self.ba
+
+    def _inflate_imu_failed(self, dt: float) -> None:
+        """Process noise of the neutral sample over ``dt`` s (velocity and attitude)."""
+        P = self.kf.P
+        for i in range(3, 6):
+            P[i, i] += (IMU_FAILED_ACCEL_STD_M_S2 * dt) ** 2
+        for i in range(6, 9):
+            P[i, i] += (IMU_FAILED_GYRO_STD_RAD_S * dt) ** 2
 
     def _bridge_gap(self, dt: float) -> None:
         """After integrating the held sample over a gap of ``dt`` seconds: say how much less is
@@ -255,9 +364,29 @@ class Supervision:
 
     def _healthy(self, stds: tuple[float, float, float] | None = None) -> bool:
         stds = stds or self._stds()
+        return (self._core_ok(stds) and not self.imu_failed
+                and self._fresh("position") and self._fresh("heading"))
+
+    def _core_ok(self, stds: tuple[float, float, float] | None = None) -> bool:
+        """Sound apart from lost fixes and a failed IMU (those have failsafes of their own)."""
+        stds = stds or self._stds()
         return (self.aligned and not self.awaiting_reconvergence and not self._gap_reset_pending
-                and self._fresh("position") and self._fresh("heading")
                 and stds[0] <= self.cfg.max_pos_std_m and math.isfinite(stds[0]))
+
+    def aiding(self) -> AidingStatus:
+        """Which inputs the filter works with now (:class:`AidingStatus`). Before the filter is
+        aligned a fix cannot be "lost": the sensor flags are True and ``core_ok`` False."""
+        if not self.aligned:
+            return AidingStatus(imu_ok=not self.imu_failed, imu_fault=self.imu_fault, core_ok=False)
+        pos_ok = self._fresh("position")
+        last = self.stats["position"].last_accept_us
+        lost_s = 0.0 if pos_ok or last is None else (self.t_us - last) * 1e-6
+        return AidingStatus(
+            position_ok=pos_ok, heading_ok=self._fresh("heading"),
+            baro_ok=not self.baro_configured or self._fresh("baro"),
+            imu_ok=not self.imu_failed, imu_fault=self.imu_fault, core_ok=self._core_ok(),
+            position_lost_s=lost_s,
+        )
 
     def health(self) -> EkfHealth:
         """The filter's telemetry snapshot now."""
@@ -286,4 +415,5 @@ class Supervision:
             disturbance_resets=self.disturbance_resets,
             position_resets=self.position_resets,
             on_ground=self.on_ground,
+            aiding=self.aiding(),
         )
