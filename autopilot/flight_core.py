@@ -356,6 +356,9 @@ class FlightCore:
             ref[:, 0] = float(pos[0])
             ref[:, 1] = float(pos[1])
             vel = np.array([0.0, 0.0, float(vel[2])])
+            if d is not None and (self.imu_failed or not getattr(self.reference, "trim_disturbance", True)):
+                # told not to fight the wind (beyond the limits): fly estimated-level, drift
+                d = np.array([0.0, 0.0, float(d[2])])
         res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2])
         if clock:
             self.timing.outer_us.append((clock() - t0) * 1e6)

@@ -25,9 +25,9 @@
   saturation" (every :data:`SAT_REPORT_INTERVAL_S` while it lasts; ``motors_ok`` false for
   SYS_STATUS MOTOR_OUTPUTS); the mixer saturated with a roll/pitch error above
   :data:`LOSS_OF_CONTROL_ATT_RAD` for :data:`LOSS_OF_CONTROL_S` (a motor lost) -> LAND; control
-  saturated (mixer, tilt or thrust limit) with a horizontal position error above
-  :data:`WIND_POS_ERR_M` that keeps growing, for :data:`WIND_SUSTAIN_S` -> "Wind beyond limits",
-  then ``wind_act`` (report / LAND).
+  saturated (mixer, tilt or thrust limit) with a position error above :data:`WIND_POS_ERR_M`
+  that keeps growing, for :data:`WIND_SUSTAIN_S` -> "Wind beyond limits", then ``wind_act``
+  (report / LAND flown level without fighting the wind: drifting with it, not climbing).
 
 Each check reads the vehicle through :class:`FailsafeView` and returns the actions to take, in
 order (:class:`Say`, :class:`EnterMode`, :class:`Disarm`); the commander carries them out
@@ -74,12 +74,12 @@ SAT_REPORT_INTERVAL_S = 5.0
 LOSS_OF_CONTROL_ATT_RAD = 0.35
 #: ... for this long (s) -> LAND.
 LOSS_OF_CONTROL_S = 0.3
-#: Wind beyond limits: control saturated with a horizontal position error above this (m) ...
+#: Wind beyond limits: control saturated with a position error above this (m) ...
 WIND_POS_ERR_M = 2.0
 #: ... growing by at least this much per second (m/s) ...
 WIND_POS_ERR_GROWTH_M_S = 0.1
 #: ... for this long (s).
-WIND_SUSTAIN_S = 2.0
+WIND_SUSTAIN_S = 1.0
 
 #: The mode each ``gcs_action`` switches to (unknown values: RTL).
 GCS_ACTION_MODE: dict[int, FlightMode] = {
@@ -121,6 +121,9 @@ class Level:
     position control again (the commander re-plans the current mode from where it is)."""
 
     on: bool
+    #: keep cancelling the estimated horizontal disturbance (position lost: the trim that was
+    #: level), or not (wind beyond limits: fighting it saturates and climbs; drift with it)
+    trim: bool = True
 
 
 FailsafeAction = Say | EnterMode | Disarm | Level
@@ -441,7 +444,7 @@ class Failsafes:
         # wind beyond limits: saturated and drifting away from the reference
         ref = v.reference_pos_now()
         pos = v.pos_m
-        err = math.hypot(float(ref[0]) - float(pos[0]), float(ref[1]) - float(pos[1]))
+        err = float(np.linalg.norm(ref - pos))
         st.err_hist.append((t, err))
         while st.err_hist and t - st.err_hist[0][0] > 1.0:
             st.err_hist.pop(0)
@@ -457,6 +460,9 @@ class Failsafes:
                                    + (" -> LAND" if land else ""), Severity.CRITICAL))
                 if land and not la.wind_triggered:
                     la.wind_triggered = True
+                    # the rotors cannot hold the position: stop fighting the wind horizontally
+                    # (at the tilt limit the thrust goes into a climb) and come down, drifting
+                    actions.append(Level(True, trim=False))
                     if v.mode != FlightMode.LAND:
                         actions.append(EnterMode(FlightMode.LAND, "wind failsafe"))
         else:

@@ -51,8 +51,11 @@ class LevelTrajectory:
 
     level_attitude = True
 
-    def __init__(self, inner: Any) -> None:
+    def __init__(self, inner: Any, trim_disturbance: bool = True) -> None:
         self.inner = inner
+        #: the flight core still cancels the estimated horizontal disturbance (False: it flies
+        #: estimated-level and drifts with the wind)
+        self.trim_disturbance = trim_disturbance
 
     @property
     def kind(self) -> TrajectoryKind:

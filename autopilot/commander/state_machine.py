@@ -109,7 +109,8 @@ class Commander:
         self.run = MissionRun()
         self._guided_target: tuple[np.ndarray, float | None] | None = None
         self.thrust_ratio: float | None = None
-        self.level = False  # flying level: references on their altitude only (position lost)
+        self.level = False  # flying level: references on their altitude only (position lost, wind)
+        self._level_trim = True
         self._floor_since_s: float | None = None  # a blind landing's reference at its floor since
 
     # ---- outputs and views --------------------------------------------------------------------
@@ -193,18 +194,24 @@ class Commander:
 
     def _set_reference(self, traj: Trajectory) -> None:
         if self.level and not isinstance(traj, LevelTrajectory):
-            traj = LevelTrajectory(traj)
+            traj = LevelTrajectory(traj, self._level_trim)
         self.reference = traj
         self._guided_target = None
 
-    def _set_level(self, on: bool) -> None:
-        """Fly level (no horizontal position control) or with position control again."""
-        if on == self.level:
-            return
-        self.level = on
+    def _set_level(self, on: bool, trim: bool = True) -> None:
+        """Fly level (no horizontal position control; ``trim``: still cancelling the estimated
+        horizontal disturbance) or with position control again."""
         if on:
-            self._set_reference(self.reference)
+            trim = trim and self._level_trim  # once told not to fight the wind, it does not
+            if self.level and trim == self._level_trim:
+                return
+            self.level, self._level_trim = True, trim
+            ref = self.reference
+            self._set_reference(ref.inner if isinstance(ref, LevelTrajectory) else ref)
             return
+        if not self.level:
+            return
+        self.level, self._level_trim = False, True
         ref = self.reference
         if isinstance(ref, LevelTrajectory):
             self.reference = ref.inner
@@ -260,7 +267,7 @@ class Commander:
         self._took_off = False
         self.land_detector.reset()
         self.failsafes.rearm()
-        self.level = False  # a new flight: the position failsafe acts again if it must
+        self.level, self._level_trim = False, True  # a new flight: the failsafes act again if they must
         self._floor_since_s = None
         forced = failure is not None
         self._emit(EventKind.ARMED, "Armed" + (" (forced)" if forced else ""), Severity.INFO)
@@ -538,8 +545,8 @@ class Commander:
                     self._enter(mode, reason)
                 case Disarm(reason):
                     self._do_disarm(reason)
-                case Level(on):
-                    self._set_level(on)
+                case Level(on, trim):
+                    self._set_level(on, trim)
 
     # -- trajectory progress --
     def _progress(self, nav: NavState) -> None:

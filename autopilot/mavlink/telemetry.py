@@ -558,19 +558,35 @@ class TelemetryBuilder:
         return self.mav.gps_raw_int_encode(s.t_us, fix, lat, lon, _clamp_int(alt * 1000, -2**31, 2**31 - 1),
                                            10, 10, vel, cog, 16)
 
+    @staticmethod
+    def estimator_flags(s: VehicleSnapshot) -> int:
+        """ESTIMATOR_STATUS flags (``s.nav`` set). Healthy: attitude, velocity, relative
+        horizontal and absolute vertical position (absolute horizontal once converged). With the
+        position fixes lost (``health.position_ok`` false) the estimate dead-reckons: attitude
+        only, plus vertical velocity and position when a barometer is present and fresh, and
+        CONST_POS_MODE -- no horizontal position bit (a ground station must not trust it). A
+        failed IMU or an estimate unsound for another reason: ACCEL_ERROR (PX4's "unhealthy")."""
+        nav, h = s.nav, s.health
+        lost_fix_only = not nav.healthy and h.imu_ok and not (h.position_ok and h.heading_ok)
+        if not (nav.healthy or lost_fix_only) or not h.imu_ok:
+            flags = mavlink.ESTIMATOR_ACCEL_ERROR
+        elif h.position_ok:
+            flags = (mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_VELOCITY_VERT
+                     | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_VERT_ABS)
+            if nav.converged:
+                flags |= mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
+        else:
+            flags = mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_CONST_POS_MODE
+            if h.baro_present and h.baro_ok:
+                flags |= mavlink.ESTIMATOR_VELOCITY_VERT | mavlink.ESTIMATOR_POS_VERT_ABS
+        if not nav.converged:
+            flags |= mavlink.ESTIMATOR_CONST_POS_MODE
+        return flags
+
     def _estimator_status(self, s: VehicleSnapshot, _w: float) -> Any | None:
         if s.nav is None:
             return None
-        flags = 0
-        if s.nav.healthy:
-            flags = (mavlink.ESTIMATOR_ATTITUDE | mavlink.ESTIMATOR_VELOCITY_HORIZ | mavlink.ESTIMATOR_VELOCITY_VERT
-                     | mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_VERT_ABS)
-            if s.nav.converged:
-                flags |= mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL | mavlink.ESTIMATOR_PRED_POS_HORIZ_ABS
-        else:
-            flags = mavlink.ESTIMATOR_ACCEL_ERROR
-        if not s.nav.converged:
-            flags |= mavlink.ESTIMATOR_CONST_POS_MODE
+        flags = self.estimator_flags(s)
         return self.mav.estimator_status_encode(
             s.t_us, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, float(s.nav.pos_std_m), float(s.nav.pos_std_m)
         )
