@@ -697,7 +697,10 @@ def naming_table(specs: list[ParamSpec]) -> str:
     rows = []
     for s in specs:
         auto = generated_id(s.key)
-        how = "rule" if auto == s.param_id else f"explicit (rule: {auto})"
+        if s.key in SIM_PARAM_IDS:
+            how = "the SIM table (autopilot/plant_link/sim_settings.py)"
+        else:
+            how = "rule" if auto == s.param_id else f"explicit (rule: {auto})"
         rows.append(f"{s.param_id:<16} {s.key:<48} {how}")
     return "\n".join(rows)
 
