@@ -209,7 +209,8 @@ def test_everything_else_is_unsupported_and_changes_nothing(rig: FailureRig) -> 
     assert rig.inject(GPS, STUCK)[1] == ["Failure injection: GPS stuck not supported"]
     assert rig.inject(U.FAILURE_UNIT_SYSTEM_BATTERY, OFF)[1] == ["Failure injection: battery off not supported"]
     # every (unit, type) of the dialect is either in the table or answered UNSUPPORTED
-    supported = {(u, t) for u, t, _, _ in SUPPORTED} | {(u, OK) for u, _, _, _ in SUPPORTED} | {(SIGNAL, OFF), (SIGNAL, OK)}
+    supported = ({(u, t) for u, t, _, _ in SUPPORTED} | {(u, OK) for u, _, _, _ in SUPPORTED}
+                 | {(SIGNAL, OFF), (SIGNAL, OK)})
     units = [v for k, v in vars(U).items() if k.startswith("FAILURE_UNIT_") and not k.endswith("ENUM_END")]
     assert {(u, t) for u in units for t in ALL_TYPES} <= supported | set(UNSUPPORTED_CASES) | {
         (u, t) for u in units if u not in (GYRO, ACCEL, MAG, BARO, GPS, MOTOR, SIGNAL) for t in ALL_TYPES}
@@ -384,4 +385,5 @@ def test_mavlink_signal_ok_unmutes_when_it_reaches_the_injector() -> None:
 def test_mavlink_signal_on_an_endpoint_that_cannot_mute_is_unsupported(rig: FailureRig) -> None:
     """param_rig's FakeEndpoint has no receive side to mute."""
     ack, texts = rig.inject(SIGNAL, OFF)
-    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED and texts == ["Failure injection: MAVLink signal off not supported"]
+    assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert texts == ["Failure injection: MAVLink signal off not supported"]
