@@ -167,11 +167,16 @@ class SimForwarder:
         if spec.param_id in SIM_EVENT_SETTINGS and value > 0.0:
             self._send(spec.param_id, value)
 
+    #: Settings that are events, not state (a gust starts when set): a new plant session does not
+    #: get them again (it would start a gust nobody asked for in that session).
+    EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
+
     def plant_connected(self, link: Any) -> None:
-        """The first frame of a plant epoch: send every value that differs from the scenario's."""
+        """The first frame of a plant epoch: send every value that differs from the scenario's
+        (state settings only; :attr:`EVENT_SETTINGS` are not repeated)."""
         self.link = link
         for name, value in self.values.items():
-            if value != self.scenario[name]:
+            if value != self.scenario[name] and name not in self.EVENT_SETTINGS:
                 self._send(name, value)
 
     def _send(self, name: str, value: float) -> None:

@@ -71,7 +71,8 @@ def test_every_id_is_the_full_word_form_or_named_by_hand(reg) -> None:
 
 #: Short tokens (<= 2 letters) an id may use: prefixes and the usual abbreviations.
 SHORT_TOKENS = {"FS", "IN", "W", "DU", "P0", "B", "EN", "HC", "HP", "HZ", "N", "SC", "XY", "L1", "L2", "BW", "J",
-                "U1", "U2", "U3", "U4"}
+                "U1", "U2", "U3", "U4",
+                "X", "Y", "Z"}  # body-axis suffixes, as ArduPilot's INS_GYROFFS_X and SIM_GYR1_BIAS_X
 
 
 def test_ids_read_like_px4_or_ardupilot(reg) -> None:

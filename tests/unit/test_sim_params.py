@@ -153,6 +153,17 @@ def test_every_gust_set_starts_a_gust_other_same_value_sets_send_nothing() -> No
     assert rig.link.sims[2:] == [("SIM_GUST_SPD", 0.0)]
 
 
+def test_a_gust_is_an_event_and_is_not_repeated_to_a_restarted_plant() -> None:
+    rig = _rig()
+    rig.step(2)
+    rig.param_set("SIM_GUST_SPD", 6.0)
+    rig.param_set("SIM_DRAG_LIN", 2.0)
+    rig.link.sims.clear()
+    _restart_plant(rig, EPOCH + 1)
+    assert rig.link.sims == [("SIM_DRAG_LIN", 2.0)]  # the state setting, not the gust
+    assert rig.proc.registry.get("SIM_GUST_SPD") == 6.0
+
+
 def test_a_link_that_cannot_send_keeps_the_parameter_and_the_next_epoch_gets_it() -> None:
     rig = _rig(link=SimLink(fail=True))
     rig.step(2)
