@@ -70,6 +70,13 @@ class LevelTrajectory:
     def state(self, t_s: float) -> RefState:
         return self.inner.state(t_s)
 
+    def __getattr__(self, name: str) -> Any:
+        # anything else a caller reads of a trajectory (preview_states, source, ...) is the
+        # wrapped one's
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     def update(self, t_s: float, nav: NavState, landed: bool) -> list[TrajectoryEvent]:
         ref = np.asarray(self.inner.preview(t_s, 0.0, 1)[0], float)
         pos = np.array([ref[0], ref[1], float(nav.pos_m[2])])

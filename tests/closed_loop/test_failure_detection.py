@@ -313,7 +313,7 @@ def test_position_loss_alt_hold_then_restored() -> None:
     assert t_act is not None
     held = [s for s in rig.truth_since(t_act + 1.0) if s.t_s < t0 + restore_s]
     assert held and all(s.mode == "ALT_HOLD" for s in held)
-    assert max(abs(s.pos_m[2] - 2.0) for s in held) < 0.4
+    assert max(abs(s.pos_m[2] - 2.0) for s in held) < 0.15  # measured 0.04 m (baro)
     assert max(max(abs(s.euler_rad[0]), abs(s.euler_rad[1])) for s in held) < 0.1
     t_back = rig.first_text("EKF: position restored", t0)
     assert t_back is not None and t_back >= t0 + restore_s
