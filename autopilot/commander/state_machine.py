@@ -29,8 +29,9 @@ failsafes are described in ``arming``, ``land_detector`` and ``failsafes``:
   next AUTO entry (``mission_changed``).
 * Flying level (the position-loss failsafe, :class:`~autopilot.commander.failsafes.Level`):
   every reference is wrapped in a :class:`~autopilot.commander.planner.LevelTrajectory` (the
-  flight core flies its altitude only, attitude level); GUIDED position targets are refused;
-  when the fixes return the current mode is re-planned from where the vehicle is.
+  flight core flies its altitude only, attitude level); GUIDED position targets are refused; a
+  failsafe's RTL becomes LAND; when the fixes return the current mode is re-planned from where
+  the vehicle is.
 * A landing the estimator cannot see touch down (no position and no baro fix, or a failed IMU)
   disarms :data:`BLIND_LAND_WAIT_S` after the landing reference has reached its floor, below
   the ground (``navigation.land_floor_m``), if the land detector has not fired before
@@ -542,6 +543,10 @@ class Commander:
                 case Say(text, severity):
                     self.say(text, severity)
                 case EnterMode(mode, reason):
+                    if self.level and mode == FlightMode.RTL:
+                        # no position to return on (a fence breach of a dead-reckoned estimate, a
+                        # GCS loss): come down here instead of climbing to the RTL altitude
+                        mode = FlightMode.LAND
                     self._enter(mode, reason)
                 case Disarm(reason):
                     self._do_disarm(reason)

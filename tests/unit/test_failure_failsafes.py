@@ -281,9 +281,9 @@ def test_commander_flies_level_references_and_refuses_targets_without_position()
     assert isinstance(r.c.reference, LevelTrajectory) and r.c.reference.level_attitude
     assert r.c.reference.trim_disturbance
     assert r.c.guided_target([5.0, 0.0, 3.0]).result == Result.DENIED
-    # another failsafe's new reference is level too
-    r.c._enter(FlightMode.LAND, "again")
-    assert isinstance(r.c.reference, LevelTrajectory)
+    # another failsafe's new reference is level too, and its RTL comes down here instead
+    r.c._apply([EnterMode(FlightMode.RTL, "fence")])
+    assert r.c.mode == FlightMode.LAND and isinstance(r.c.reference, LevelTrajectory)
     texts = r.texts()
     assert any("position lost, dead reckoning" in t for t in texts)
     assert any("Failsafe: position lost -> LAND" in t for t in texts)
