@@ -13,6 +13,7 @@ from autopilot.commander import (Commander, Disarm, DisarmReason, EnterMode, Fai
 from autopilot.commander.failsafes import (LOSS_OF_CONTROL_S, SAT_REPORT_INTERVAL_S, WIND_SUSTAIN_S, Level)
 from autopilot.commander.planner import LevelTrajectory
 from autopilot.commander.types import LandedState, Result
+from autopilot.configuration import load_config
 from autopilot.failsafe_config import POS_ACTION_ALT_HOLD, POS_ACTION_REPORT, WIND_ACTION_REPORT, FailsafeConfig
 from autopilot.modes import FlightMode
 from autopilot.nav_state import NavState
@@ -131,7 +132,8 @@ def test_imu_failure_lands_in_flight_disarms_on_the_ground() -> None:
     assert f.sensors(v, OK) == [Say("EKF: IMU restored", Severity.NOTICE)]
 
     f, v = Failsafes(), View(flying=False)
-    assert _kinds(f.sensors(v, bad)) == [Say, Disarm]
+    actions = f.sensors(v, bad)
+    assert _kinds(actions) == [Say, Disarm] and actions[1].reason == DisarmReason.IMU_FAILED
     f, v = Failsafes(), View(armed=False, flying=False)
     assert _kinds(f.sensors(v, bad)) == [Say]
     f, v = Failsafes(), View(mode=FlightMode.LAND, ref_m=np.array([0.0, 0.0, -1.0]))
@@ -223,7 +225,7 @@ def test_wind_report_only() -> None:
 
 # ---- in the commander -----------------------------------------------------------------------
 
-FRAME = LocalFrame.from_config(__import__("autopilot.configuration", fromlist=["load_config"]).load_config("ground-start").home)
+FRAME = LocalFrame.from_config(load_config("ground-start").home)
 DT_US = 20000
 
 
