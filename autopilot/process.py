@@ -596,7 +596,8 @@ class AutopilotProcess:
         self._last_answer = (msg.epoch, frame.frame, omega)
         self.stats.frames += 1
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
-        c.step(frame.t_us, self.core.nav, self._link_status(wall), self._sensor_health(frame.t_us),
+        sensors = self.core.sensor_health(self._sensor_health(frame.t_us))  # process view + EKF + limits
+        c.step(frame.t_us, self.core.nav, self._link_status(wall), sensors,
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
         self._report_estimator_gaps()
         self._check_speedup()

@@ -612,10 +612,10 @@ def make_snapshot(commander: Commander, t_us: int, *, truth: Any = None, target:
     seq, total, state = c.mission_progress()
     health = HealthFlags(
         plant_link_ok=c.plant_ok, imu_ok=c.sensors.imu_ok, position_ok=c.sensors.position_ok,
-        heading_ok=c.sensors.heading_ok, baro_present=baro_present,
+        heading_ok=c.sensors.heading_ok, baro_present=baro_present, baro_ok=c.sensors.baro_ok,
         estimator_ok=nav is not None and nav.healthy, estimator_converged=nav is not None and nav.converged,
         control_loop_ok=c.loop_ok,
-        prearm_ok=c.arming_check() is None, motors_ok=c.plant_ok,
+        prearm_ok=c.arming_check() is None, motors_ok=c.plant_ok and c.motors_ok,
         fence_enabled=bool(c.fs.fence_enabled), fence_ok=c.fence_ok,
     )
     return VehicleSnapshot(

@@ -87,7 +87,7 @@ def test_log_has_the_documented_columns(tmp_path):
     header = path.read_text().splitlines()[0].split(",")
     expected = ["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "phi_rad", "theta_rad",
                 "psi_rad", "p_rad_s", "q_rad_s", "r_rad_s", "omega1_rad_s", "omega2_rad_s",
-                "omega3_rad_s", "omega4_rad_s", "wind_x_m_s", "wind_y_m_s", "wind_z_m_s",
+                "omega3_rad_s", "omega4_rad_s", "wind_x_m_s", "wind_y_m_s", "wind_z_m_s", "sim_event",
                 "ref_x_m", "ref_y_m", "ref_z_m", "u1_n", "u2_nm", "u3_nm", "u4_nm"]
     assert header == expected
     assert len(path.read_text().splitlines()) == 1 + 50

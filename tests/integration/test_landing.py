@@ -57,7 +57,7 @@ def _read_csv(path) -> list[dict[str, float]]:
     with open(path) as fh:
         rows = []
         for r in csv.DictReader(fh):
-            rows.append({k: (float(v) if k not in ("mode",) else v) for k, v in r.items()})
+            rows.append({k: (float(v) if k not in ("mode", "sim_event") else v) for k, v in r.items()})
         return rows
 
 
