@@ -276,12 +276,13 @@ class RigidBodyModel(_Model):
         jo = self.j * Or
         ixx, iyy, izz = self.ixx, self.iyy, self.izz
         zx, zy, zz = quat_body_z_s(qw, qx, qy, qz)
+        dw, dx, dy, dz = quat_derivative_s(qw, qx, qy, qz, p, q, r)
         return (
             vx, vy, vz,
             zx * a + f_ext[0] / m,
             zy * a + f_ext[1] / m,
             zz * a + f_ext[2] / m - self.g,
-            *quat_derivative_s(qw, qx, qy, qz, p, q, r),
+            dw, dx, dy, dz,
             ((iyy - izz) * q * r + jo * q + U2) / ixx,
             ((izz - ixx) * r * p - jo * p + U3) / iyy,
             ((ixx - iyy) * p * q + U4) / izz,

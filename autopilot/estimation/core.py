@@ -47,17 +47,6 @@ from autopilot.samples import SensorFrame
 TOUCHDOWN_VZ_ACCEL_PSD = 0.15
 
 
-def _is_buffer(a, shape: tuple) -> bool:
-    """``a`` is a C-contiguous float64 ndarray of ``shape`` (what the kernels were compiled for)."""
-    return (type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
-            and a.flags.c_contiguous)
-
-
-def _is_vector(a, shape: tuple) -> bool:
-    """``a`` is a float64 ndarray of ``shape`` (the error state ``kf.x``)."""
-    return type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
-
-
 class FilterCore:
     """Nominal state, filterpy filter, prediction, gated update and injection (a part of
     :class:`~autopilot.estimation.ekf.ErrorStateEkf`)."""
@@ -215,7 +204,11 @@ class FilterCore:
         touchdown noise, symmetrisation."""
         kf = self.kf
         P = kf.P
-        if self._fast and _is_buffer(P, self._FP.shape) and _is_vector(kf.x, self._xt.shape):
+        # the kernels take C-contiguous float64 P and float64 x of the warm-up shapes only (another
+        # layout would be a JIT compile mid-flight); the test is written out: it runs every sample
+        if self._fast and type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 \
+                and P.flags.c_contiguous and type(kf.x) is np.ndarray and kf.x.shape == self._xt.shape \
+                and kf.x.dtype == np.float64:
             # the same mechanization, transition matrix and filterpy predict() equations in one
             # compiled call, in place on p, v, q, kf.F, kf.x and kf.P (autopilot.estimation.kernels)
             kf.F = self._F
@@ -228,7 +221,7 @@ class FilterCore:
         self.p, self.v, self.q = step.x.p, step.x.v, step.x.q
         F = kf.F = J.transition_matrix(step.R, step.f_body, step.w_body, dt, out=self._F)
         Q = kf.Q = self._Q(dt)
-        if _is_buffer(P, self._FP.shape):
+        if type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 and P.flags.c_contiguous:
             # filterpy's ExtendedKalmanFilter.predict() (x = F x + B u with B = 0, u = 0;
             # P = F P F^T + Q), the same products in the same order, in place on preallocated
             # buffers and without the x_prior / P_prior copies (nothing reads them).
@@ -256,7 +249,9 @@ class FilterCore:
         kf = self.kf
         P = kf.P
         m = len(y)
-        fast = self._fast and m in self._ubuf and _is_buffer(P, self._FP.shape) and _is_vector(kf.x, self._xt.shape)
+        fast = (self._fast and m in self._ubuf and type(P) is np.ndarray and P.dtype == np.float64
+                and P.flags.c_contiguous and P.shape == self._FP.shape and type(kf.x) is np.ndarray
+                and kf.x.dtype == np.float64 and kf.x.shape == self._xt.shape)
         if fast:
             PHT, S, SI, Kb = self._ubuf[m]
             H = np.ascontiguousarray(H, dtype=np.float64)
@@ -281,7 +276,9 @@ class FilterCore:
             kf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: hx, R=R,
                       residual=residual if residual is not None else np.subtract)
             self._inject()
-        self._note_accepted(st)
+        st.accepted += 1  # (the supervision's statistics, written out: every update passes here)
+        st.last_accept_us = self.t_us
+        st.first_reject_us = None
         return True
 
     def _inject(self) -> None:

@@ -104,7 +104,8 @@ class Supervision:
     # ---- gating statistics -----------------------------------------------------------------
 
     def _gate_passed(self, st: SensorStats, nis: float, dof: int, gate: float) -> bool:
-        """Record the NIS of a measurement with ``dof`` components and decide its gate."""
+        """Record the NIS of a measurement with ``dof`` components and decide its gate (a
+        rejection is counted here, an acceptance by the core's update once fused)."""
         st.nis = nis
         if self.innovation_log is not None:
             self.innovation_log.append((st.name, self.t_us, nis, dof, nis <= (
@@ -118,11 +119,6 @@ class Supervision:
                 st.first_reject_us = self.t_us
             return False
         return True
-
-    def _note_accepted(self, st: SensorStats) -> None:
-        st.accepted += 1
-        st.last_accept_us = self.t_us
-        st.first_reject_us = None
 
     # ---- inputs and IMU gaps ---------------------------------------------------------------
 
