@@ -24,9 +24,10 @@ Discrete IMU mechanization over one IMU period dt, with w = gyro - bg and f = ac
     bg, ba, d, bb: random walks (unchanged by the mean propagation)
 
 Its exact error-state Jacobian (:func:`transition_matrix`) is tested against finite differences
-of :func:`propagate` through :func:`inject` / :func:`difference`. :func:`propagate` and
-:func:`inject` are what the filter runs: its reference (numpy/filterpy) path calls them, and its
-compiled kernels (:mod:`autopilot.estimation.kernels`) are tested against them to rounding.
+of :func:`propagate` through :func:`inject` / :func:`difference`. :func:`propagate_step`,
+:func:`transition_matrix`, :func:`inject`, :func:`reset_covariance` and the measurement models
+are what the filter runs: its reference (numpy/filterpy) path calls them, and its compiled
+kernels (:mod:`autopilot.estimation.kernels`) are tested against them to rounding.
 The rotation and quaternion math is :mod:`autopilot.frames`' (re-exported here under the names
 this module has always had).
 
@@ -35,7 +36,8 @@ does not enter the prediction (that would count it twice). It is observed throug
 pseudo-measurement of the body specific force given the commanded collective thrust U1 (see
 :func:`h_specific_force`): f_meas = e3 U1 / m_nom + R^T d + ba + noise, which is the definition
 of ``NavState.disturbance_accel_m_s2`` rotated into the body frame plus the accelerometer bias.
-The full Jacobian is given (and tested); the filter uses its d block only (see ``ekf``).
+The full Jacobian is given (and tested); the filter uses its d block only
+(:func:`H_disturbance_from_R`, see :mod:`autopilot.estimation.disturbance`).
 """
 
 from __future__ import annotations
