@@ -1,7 +1,9 @@
 """The EKF's core: nominal state and filterpy filter, IMU prediction, gated update, injection.
 
-The nominal state p, v, q, bg, ba, d, bb lives in the filter object (world ENU, body FLU,
-quaternion (w, x, y, z) body -> world; see :mod:`autopilot.estimation.jacobians`). filterpy's
+The nominal state p, v, q, bg, ba, d, bb lives in attributes of the filter object (world ENU,
+body FLU, quaternion (w, x, y, z) body -> world; see :mod:`autopilot.estimation.jacobians`), so
+the filter is a :class:`~autopilot.estimation.jacobians.NominalLike` and passes itself to the
+jacobians functions (they read these arrays and return new ones, never write them). filterpy's
 ``ExtendedKalmanFilter`` holds the 19-element error state ``x`` (zero between updates) and its
 covariance ``P``:
 
@@ -120,11 +122,6 @@ class FilterCore:
         self.kf.x = np.zeros(J.N_ERR)
         self.kf.P = self._initial_covariance(al.gyro_bias_std_rad_s)
 
-    def _nominal_view(self) -> J.Nominal:
-        """The nominal state as a :class:`~autopilot.estimation.jacobians.Nominal` sharing the
-        filter's arrays (the jacobians functions return new arrays, they never write these)."""
-        return J.Nominal(self.p, self.v, self.q, self.bg, self.ba, self.d, self.bb)
-
     def nominal(self) -> J.Nominal:
         """A copy of the nominal state."""
         return J.Nominal(self.p.copy(), self.v.copy(), self.q.copy(), self.bg.copy(),
@@ -217,7 +214,7 @@ class FilterCore:
             _K.predict_step(self.p, self.v, self.q, self.bg, self.ba, gyro, accel, dt, self._g_f,
                             kf.x, P, Q, self._F, self._FP, self._xt, vz)
             return
-        step = J.propagate_step(self._nominal_view(), gyro, accel, dt, self.g)
+        step = J.propagate_step(self, gyro, accel, dt, self.g)
         self.p, self.v, self.q = step.x.p, step.x.v, step.x.q
         F = kf.F = J.transition_matrix(step.R, step.f_body, step.w_body, dt, out=self._F)
         Q = kf.Q = self._Q(dt)
@@ -285,6 +282,6 @@ class FilterCore:
         """x (+) kf.x into the nominal state, the attitude reset of P, error state back to 0."""
         dx = self.kf.x
         (self.p, self.v, self.q, self.bg, self.ba, self.d,
-         self.bb) = J.inject(self._nominal_view(), dx)
+         self.bb) = J.inject(self, dx)
         J.reset_covariance(self.kf.P, dx[J.ITH])
         self.kf.x = np.zeros(J.N_ERR)

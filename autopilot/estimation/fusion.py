@@ -107,7 +107,7 @@ class SensorFusion:
         if self.on_ground:
             self._zero_velocity_update()  # first: the fix is compared with the corrected state
         # (age 0: a copy of p, not p - 0 v, which a non-finite v would turn into NaN)
-        hx = J.h_position(self._nominal_view(), age) if age > 0.0 else self.p.copy()
+        hx = J.h_position(self, age) if age > 0.0 else self.p.copy()
         if self._gated_update(st, z, H, hx, self.R_pos, self.cfg.position_gate_chi2):
             self._pos_reject_run = 0
             return
@@ -120,7 +120,7 @@ class SensorFusion:
 
     def _zero_velocity_update(self) -> None:
         """ZUPT: the vehicle rests on the ground, v = 0 (world)."""
-        self._gated_update(self.stats["zero_velocity"], np.zeros(3), self.H_vel, J.h_velocity(self._nominal_view()),
+        self._gated_update(self.stats["zero_velocity"], np.zeros(3), self.H_vel, J.h_velocity(self),
                            self.R_zupt, ZUPT_GATE_CHI2)
 
     def _reset_position_velocity(self, pos_m: np.ndarray, st: SensorStats) -> None:
@@ -168,6 +168,6 @@ class SensorFusion:
         if not (alt is not None and math.isfinite(alt) and abs(alt) <= self.pos_limit_m):
             st.nonfinite += 1
             return
-        hx = np.array([J.h_baro(self._nominal_view())])
+        hx = np.array([J.h_baro(self)])
         self._gated_update(st, np.array([float(alt)]), self.H_baro, hx, self.R_baro,
                            self.cfg.baro_gate_chi2)

@@ -43,7 +43,7 @@ The full Jacobian is given (and tested); the filter uses its d block only
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -88,6 +88,20 @@ class Nominal(NamedTuple):
     bb: float
 
 
+class NominalLike(Protocol):
+    """Anything with the nominal state's attributes: a :class:`Nominal`, or the filter itself
+    (its nominal state lives in attributes of these names), so the filter evaluates these
+    functions on its own state without building a tuple per call."""
+
+    p: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    bg: np.ndarray
+    ba: np.ndarray
+    d: np.ndarray
+    bb: float
+
+
 #: ``frames.quat_multiply`` (the filter's historical name for its scalar Hamilton product)
 quat_multiply_fast = quat_multiply
 
@@ -104,7 +118,7 @@ class Propagated(NamedTuple):
     w_body: np.ndarray  # bias-corrected angular rate (rad/s, body)
 
 
-def propagate_step(x: Nominal, gyro: np.ndarray, accel: np.ndarray, dt: float, g: float) -> Propagated:
+def propagate_step(x: NominalLike, gyro: np.ndarray, accel: np.ndarray, dt: float, g: float) -> Propagated:
     """One IMU step of the nominal state (the mechanization above; gyro rad/s and accel m/s^2 in
     the body frame, dt s, g m/s^2), with the rotation and corrected inputs used for it.
 
@@ -164,7 +178,7 @@ def transition_matrix(
     return F
 
 
-def inject(x: Nominal, dx: np.ndarray) -> Nominal:
+def inject(x: NominalLike, dx: np.ndarray) -> Nominal:
     """x (+) dx: apply an error-state vector to the nominal state (the attitude error is local:
     q (x) Exp(dtheta), normalised). The filter's error injection after every accepted update."""
     q = quat_times_exp(x.q, dx[ITH])
@@ -210,7 +224,7 @@ def reset_covariance(P: np.ndarray, dtheta: np.ndarray) -> None:
 # finite-difference tests of ``tests/unit/test_ekf_jacobians.py`` check what flies.
 
 
-def h_position(x: Nominal, age_s: float = 0.0) -> np.ndarray:
+def h_position(x: NominalLike, age_s: float = 0.0) -> np.ndarray:
     """Position fix (m, world) taken ``age_s`` before the state time (first-order back-propagation)."""
     return x.p - age_s * x.v
 
@@ -223,7 +237,7 @@ def H_position(age_s: float = 0.0) -> np.ndarray:
     return H
 
 
-def h_velocity(x: Nominal) -> np.ndarray:
+def h_velocity(x: NominalLike) -> np.ndarray:
     """World velocity (m/s): the zero-velocity pseudo-measurement on the ground (ZUPT)."""
     return x.v.copy()
 
@@ -239,7 +253,7 @@ def h_heading_from_R(R: np.ndarray) -> float:
     return math.atan2(R[1, 0], R[0, 0])
 
 
-def h_heading(x: Nominal) -> float:
+def h_heading(x: NominalLike) -> float:
     """Yaw psi of the ZYX Euler angles of R(q) (:func:`h_heading_from_R`)."""
     return h_heading_from_R(quat_to_rotation(x.q))
 
@@ -263,7 +277,7 @@ def H_heading(x: Nominal) -> np.ndarray:
     return H_heading_from_R(quat_to_rotation(x.q))
 
 
-def h_baro(x: Nominal) -> float:
+def h_baro(x: NominalLike) -> float:
     """Barometric altitude (m): z + baro bias."""
     return float(x.p[2]) + x.bb
 
@@ -286,7 +300,7 @@ def h_specific_force_from_R(R: np.ndarray, d: np.ndarray, ba: np.ndarray,
     return thrust_accel_m_s2 * E3 + R.T @ d + ba
 
 
-def h_specific_force(x: Nominal, thrust_accel_m_s2: float) -> np.ndarray:
+def h_specific_force(x: NominalLike, thrust_accel_m_s2: float) -> np.ndarray:
     """:func:`h_specific_force_from_R` at the nominal state."""
     return h_specific_force_from_R(quat_to_rotation(x.q), x.d, x.ba, thrust_accel_m_s2)
 
