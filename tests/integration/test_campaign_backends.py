@@ -60,8 +60,10 @@ def test_local_and_dask_results_are_identical(processes, tmp_path) -> None:
 
     # a row's command flies that run alone with the same figures
     row = next(r for r in camp.read_results(one / "results.csv") if r["draw"] == 2 and r["arm"] == "paper")
-    res = subprocess.run(shlex.split(row["command"]), cwd=REPO_ROOT, capture_output=True, text=True, timeout=300,
-                         check=True, executable=sys.executable if row["command"].startswith("python ") else None)
+    argv = shlex.split(row["command"])
+    assert argv[:3] == ["python", "-m", "sitl.evaluate"]
+    res = subprocess.run([sys.executable, *argv[1:]], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300,
+                         check=True)
     alone = json.loads(res.stdout)
     assert alone["rms_error_m"] == row["rms_error_m"] and alone["max_error_m"] == row["max_error_m"]
 
