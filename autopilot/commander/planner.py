@@ -23,8 +23,16 @@ import numpy as np
 
 from autopilot.commander.types import TrajectoryEvent, TrajectoryEventKind, TrajectoryKind
 from autopilot.nav_state import NavState
-from autopilot.navigation.mission import PlanStep, SpeedKind, StepKind
-from autopilot.navigation.trajectory import GotoSource, HoldSource, MissionTrajectory, RefState
+from autopilot.navigation.mission import PlanStep, SpeedKind
+from autopilot.navigation.trajectory import (
+    GotoSource,
+    HoldSource,
+    MissionTrajectory,
+    RefState,
+    land_trajectory,
+    rtl_trajectory,
+    takeoff_trajectory,
+)
 
 #: Synthetic seq numbers of commander-built single-step missions (never reported as items).
 SEQ_TAKEOFF = -1
@@ -156,17 +164,19 @@ class NavigationPlanner:
 
     def takeoff(self, t_s: float, pos_m: np.ndarray, yaw_rad: float, alt_m: float) -> NavTrajectory:
         """Climb vertically to ``alt_m`` above home (at least ``takeoff_min_alt_m``), then hold."""
-        alt = max(float(alt_m), float(self.cfg.takeoff_min_alt_m))
-        step = PlanStep(SEQ_TAKEOFF, StepKind.TAKEOFF, (math.nan, math.nan, alt))
-        return self._steps_mission(t_s, pos_m, yaw_rad, [step], True, TrajectoryKind.TAKEOFF)
+        src = takeoff_trajectory(self._mission_cfg(), t_s, pos_m, yaw_rad, alt_m, seq=SEQ_TAKEOFF,
+                                 cruise_speed_m_s=self.cruise_speed_m_s, home_enu_m=self.home)
+        return NavTrajectory(src, TrajectoryKind.TAKEOFF)
 
     def land(self, t_s: float, pos_m: np.ndarray, yaw_rad: float, vel_m_s: np.ndarray | None = None) -> NavTrajectory:
-        return self._steps_mission(t_s, pos_m, yaw_rad, [PlanStep(SEQ_LAND, StepKind.LAND)], False,
-                                   TrajectoryKind.LAND)
+        src = land_trajectory(self._mission_cfg(), t_s, pos_m, yaw_rad, seq=SEQ_LAND,
+                              cruise_speed_m_s=self.cruise_speed_m_s, home_enu_m=self.home)
+        return NavTrajectory(src, TrajectoryKind.LAND)
 
     def rtl(self, t_s: float, pos_m: np.ndarray, yaw_rad: float, vel_m_s: np.ndarray | None = None) -> NavTrajectory:
-        return self._steps_mission(t_s, pos_m, yaw_rad, [PlanStep(SEQ_RTL, StepKind.RTL)], False,
-                                   TrajectoryKind.RTL)
+        src = rtl_trajectory(self._mission_cfg(), t_s, pos_m, yaw_rad, self.home, seq=SEQ_RTL,
+                             cruise_speed_m_s=self.cruise_speed_m_s)
+        return NavTrajectory(src, TrajectoryKind.RTL)
 
     def goto(self, t_s: float, pos_m: np.ndarray, yaw_rad: float, target_m: np.ndarray,
              target_yaw_rad: float | None, vel_m_s: np.ndarray | None = None) -> NavTrajectory:

@@ -540,18 +540,28 @@ class MissionTrajectory(_SourceBase):
 
 
 def takeoff_trajectory(cfg: NavigationConfig, t_s: float, pos_enu_m: Sequence[float], yaw_rad: float,
-                       alt_m: float) -> MissionTrajectory:
-    """Commanded takeoff (MAV_CMD_NAV_TAKEOFF outside a mission): climb to ``alt_m`` above home."""
-    step = PlanStep(0, StepKind.TAKEOFF, (math.nan, math.nan, float(alt_m)))
-    return MissionTrajectory([step], cfg, t_s, pos_enu_m, yaw_rad, on_ground=True)
+                       alt_m: float, *, seq: int = 0, cruise_speed_m_s: float | None = None,
+                       home_enu_m: Sequence[float] = (0.0, 0.0, 0.0)) -> MissionTrajectory:
+    """Commanded takeoff (MAV_CMD_NAV_TAKEOFF outside a mission): climb vertically to ``alt_m``
+    above home, at least ``takeoff_min_alt_m``, then hold. ``seq`` numbers the step in the
+    progress events (the commander uses a negative one: not a mission item)."""
+    alt = max(float(alt_m), float(cfg.takeoff_min_alt_m))
+    step = PlanStep(seq, StepKind.TAKEOFF, (math.nan, math.nan, alt))
+    return MissionTrajectory([step], cfg, t_s, pos_enu_m, yaw_rad, on_ground=True,
+                             cruise_speed_m_s=cruise_speed_m_s, home_enu_m=home_enu_m)
 
 
-def land_trajectory(cfg: NavigationConfig, t_s: float, pos_enu_m: Sequence[float], yaw_rad: float) -> MissionTrajectory:
+def land_trajectory(cfg: NavigationConfig, t_s: float, pos_enu_m: Sequence[float], yaw_rad: float, *,
+                    seq: int = 0, cruise_speed_m_s: float | None = None,
+                    home_enu_m: Sequence[float] = (0.0, 0.0, 0.0)) -> MissionTrajectory:
     """LAND mode: descend where the vehicle is until touchdown (``complete`` after it)."""
-    return MissionTrajectory([PlanStep(0, StepKind.LAND)], cfg, t_s, pos_enu_m, yaw_rad)
+    return MissionTrajectory([PlanStep(seq, StepKind.LAND)], cfg, t_s, pos_enu_m, yaw_rad,
+                             cruise_speed_m_s=cruise_speed_m_s, home_enu_m=home_enu_m)
 
 
 def rtl_trajectory(cfg: NavigationConfig, t_s: float, pos_enu_m: Sequence[float], yaw_rad: float,
-                   home_enu_m: Sequence[float] = (0.0, 0.0, 0.0)) -> MissionTrajectory:
-    """RTL mode: climb to ``rtl_alt_m`` if lower, fly home, land."""
-    return MissionTrajectory([PlanStep(0, StepKind.RTL)], cfg, t_s, pos_enu_m, yaw_rad, home_enu_m=home_enu_m)
+                   home_enu_m: Sequence[float] = (0.0, 0.0, 0.0), *, seq: int = 0,
+                   cruise_speed_m_s: float | None = None) -> MissionTrajectory:
+    """RTL mode: climb to ``rtl_alt_m`` if lower, fly home at the cruise speed, land."""
+    return MissionTrajectory([PlanStep(seq, StepKind.RTL)], cfg, t_s, pos_enu_m, yaw_rad,
+                             cruise_speed_m_s=cruise_speed_m_s, home_enu_m=home_enu_m)
