@@ -1,7 +1,9 @@
 """The one switch and compile recipe of the project's compiled kernels (numba).
 
-``sitl.kernels`` (plant frame), ``autopilot.control.kernels`` (MPC step data) and
-``autopilot.estimation.kernels`` (EKF predict/update) each ask :func:`numba_enabled` whether to
+``sitl.kernels`` (plant frame), ``autopilot.control.kernels`` (MPC step data),
+``autopilot.estimation.kernels`` (EKF predict/update), ``autopilot.navigation.kernels``
+(trajectory legs) and ``autopilot.frames_kernels`` (the rotation math they share, compiled from
+``autopilot.frames``) each ask :func:`numba_enabled` whether to
 compile, with their own environment variable to fall back to plain Python, and decorate their
 kernels with :func:`jit`: ``cache=True`` (compiled once per machine, loaded from ``__pycache__``
 afterwards), no fastmath (results equal to the Python reference), ``nogil``.
