@@ -1,7 +1,9 @@
 """The EKF's core: nominal state and filterpy filter, IMU prediction, gated update, injection.
 
-The nominal state p, v, q, bg, ba, d, bb lives in the filter object (world ENU, body FLU,
-quaternion (w, x, y, z) body -> world; see :mod:`autopilot.estimation.jacobians`). filterpy's
+The nominal state p, v, q, bg, ba, d, bb lives in attributes of the filter object (world ENU,
+body FLU, quaternion (w, x, y, z) body -> world; see :mod:`autopilot.estimation.jacobians`), so
+the filter is a :class:`~autopilot.estimation.jacobians.NominalLike` and passes itself to the
+jacobians functions (they read these arrays and return new ones, never write them). filterpy's
 ``ExtendedKalmanFilter`` holds the 19-element error state ``x`` (zero between updates) and its
 covariance ``P``:
 
@@ -45,17 +47,6 @@ from autopilot.samples import SensorFrame
 #: (PSD, (m/s^2)^2/Hz), so that the position fixes pull the vertical velocity to zero within
 #: ~0.1 s of a touchdown the accelerometer did not see (ArduPilot's EKF has the same flag).
 TOUCHDOWN_VZ_ACCEL_PSD = 0.15
-
-
-def _is_buffer(a, shape: tuple) -> bool:
-    """``a`` is a C-contiguous float64 ndarray of ``shape`` (what the kernels were compiled for)."""
-    return (type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
-            and a.flags.c_contiguous)
-
-
-def _is_vector(a, shape: tuple) -> bool:
-    """``a`` is a float64 ndarray of ``shape`` (the error state ``kf.x``)."""
-    return type(a) is np.ndarray and a.dtype == np.float64 and a.shape == shape
 
 
 class FilterCore:
@@ -130,11 +121,6 @@ class FilterCore:
         self.bb = 0.0
         self.kf.x = np.zeros(J.N_ERR)
         self.kf.P = self._initial_covariance(al.gyro_bias_std_rad_s)
-
-    def _nominal_view(self) -> J.Nominal:
-        """The nominal state as a :class:`~autopilot.estimation.jacobians.Nominal` sharing the
-        filter's arrays (the jacobians functions return new arrays, they never write these)."""
-        return J.Nominal(self.p, self.v, self.q, self.bg, self.ba, self.d, self.bb)
 
     def nominal(self) -> J.Nominal:
         """A copy of the nominal state."""
@@ -221,7 +207,11 @@ class FilterCore:
         touchdown noise, symmetrisation."""
         kf = self.kf
         P = kf.P
-        if self._fast and _is_buffer(P, self._FP.shape) and _is_vector(kf.x, self._xt.shape):
+        # the kernels take C-contiguous float64 P and float64 x of the warm-up shapes only (another
+        # layout would be a JIT compile mid-flight); the test is written out: it runs every sample
+        if self._fast and type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 \
+                and P.flags.c_contiguous and type(kf.x) is np.ndarray and kf.x.shape == self._xt.shape \
+                and kf.x.dtype == np.float64:
             # the same mechanization, transition matrix and filterpy predict() equations in one
             # compiled call, in place on p, v, q, kf.F, kf.x and kf.P (autopilot.estimation.kernels)
             kf.F = self._F
@@ -230,11 +220,11 @@ class FilterCore:
             _K.predict_step(self.p, self.v, self.q, self.bg, self.ba, gyro, accel, dt, self._g_f,
                             kf.x, P, Q, self._F, self._FP, self._xt, vz)
             return
-        step = J.propagate_step(self._nominal_view(), gyro, accel, dt, self.g)
+        step = J.propagate_step(self, gyro, accel, dt, self.g)
         self.p, self.v, self.q = step.x.p, step.x.v, step.x.q
         F = kf.F = J.transition_matrix(step.R, step.f_body, step.w_body, dt, out=self._F)
         Q = kf.Q = self._Q(dt)
-        if _is_buffer(P, self._FP.shape):
+        if type(P) is np.ndarray and P.shape == self._FP.shape and P.dtype == np.float64 and P.flags.c_contiguous:
             # filterpy's ExtendedKalmanFilter.predict() (x = F x + B u with B = 0, u = 0;
             # P = F P F^T + Q), the same products in the same order, in place on preallocated
             # buffers and without the x_prior / P_prior copies (nothing reads them).
@@ -262,7 +252,9 @@ class FilterCore:
         kf = self.kf
         P = kf.P
         m = len(y)
-        fast = self._fast and m in self._ubuf and _is_buffer(P, self._FP.shape) and _is_vector(kf.x, self._xt.shape)
+        fast = (self._fast and m in self._ubuf and type(P) is np.ndarray and P.dtype == np.float64
+                and P.flags.c_contiguous and P.shape == self._FP.shape and type(kf.x) is np.ndarray
+                and kf.x.dtype == np.float64 and kf.x.shape == self._xt.shape)
         if fast:
             PHT, S, SI, Kb = self._ubuf[m]
             H = np.ascontiguousarray(H, dtype=np.float64)
@@ -287,13 +279,15 @@ class FilterCore:
             kf.update(z, HJacobian=lambda _x: H, Hx=lambda _x: hx, R=R,
                       residual=residual if residual is not None else np.subtract)
             self._inject()
-        self._note_accepted(st)
+        st.accepted += 1  # (the supervision's statistics, written out: every update passes here)
+        st.last_accept_us = self.t_us
+        st.first_reject_us = None
         return True
 
     def _inject(self) -> None:
         """x (+) kf.x into the nominal state, the attitude reset of P, error state back to 0."""
         dx = self.kf.x
         (self.p, self.v, self.q, self.bg, self.ba, self.d,
-         self.bb) = J.inject(self._nominal_view(), dx)
+         self.bb) = J.inject(self, dx)
         J.reset_covariance(self.kf.P, dx[J.ITH])
         self.kf.x = np.zeros(J.N_ERR)
