@@ -4,49 +4,6 @@ Pure: no I/O, no clock reads. Items as uploaded: :mod:`autopilot.navigation.miss
 validation into the flown plan: :mod:`autopilot.navigation.mission_plan` (both re-exported here:
 ``autopilot.navigation.mission`` is the import point of the mission model).
 
-Store semantics").
-
-Supported commands and the parameters read:
-
-- NAV_WAYPOINT (16): param1 hold time s (>= 0), param2 acceptance radius m (0: default),
-  param3 pass radius (ignored, must be finite), param4 yaw deg (NaN or 0: keep the yaw; 360
-  for north), x y z position.
-- NAV_LOITER_TIME (19): param1 loiter time s (>= 0), param2..4 ignored (finite or NaN),
-  x y z position; lat = lon = 0, or NaN (float message), means "at the current position".
-- NAV_RETURN_TO_LAUNCH (20): no parameters; any supported frame.
-- NAV_LAND (21): param4 yaw deg (NaN or 0: keep); x y where to land (lat = lon = 0 or NaN: land
-  where the vehicle is); z ignored (descends until touchdown).
-- NAV_TAKEOFF (22): param4 yaw deg (NaN or 0: keep); z target altitude (above home after frame
-  conversion, at least ``takeoff_min_alt_m``); x y ignored (vertical climb, as ArduPilot).
-- DO_CHANGE_SPEED (178): param1 speed type (0 airspeed, 1 ground speed: cruise speed; 2 climb
-  speed; 3 descent speed), param2 speed m/s (-1: no change, -2: back to the default; else in
-  (0, max_speed_m_s]); any supported frame, x y z ignored.
-
-``autocontinue`` is accepted (0 or 1) and ignored: the mission always continues (as PX4).
-
-The ArduPilot / MAVProxy home row
----------------------------------
-PX4 and MAVSDK treat seq 0 as the first mission item; so does this autopilot. ArduPilot and
-MAVProxy treat seq 0 as home: a QGC WPL 110 file written by Mission Planner or MAVProxy has home
-on its first row (frame 0 GLOBAL, absolute altitude, NAV_WAYPOINT, often current = 1) and
-``wp load`` uploads that row as item 0. Flying it would send the vehicle to the ground at home.
-
-Rule (``NavigationConfig.home_row_detect``, on by default): item seq 0 is a *home row* and is not
-flown when all of these hold
-
-1. its command is NAV_WAYPOINT,
-2. its frame is MAV_FRAME_GLOBAL (0) or MAV_FRAME_GLOBAL_INT (5), i.e. absolute altitude,
-3. it lies within ``home_row_radius_m`` (5 m) of home horizontally, and
-4. its altitude is within ``home_row_alt_tol_m`` (1 m) of the home altitude AMSL.
-
-Such a row is a waypoint on the ground at home, which no mission means to fly to, so dropping it
-is safe; PX4-style missions (QGC, MAVSDK) use relative-altitude frames and are not affected. The
-home row is not validated further. The store keeps it: a download returns the mission exactly
-as uploaded (seq 0 included), ``count`` includes it, MISSION_CURRENT and MISSION_ITEM_REACHED use
-the uploaded seq numbers, and the flown plan starts at seq 1. Setting the current item to the
-dropped row selects seq 1. A home row that is not at this vehicle's home (a file saved at
-another site) is an ordinary item and is validated as such (usually failing the distance limit).
-
 Store semantics
 ---------------
 :class:`MissionStore` validates a whole upload before touching the stored mission (like PX4's

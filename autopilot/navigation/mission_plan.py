@@ -3,7 +3,28 @@
 Pure: no I/O, no clock reads. Items: :mod:`autopilot.navigation.mission_items`; the store that
 validates whole uploads: :mod:`autopilot.navigation.mission`.
 
+The ArduPilot / MAVProxy home row
+---------------------------------
+PX4 and MAVSDK treat seq 0 as the first mission item; so does this autopilot. ArduPilot and
+MAVProxy treat seq 0 as home: a QGC WPL 110 file written by Mission Planner or MAVProxy has home
+on its first row (frame 0 GLOBAL, absolute altitude, NAV_WAYPOINT, often current = 1) and
+``wp load`` uploads that row as item 0. Flying it would send the vehicle to the ground at home.
 
+Rule (``NavigationConfig.home_row_detect``, on by default): item seq 0 is a *home row* and is not
+flown when all of these hold
+
+1. its command is NAV_WAYPOINT,
+2. its frame is MAV_FRAME_GLOBAL (0) or MAV_FRAME_GLOBAL_INT (5), i.e. absolute altitude,
+3. it lies within ``home_row_radius_m`` (5 m) of home horizontally, and
+4. its altitude is within ``home_row_alt_tol_m`` (1 m) of the home altitude AMSL.
+
+Such a row is a waypoint on the ground at home, which no mission means to fly to, so dropping it
+is safe; PX4-style missions (QGC, MAVSDK) use relative-altitude frames and are not affected. The
+home row is not validated further. The store keeps it: a download returns the mission exactly
+as uploaded (seq 0 included), ``count`` includes it, MISSION_CURRENT and MISSION_ITEM_REACHED use
+the uploaded seq numbers, and the flown plan starts at seq 1. Setting the current item to the
+dropped row selects seq 1. A home row that is not at this vehicle's home (a file saved at
+another site) is an ordinary item and is validated as such (usually failing the distance limit).
 """
 
 from __future__ import annotations
