@@ -52,6 +52,18 @@ _jit = jit(AVAILABLE)
 
 
 @_jit
+def _symmetrize(P):
+    """P = (P + P^T) / 2 in place (the diagonal as (P_ii + P_ii) / 2, bit for bit as before)."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            sym = (P[i, j] + P[j, i]) * 0.5
+            P[i, j] = sym
+            P[j, i] = sym
+        P[i, i] = (P[i, i] + P[i, i]) * 0.5
+
+
+@_jit
 def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd_dt):
     """One IMU step (see module docstring). ``vz_psd_dt`` > 0 adds to P[5, 5] (touchdown)."""
     w0 = gyro[0] - bg[0]
@@ -131,12 +143,7 @@ def predict_step(p, v, q, bg, ba, gyro, accel, dt, g, x, P, Q, F, FP, xt, vz_psd
             P[i, j] = FP[i, j] + Q[i, j]
     if vz_psd_dt > 0.0:
         P[5, 5] += vz_psd_dt
-    for i in range(N):
-        for j in range(i + 1, N):
-            sym = (P[i, j] + P[j, i]) * 0.5
-            P[i, j] = sym
-            P[j, i] = sym
-        P[i, i] = (P[i, i] + P[i, i]) * 0.5
+    _symmetrize(P)
 
 
 @_jit
@@ -290,12 +297,8 @@ def joseph_update_inject(P, x, H, R, y, PHT, SI, p, v, q, bg, ba, d, K, IKH, T, 
         for j in range(3):
             T[0, j] = c0 * G[j, 0] + c1 * G[j, 1] + c2 * G[j, 2]
         P[i, 6], P[i, 7], P[i, 8] = T[0, 0], T[0, 1], T[0, 2]
+    _symmetrize(P)
     for i in range(N):
-        for j in range(i + 1, N):
-            sym = (P[i, j] + P[j, i]) * 0.5
-            P[i, j] = sym
-            P[j, i] = sym
-        P[i, i] = (P[i, i] + P[i, i]) * 0.5
         x[i] = 0.0
     return dx[18]
 
