@@ -67,11 +67,11 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-from autopilot.configuration.loader import ConfigError, iter_leaves, param
+from autopilot.configuration.loader import ConfigError, iter_leaves
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig
-from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
+from autopilot.sim_params import SIM_PARAM_IDS, sim_field, sim_section, sim_values  # noqa: F401  (the SIM_ group)
 
 log = logging.getLogger("autopilot.parameters")
 
@@ -218,43 +218,6 @@ PARAM_ID_OVERRIDES: dict[str, str] = {
     "failure.signal_loss_s": "SYS_FAILURE_SIG",
 }
 
-
-# ---- the SIM_ group (built from the plant link's table) -------------------------------------
-
-def sim_field(name: str) -> str:
-    """The field of :data:`SimParams` that holds SIM setting ``name`` (``SIM_WIND_SPD`` ->
-    ``wind_spd``)."""
-    return name[len("SIM_"):].lower() if name.startswith("SIM_") else name.lower()
-
-
-#: The frozen ``sim`` section: one field per SIM setting, typed (int for the integer ones),
-#: ranged and documented from the table. Field defaults are the table's; a registry holds the
-#: scenario's values (:func:`sim_section`).
-SimParams = dataclasses.make_dataclass(
-    "SimParams",
-    [(sim_field(s.name), int if s.integer else float,
-      param(int(s.default) if s.integer else float(s.default), unit="" if s.unit == "-" else s.unit,
-            lo=int(s.lo) if s.integer else s.lo, hi=int(s.hi) if s.integer else s.hi, doc=s.doc))
-     for s in SIM_SETTINGS],
-    frozen=True,
-)
-SimParams.__doc__ = ("The plant's SIM_ settings (autopilot.plant_link.sim_settings): weather and failures "
-                     "changed at run time, forwarded to the plant.")
-
-#: dotted key -> parameter id of the SIM group: the table's names, as given.
-SIM_PARAM_IDS: dict[str, str] = {f"sim.{sim_field(s.name)}": s.name for s in SIM_SETTINGS}
-
-
-def sim_section(config: Config) -> Any:
-    """The ``sim`` section with the starting values of ``config``'s scenario."""
-    values = scenario_values(config)
-    return SimParams(**{sim_field(s.name): int(round(values[s.name])) if s.integer else float(values[s.name])
-                        for s in SIM_SETTINGS})
-
-
-def sim_values(section: Any) -> dict[str, float]:
-    """Every SIM setting of a ``sim`` section as ``{name: value}`` (floats)."""
-    return {s.name: float(getattr(section, sim_field(s.name))) for s in SIM_SETTINGS}
 
 #: Keys (fnmatch patterns on the dotted key) refused while flying.
 UNSAFE_IN_FLIGHT_PATTERNS: tuple[str, ...] = (

@@ -78,8 +78,8 @@ from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
-from autopilot.parameters import ParameterRegistry, sim_section, sim_values  # noqa: E402
-from autopilot.plant_link import sim_settings  # noqa: E402
+from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
 
 log = logging.getLogger("autopilot")
 
@@ -118,79 +118,6 @@ class LoopStats:
             c = np.array(self.step_cpu_s[k:]) * 1e3
             text += f", cpu ms p50 {np.percentile(c, 50):.3f} p99 {np.percentile(c, 99):.3f}"
         return text
-
-
-#: SIM settings whose every set is an event, forwarded even when the value is the one in force
-#: (``SIM_GUST_SPD``: each set > 0 starts a gust, docs/failures.md).
-SIM_EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
-
-
-class SimForwarder:
-    """Owner of the registry's ``sim`` section (the SIM_ parameters): the plant's settings.
-
-    ``check`` refuses a value the table refuses (:func:`autopilot.plant_link.sim_settings.validate`);
-    ``apply`` sends every changed value to the plant (``send_sim`` of the plant link, message SIM)
-    while one is connected; :meth:`plant_connected` (the first frame of every plant epoch) sends
-    every value that differs from the scenario's, which is where a restarted plant starts from,
-    so values set before the plant came up, or before it restarted, reach it. Send errors are
-    logged and counted (``send_errors``), never raised: the parameter stays set and is re-sent
-    to the next plant epoch.
-    """
-
-    def __init__(self, registry: ParameterRegistry) -> None:
-        self.scenario: dict[str, float] = sim_values(sim_section(registry.config))
-        self.values: dict[str, float] = sim_values(registry.section("sim"))
-        self.link: Any = None  # the plant link, from the first sensor frame on
-        self.sent: list[tuple[str, float]] = []  # the last sends (name, value), newest last
-        self.send_errors = 0
-        registry.subscribe("sim", self.apply, check=self.check, owner="plant (SIM)")
-
-    def check(self, new: Any) -> str | None:
-        """Refusal text for a proposed ``sim`` section (None: accepted)."""
-        for name, value in sim_values(new).items():
-            if value != self.values.get(name):
-                why = sim_settings.validate(name, value)
-                if why:
-                    return why
-        return None
-
-    def apply(self, new: Any) -> None:
-        """The committed ``sim`` section: send what changed."""
-        values = sim_values(new)
-        changed = [(n, v) for n, v in values.items() if v != self.values.get(n)]
-        self.values = values
-        for name, value in changed:
-            self._send(name, value)
-
-    def set_again(self, spec: Any, value: float) -> None:
-        """A PARAM_SET of the value in force: an event setting is forwarded anyway."""
-        if spec.param_id in SIM_EVENT_SETTINGS and value > 0.0:
-            self._send(spec.param_id, value)
-
-    #: Settings that are events, not state (a gust starts when set): a new plant session does not
-    #: get them again (it would start a gust nobody asked for in that session).
-    EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
-
-    def plant_connected(self, link: Any) -> None:
-        """The first frame of a plant epoch: send every value that differs from the scenario's
-        (state settings only; :attr:`EVENT_SETTINGS` are not repeated)."""
-        self.link = link
-        for name, value in self.values.items():
-            if value != self.scenario[name] and name not in self.EVENT_SETTINGS:
-                self._send(name, value)
-
-    def _send(self, name: str, value: float) -> None:
-        if self.link is None:
-            return  # no plant yet: plant_connected sends it
-        try:
-            self.link.send_sim(name, float(value))
-        except Exception:  # a link problem must not undo the parameter or break the loop
-            self.send_errors += 1
-            log.exception("SIM %s=%g could not be sent to the plant", name, value)
-            return
-        log.info("SIM %s=%g sent to the plant", name, value)
-        self.sent.append((name, float(value)))
-        del self.sent[:-64]
 
 
 class AutopilotProcess:
