@@ -287,7 +287,14 @@ class Recorder:
             mode = mavutil.mode_string_v10(msg)
             armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if mode != self.mode:
-                self.events.append({"t_s": t, "event": "mode", "value": mode})
+                # HEARTBEATs come at 1 Hz of wall time (seconds of vehicle time under speedup):
+                # the vehicle's own "Mode NAME" STATUSTEXT since the last mode event dates it better
+                t_prev = max((e["t_s"] for e in self.events if e["event"] == "mode" and e["t_s"] is not None),
+                             default=-math.inf)
+                said = [x["t_s"] for x in self.texts if x["t_s"] is not None and x["t_s"] >= t_prev
+                        and (x["text"] == f"Mode {mode}" or x["text"].startswith(f"Mode {mode} "))]
+                self.events.append({"t_s": said[-1] if said else t, "event": "mode", "value": mode,
+                                    "heartbeat_t_s": t})
                 self.mode = mode
             if armed != self.armed:
                 self.events.append({"t_s": t, "event": "armed" if armed else "disarmed", "value": armed})
@@ -325,6 +332,8 @@ def run(v: Vehicle, script: Script, log=print, wall_limit_s: float = 600.0) -> d
 
 def _run(v: Vehicle, script: Script, rec: Recorder, log, wall_limit_s: float) -> dict:
     _wait_boot(v, rec, 0.0, 30.0)
+    if rec.mode is None and v.last("HEARTBEAT") is not None:
+        rec(v.last("HEARTBEAT"))  # the state before anything happens (connect() kept that HEARTBEAT)
     if script.enable is not None:
         v.params.set("SYS_FAILURE_EN", 1.0 if script.enable else 0.0)
         log(f"SYS_FAILURE_EN = {int(script.enable)}")
@@ -386,8 +395,8 @@ def _run(v: Vehicle, script: Script, rec: Recorder, log, wall_limit_s: float) ->
         tb = s.pop("_t_boot")
         s["modes_after"] = [{"t_s": round(e["t_s"] - t0, 3), "mode": e["value"]} for e in rec.events
                             if e["event"] == "mode" and e["t_s"] is not None and tb <= e["t_s"] < t_next]
-        modes_before = [e["value"] for e in rec.events if e["event"] == "mode" and e["t_s"] is not None
-                        and e["t_s"] < t_next]
+        modes_before = [e["value"] for e in rec.events if e["event"] == "mode"
+                        and (e["t_s"] is None or e["t_s"] < t_next)]
         s["mode_end"] = modes_before[-1] if modes_before else rec.mode
         pos = s.pop("_pos")
         if pos is not None:
@@ -407,7 +416,8 @@ def _run(v: Vehicle, script: Script, rec: Recorder, log, wall_limit_s: float) ->
             "local_position_ned": None if last_pos is None else [round(x, 3) for x in last_pos[1:]],
         },
         "statustexts": [dict(tx, t_s=None if tx["t_s"] is None else round(tx["t_s"] - t0, 3)) for tx in rec.texts],
-        "events": [dict(e, t_s=None if e["t_s"] is None else round(e["t_s"] - t0, 3)) for e in rec.events],
+        "events": [{k: (None if x is None else round(x - t0, 3)) if k.endswith("t_s") else x
+                    for k, x in e.items()} for e in rec.events],
     }
     return report
 
