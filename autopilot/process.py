@@ -225,7 +225,7 @@ class AutopilotProcess:
         """Every consumer of a parameter section this process owns registers for it here (the
         MAVLink server has registered itself and the mission store for home and navigation)."""
         reg = self.registry
-        # commander.py is being split into a package: its subscription stays a one-line assignment
+        # the commander reads its failsafe section from this attribute at every step
         reg.subscribe("failsafe", lambda fs: setattr(self.commander, "fs", fs), owner="commander")
         reg.subscribe("failsafe", self._apply_overrun_settings, owner="overrun monitor")
         reg.subscribe("navigation", lambda nav: setattr(self.planner, "cfg", nav), owner="navigation planner")
