@@ -286,8 +286,8 @@ def test_mavsdk_mission_square(tmp_path):
                                          speed_m_s=1.0, is_fly_through=True, acceptance_radius_m=0.3,
                                          yaw_deg=float("nan"), vehicle_action=MissionItem.VehicleAction.NONE))
             mission.set_return_to_launch_after_mission(False)
-            mission.mission.upload(MissionPlan(items))  # raises MissionError on failure
-            downloaded = mission.mission.download()
+            mission.upload_mission(MissionPlan(items))  # raises MissionError on failure
+            downloaded = mission.download_mission()
             assert len(downloaded.mission_items) == len(items), downloaded
             for up, down in zip(items, downloaded.mission_items):
                 assert abs(up.latitude_deg - down.latitude_deg) < 1e-6, (up, down)
