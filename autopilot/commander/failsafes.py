@@ -65,8 +65,10 @@ OVERRUN_REPORT_INTERVAL_S = 5.0
 LANDING_MODES = frozenset({FlightMode.LAND, FlightMode.RTL})
 #: Control saturation: low-pass time constant of the share of saturated control steps (s), the
 #: share above which the mixer counts as saturated (and below which it is ok again), and the
-#: interval of the "Motor saturation" report while it lasts (simulated s).
-SAT_TAU_S = 0.5
+#: interval of the "Motor saturation" report while it lasts (simulated s). 0.25 s: a motor lost
+#: at hover is reported (~0.2 s of continuous saturation) before the crash it usually ends in
+#: (~0.7 s), which at 0.5 s could come first and latch the IMU failure on the impact.
+SAT_TAU_S = 0.25
 SAT_ON_FRACTION = 0.5
 SAT_OFF_FRACTION = 0.1
 SAT_REPORT_INTERVAL_S = 5.0
