@@ -104,5 +104,7 @@ class FailsafeConfig:
     pos_act: int = param(POS_ACTION_LAND, lo=0, hi=2,
                          doc="position lost for pos_timeout_s: 0 report only, 1 LAND level (descend in place), "
                              "2 hold altitude level")
+    crash_check: bool = param(True, doc="crash check (ArduPilot's): armed with a roll/pitch error above 30 deg "
+                                         "for 2 s (flipped, tumbling, stuck on its side) -> disarm")
     wind_act: int = param(WIND_ACTION_LAND, lo=0, hi=1,
                           doc="control saturated with a growing position error (wind beyond limits): 0 report, 1 LAND")

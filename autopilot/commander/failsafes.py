@@ -28,6 +28,8 @@
   saturated (mixer, tilt or thrust limit) with a position error above :data:`WIND_POS_ERR_M`
   that keeps growing, for :data:`WIND_SUSTAIN_S` -> "Wind beyond limits", then ``wind_act``
   (report / LAND flown level without fighting the wind: drifting with it, not climbing).
+* Crash check (``crash_check``, ArduPilot's): armed with a roll/pitch error above
+  :data:`CRASH_ATT_ERR_RAD` for :data:`CRASH_CHECK_S` -> "Crash: disarming", disarm.
 
 Each check reads the vehicle through :class:`FailsafeView` and returns the actions to take, in
 order (:class:`Say`, :class:`EnterMode`, :class:`Disarm`); the commander carries them out
@@ -76,6 +78,12 @@ SAT_REPORT_INTERVAL_S = 5.0
 LOSS_OF_CONTROL_ATT_RAD = 0.35
 #: ... for this long (s) -> LAND.
 LOSS_OF_CONTROL_S = 0.3
+#: Crash check (ArduPilot's CRASH_CHECK_ANGLE_DEVIATION_DEG / CRASH_CHECK_TRIGGER_SEC): armed
+#: with a roll/pitch error above this (rad, 30 deg) ...
+CRASH_ATT_ERR_RAD = math.radians(30.0)
+#: ... for this long (s) -> disarm (``crash_check``): a vehicle on its back or tumbling is not
+#: flown back, and rotors spinning on the ground are the hazard.
+CRASH_CHECK_S = 2.0
 #: Wind beyond limits: control saturated with a position error above this (m) ...
 WIND_POS_ERR_M = 2.0
 #: ... growing by at least this much per second (m/s) ...
@@ -214,6 +222,7 @@ class SaturationState:
     reported_s: float | None = None
     last_t_s: float | None = None
     loc_since_s: float | None = None  # loss-of-control conditions hold since
+    crash_since_s: float | None = None  # crash-check conditions hold since
     wind_since_s: float | None = None  # wind conditions hold since
     wind_reported: bool = False
     err_hist: list = field(default_factory=list)  # (t_s, horizontal position error m)
@@ -427,6 +436,15 @@ class Failsafes:
         if st.mixer_saturated and (st.reported_s is None or t - st.reported_s >= SAT_REPORT_INTERVAL_S):
             st.reported_s = t
             actions.append(Say(f"Motor saturation ({100.0 * st.mixer_fraction:.0f} % of steps)", Severity.WARNING))
+        if v.fs.crash_check and s.attitude_error_rad > CRASH_ATT_ERR_RAD:
+            if st.crash_since_s is None:
+                st.crash_since_s = t
+            if t - st.crash_since_s >= CRASH_CHECK_S:
+                st.crash_since_s = None
+                return actions + [Say(f"Crash: disarming (roll/pitch error {s.attitude_error_rad:.2f} rad for "
+                                      f"{CRASH_CHECK_S:.0f} s)", Severity.CRITICAL), Disarm(DisarmReason.CRASH)]
+        else:
+            st.crash_since_s = None
         if not v.flying:
             st.loc_since_s = st.wind_since_s = None
             st.err_hist.clear()

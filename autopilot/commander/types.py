@@ -135,6 +135,7 @@ class DisarmReason(enum.StrEnum):
     PLANT_RESTARTED = "plant restarted"
     LAND_TIMEOUT = "landing timeout"  # a landing without the aiding to detect touchdown
     IMU_FAILED = "IMU failed"  # armed on the ground when the IMU failed
+    CRASH = "crash"  # the crash check: attitude lost for CRASH_CHECK_S (flipped, tumbling)
 
     @property
     def known_on_ground(self) -> bool:

@@ -182,7 +182,8 @@ class FilterCore:
         gyro, accel = imu.gyro_rad_s, imu.accel_m_s2
         gyro_ok, accel_ok = self._imu_ok(imu)
         if not (gyro_ok and accel_ok):
-            self.imu_nonfinite += 1
+            if not self._imu_held_sample:  # held while requalifying is not an invalid input
+                self.imu_nonfinite += 1
             if self.imu_failed:
                 gyro, accel = self._imu_substitute()  # no live IMU: fly on the neutral sample
             else:

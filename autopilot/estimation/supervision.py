@@ -68,6 +68,12 @@ IMU_GYRO_JUMP_FLOOR_RAD_S = 1.0
 #: :data:`IMU_ACCEL_JUMP_FLOOR_M_S2`.
 IMU_ACCEL_JUMP_M_S3 = 25000.0
 IMU_ACCEL_JUMP_FLOOR_M_S2 = 10.0
+#: After a refused sample, this many samples in a row must each be plausible next to the sample
+#: before them (whatever its status) before one is used again; until then the last confirmed
+#: sample is held. A failing sensor's garbage is independent from sample to sample, so it
+#: almost never forms such a chain; one that happens to lie near the last good sample (a few %
+#: of garbage samples do) is then not flown on for the 16-20 ms until the failure latches.
+IMU_REQUALIFY_SAMPLES = 3
 #: While the IMU is failed: the neutral sample's uncertainty (velocity and attitude process noise).
 IMU_FAILED_ACCEL_STD_M_S2 = 3.0
 IMU_FAILED_GYRO_STD_RAD_S = 0.3
@@ -139,6 +145,10 @@ class Supervision:
         self._imu_good_run = 0
         self._imu_good_t_us: int | None = None
         self._imu_prev_raw: tuple | None = None
+        self._imu_held_sample = False  # this frame's sample is plausible but held (requalifying)
+        self.imu_requalify_held = 0  # samples held while requalifying (not refused, not used)
+        self._imu_requalify = 0  # samples still to chain after a refusal (IMU_REQUALIFY_SAMPLES)
+        self._imu_confirmed: tuple[np.ndarray, np.ndarray] | None = None  # accepted, and followed by an accepted one
 
     # ---- gating statistics -----------------------------------------------------------------
 
@@ -181,6 +191,7 @@ class Supervision:
         g_ok = within(imu.gyro_rad_s, self.gyro_limit)
         a_ok = within(imu.accel_m_s2, self.accel_limit)
         fault = ""
+        held = False  # plausible, but still requalifying after a refusal: not used, not counted
         if not (g_ok and a_ok):
             fault = "implausible"
         else:
@@ -200,19 +211,36 @@ class Supervision:
                 lg, la = self.last_gyro.tolist(), self.last_accel.tolist()
                 g_jump = max(abs(gl[0] - lg[0]), abs(gl[1] - lg[1]), abs(gl[2] - lg[2]))
                 a_jump = max(abs(al[0] - la[0]), abs(al[1] - la[1]), abs(al[2] - la[2]))
+                if self._imu_requalify > 0 and prev is not None and prev[0] < frame.t_us:
+                    # requalifying: the chain is judged sample to sample (one interval's change)
+                    dt1 = max((frame.t_us - prev[0]) * 1e-6, self.imu_dt_nominal)
+                    pg, pa = prev[1], prev[2]
+                    g_jump = max(abs(gl[0] - pg[0]), abs(gl[1] - pg[1]), abs(gl[2] - pg[2]))
+                    a_jump = max(abs(al[0] - pa[0]), abs(al[1] - pa[1]), abs(al[2] - pa[2]))
+                    dt = dt1
                 if (g_jump > IMU_GYRO_JUMP_RAD_S2 * dt + IMU_GYRO_JUMP_FLOOR_RAD_S
                         or a_jump > IMU_ACCEL_JUMP_M_S3 * dt + IMU_ACCEL_JUMP_FLOOR_M_S2):
                     fault = "implausible"
+                elif self._imu_requalify > 0:
+                    self._imu_requalify -= 1
+                    held = self._imu_requalify > 0
             self._imu_prev_raw = (frame.t_us, gl, al)
         if fault:
             self.imu_refused += 1
             self._imu_bad_score += 1
             self._imu_good_run = 0
             g_ok = a_ok = False
+            if self._imu_requalify == 0 and self._imu_confirmed is not None and not self.imu_failed:
+                # the first refusal after accepted samples: the last accepted one may already be
+                # the failure's (a garbage sample near the good ones), so hold the one before it
+                self.last_gyro, self.last_accel = self._imu_confirmed
+            self._imu_requalify = IMU_REQUALIFY_SAMPLES
             if not self.imu_failed and self._imu_bad_score >= IMU_FAIL_SAMPLES:
                 self.imu_failed = True
                 self.imu_fault = fault
                 self.imu_fail_t_us = frame.t_us
+        elif held:
+            g_ok = a_ok = False
         else:
             # the count decays one per IMU_GOOD_TO_FORGIVE good samples (a failing sensor may
             # let a plausible-looking sample through now and then)
@@ -222,11 +250,15 @@ class Supervision:
                 self._imu_bad_score = max(self._imu_bad_score - 1, 0)
             self._imu_good_t_us = frame.t_us
             if not self.imu_failed:  # the reference of the next jump check (also while aligning)
+                self._imu_confirmed = (self.last_gyro, self.last_accel)
                 self.last_gyro = np.array(imu.gyro_rad_s, dtype=float)
                 self.last_accel = np.array(imu.accel_m_s2, dtype=float)
         if self.imu_failed:
             g_ok = a_ok = False  # latched: attitude is lost, later samples are not trusted
         self._imu_checked = (imu, g_ok, a_ok)
+        self._imu_held_sample = held and not self.imu_failed
+        if self._imu_held_sample:
+            self.imu_requalify_held += 1
 
     def _imu_substitute(self) -> tuple[np.ndarray, np.ndarray]:
         """The neutral sample flown on while the IMU is failed: gyro = estimated bias (no

@@ -100,12 +100,6 @@ def test_gps_off_position_lost_land_after_timeout_disarmed_on_the_ground(process
     assert pos[-1, 2] < 0.2
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known defect (issue 13, open): on the real stack an injected IMU garbage failure tumbles the "
-    "vehicle (tilt 2.2-2.35 rad before touchdown): within the 16-20 ms before the failure latches the "
-    "rotors are commanded far apart and the zero-torque descent cannot stop the spin; the in-process "
-    "rig (tests/closed_loop/test_failure_detection.py) holds 0.35 rad. The check stays as it is; "
-    "strict: this fails as soon as the defect is fixed, so the marker is removed then."))
 def test_imu_garbage_imu_failed_lands_and_disarms_level(processes, tmp_path) -> None:
     report, (t, pos, att, events) = _fly(processes, tmp_path, '{unit = "gyro", type = "garbage"}', 15.0)
     step = report["steps"][0]
