@@ -505,10 +505,10 @@ class Failsafes:
         self.latch.fence_triggered = True
         alt = float(pos[2])
         what = f"altitude {alt:.1f} m" if alt > cfg.fence_alt_max_m else f"distance {math.hypot(pos[0], pos[1]):.1f} m"
-        actions: list[FailsafeAction] = [Say(f"Failsafe: fence breach ({what}) -> RTL", Severity.CRITICAL)]
-        if v.mode not in LANDING_MODES:
-            actions.append(EnterMode(FlightMode.RTL, "fence"))
-        return actions
+        if v.mode in LANDING_MODES:  # already coming down: not turned back (ArduPilot's rule)
+            return [Say(f"Failsafe: fence breach ({what}), already in {v.mode.name}", Severity.CRITICAL)]
+        return [Say(f"Failsafe: fence breach ({what}) -> RTL", Severity.CRITICAL),
+                EnterMode(FlightMode.RTL, "fence")]
 
     def gcs(self, v: FailsafeView) -> list[FailsafeAction]:
         action = int(v.fs.gcs_action)

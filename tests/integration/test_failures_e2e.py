@@ -8,7 +8,8 @@ and the outcome in the plant's truth log (its ``sim_event`` column marks the fra
 took effect): GPS off -> position lost, LAND after FS_POS_TIMEOUT, disarmed on the ground, drift
 < 3 m; IMU garbage -> IMU failed, LAND, disarmed on the ground, tilt < 1 rad before touchdown;
 MAG off -> reported, hover held within 0.3 m; motor 1 off -> reported, on the ground at the end,
-no process crash; baro off (baro enabled) -> reported, hover held. And MAV_CMD_INJECT_FAILURE is
+no process crash; baro off (baro enabled) -> reported, hover held; wind beyond the limits (SIM_
+parameters) -> reported, LAND drifting level, not climbing, disarmed on the ground. And MAV_CMD_INJECT_FAILURE is
 DENIED with SYS_FAILURE_EN = 0.
 """
 
@@ -51,14 +52,18 @@ def _event_index(events, item: str) -> int:
     return hits[0]
 
 
-def _fly(processes, tmp_path, inject: str, duration_s: float, overrides=(), enable=True,
-         takeoff=True):
-    """Start a stack, run one-step script; (report, truth, stack)."""
+def _fly(processes, tmp_path, inject: str | None, duration_s: float, overrides=(), enable=True,
+         takeoff=True, steps: tuple[str, ...] = ()):
+    """Start a stack, run a script of one injection at INJECT_T_S (``inject``) or of ``steps``
+    (each the body of a ``[[step]]`` table, e.g. ``'param = {name = "SIM_WIND_SPD", value = 12.0}'``,
+    all at INJECT_T_S); (report, truth)."""
     head = [f"enable = {'true' if enable else 'false'}", f"duration_s = {duration_s}"]
     if takeoff:
         head += ["takeoff_alt_m = 2.0", "hover_s = 1.0"]
+    bodies = ([f"inject = {inject}"] if inject is not None else []) + list(steps)
     script = tmp_path / "script.toml"
-    script.write_text("[script]\n" + "\n".join(head) + f"\n\n[[step]]\nt_s = {INJECT_T_S}\ninject = {inject}\n")
+    script.write_text("[script]\n" + "\n".join(head) + "\n"
+                      + "".join(f"\n[[step]]\nt_s = {INJECT_T_S}\n{b}\n" for b in bodies))
     out = tmp_path / "report.json"
     stack = SimVehicle(processes, tmp_path / "logs", scenario=SCENARIO, speedup="max", overrides=overrides)
     try:
@@ -162,6 +167,34 @@ def test_baro_off_reported_and_hover_held(processes, tmp_path) -> None:
     dev = np.linalg.norm(pos[i0:] - pos[i0], axis=1)
     print(f"truth: injected at {t[i0]:.2f} s, max deviation {dev.max():.3f} m, z {pos[-1, 2]:.2f} m")
     assert dev.max() < 0.3
+
+
+def test_wind_beyond_limits_reported_lands_drifting_downwind_not_climbing(processes, tmp_path) -> None:
+    """SIM_ weather over MAVLink: 12 m/s of wind on 1 N s/m of drag (12 N against the ~6.4 N the
+    rotors hold at the tilt limit). "Wind beyond limits" -> LAND (FS_WIND_ACT 1) flown level,
+    drifting with the wind instead of climbing at the tilt limit; disarmed on the ground."""
+    report, (t, pos, att, events) = _fly(
+        processes, tmp_path, None, 60.0,
+        steps=('param = {name = "SIM_DRAG_LIN", value = 1.0}', 'param = {name = "SIM_WIND_SPD", value = 12.0}'))
+    wind_step = report["steps"][1]
+    det = wind_step["detection"]
+    assert det and det["text"].startswith("Wind beyond limits"), report["statustexts"]
+    assert det["delay_s"] < 4.0, det
+    assert "LAND" in _modes(wind_step), wind_step
+    assert report["final"]["armed"] is False, report["final"]
+    i0 = _event_index(events, "SIM_WIND_SPD=12")
+    t_det = t[i0] + det["delay_s"]
+    after = np.nonzero(t >= t_det + 1.0)[0]
+    z_at = pos[np.searchsorted(t, t_det), 2]
+    armed_rows = after[pos[after, 2] > 0.1]
+    horiz = np.hypot(*(pos[-1, :2] - pos[i0, :2]))
+    print(f"truth: wind at {t[i0]:.2f} s, reported {det['delay_s']:.2f} s later at z {z_at:.2f} m, "
+          f"max z after {pos[after, 2].max():.2f} m, max tilt airborne after "
+          f"{np.abs(att[armed_rows]).max() if len(armed_rows) else 0.0:.3f} rad, "
+          f"landed {horiz:.1f} m downwind, final z {pos[-1, 2]:.2f} m")
+    assert pos[after, 2].max() <= z_at + 0.5, "climbed after the wind failsafe"
+    assert len(armed_rows) == 0 or np.abs(att[armed_rows]).max() < 0.1, "not flown level"
+    assert pos[-1, 2] < 0.2
 
 
 def test_inject_failure_denied_without_sys_failure_en(processes, tmp_path) -> None:

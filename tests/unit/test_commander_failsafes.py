@@ -79,7 +79,7 @@ def test_fence_breach_rtl_once_and_not_from_a_landing_mode() -> None:
     v.pos_m = np.zeros(3)
     assert f.fence(v) == [] and not f.latch.fence_triggered
     v.pos_m, v.mode = np.array([0.0, 0.0, 11.0]), FlightMode.LAND
-    assert f.fence(v) == [Say("Failsafe: fence breach (altitude 11.0 m) -> RTL", Severity.CRITICAL)]
+    assert f.fence(v) == [Say("Failsafe: fence breach (altitude 11.0 m), already in LAND", Severity.CRITICAL)]
 
 
 def test_gcs_failsafe_actions_table() -> None:
