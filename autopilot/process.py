@@ -164,6 +164,8 @@ class AutopilotProcess:
         self.speedup = SpeedupMonitor()
         self._clock: Any = None  # the plant's last clock status (set in a zenoh thread)
         self._clock_seen: Any = None
+        self._plant_stopping_said = False  # "Plant stopping" sent for the current stop
+        self._frame_period_said: int | None = None  # the plant frame period last checked (us)
         self.load_fraction = 0.0  # SYS_STATUS.load: loop pass time over the frame's wall budget
         self._stop = threading.Event()
         self._mark_requested = False
@@ -382,17 +384,34 @@ class AutopilotProcess:
         return LinkStatus(plant_silence, None if gcs is None else wall - gcs)
 
     def _check_speedup(self) -> None:
-        """A STATUSTEXT when lockstep falls below 90 % of the requested speed-up (and back)."""
+        """The plant's CLOCK status, when a new one arrived: a STATUSTEXT when lockstep falls
+        below 90 % of the requested speed-up (and back), when the plant announces it is
+        stopping, and when its frame period is not the one this autopilot is configured for
+        (``sensors.imu.rate_hz``: every filter and controller period would be wrong)."""
         status = self._clock
         if status is None or status is self._clock_seen:
             return
         self._clock_seen = status
-        from autopilot.plant_link import Mode
+        from autopilot.plant_link import Mode, PlantState
 
         text = self.speedup.update(status.mode == Mode.LOCKSTEP, status.speedup, status.achieved_speedup)
         if text is not None:
             log.warning(text)
             self.commander.say(text, Severity.WARNING if self.speedup.slow else Severity.NOTICE)
+        stopping = status.state == PlantState.STOPPING
+        if stopping and not self._plant_stopping_said:
+            text = f"Plant stopping at t={status.t_us * 1e-6:.2f} s (simulator closing its link)"
+            log.warning(text)
+            self.commander.say(text, Severity.WARNING)
+        self._plant_stopping_said = stopping
+        expected_us = int(round(1e6 / self.core_config.sensors.imu.rate_hz))
+        period = int(status.frame_period_us)
+        if period != expected_us and period != self._frame_period_said:
+            text = (f"Plant frame period {period} us, expected {expected_us} us "
+                    "(sensors.imu.rate_hz differs between plant and autopilot)")
+            log.error(text)
+            self.commander.say(text, Severity.CRITICAL)
+        self._frame_period_said = period
 
     def _idle_step(self) -> None:
         self._check_speedup()
