@@ -199,16 +199,40 @@ class FailsafeLatch:
 
 
 @dataclass
+class SensorPresence:
+    """Lost / restored of one aiding sensor: it can be "lost" only once it was ok (a sensor
+    never seen, e.g. booting or not fitted, is not lost). :meth:`update` returns the transition."""
+
+    seen: bool = False
+    lost_since_s: float | None = None  # simulated time (s) it was lost, None while ok
+
+    @property
+    def lost(self) -> bool:
+        return self.lost_since_s is not None
+
+    def update(self, ok: bool, t_s: float) -> tuple[str, float] | None:
+        """``("lost", 0.0)`` when ``ok`` turns false after the sensor was seen, ``("restored",
+        seconds it was lost)`` when it turns true again, else None."""
+        if ok:
+            self.seen = True
+            if self.lost_since_s is None:
+                return None
+            lost_s, self.lost_since_s = t_s - self.lost_since_s, None
+            return "restored", lost_s
+        if self.seen and self.lost_since_s is None:
+            self.lost_since_s = t_s
+            return "lost", 0.0
+        return None
+
+
+@dataclass
 class SensorLatch:
     """What the vehicle has said about its sensors (kept across flights: a sensor's state is not
-    a flight's). ``*_seen``: the sensor was ok once (only then can it be "lost")."""
+    a flight's)."""
 
-    position_seen: bool = False
-    position_lost_since_s: float | None = None
-    heading_seen: bool = False
-    heading_lost: bool = False
-    baro_seen: bool = False
-    baro_lost: bool = False
+    position: SensorPresence = field(default_factory=SensorPresence)
+    heading: SensorPresence = field(default_factory=SensorPresence)
+    baro: SensorPresence = field(default_factory=SensorPresence)
     imu_failed: bool = False
 
 
@@ -321,7 +345,7 @@ class Failsafes:
     def sensors(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
         """Report sensor losses and returns; act on position loss and IMU failure (module
         docstring). Call every step with a navigation state, armed or not."""
-        return self._imu(v, s) + self._position(v, s) + self._heading_baro(s)
+        return self._imu(v, s) + self._position(v, s) + self._heading_baro(v, s)
 
     def _imu(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
         sl, la = self.sensor_latch, self.latch
@@ -349,32 +373,27 @@ class Failsafes:
         return actions
 
     def _position(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
-        sl, la = self.sensor_latch, self.latch
+        la, pos = self.latch, self.sensor_latch.position
         cfg = v.fs
-        if s.position_ok:
-            sl.position_seen = True
-            if sl.position_lost_since_s is None:
-                return []
-            lost_s = v.t_s - sl.position_lost_since_s
-            sl.position_lost_since_s = None
-            actions: list[FailsafeAction] = [Say(f"EKF: position restored (lost {lost_s:.1f} s)", Severity.NOTICE)]
+        change = pos.update(s.position_ok, v.t_s)
+        actions: list[FailsafeAction] = []
+        if change is not None and change[0] == "restored":
+            actions.append(Say(f"EKF: position restored (lost {change[1]:.1f} s)", Severity.NOTICE))
             la.pos_acted = False
             if la.pos_triggered:
                 la.pos_triggered = False
                 actions.append(Level(False))
             return actions
-        if not sl.position_seen:
-            return []  # never had a fix (booting): nothing lost
-        actions = []
-        if sl.position_lost_since_s is None:
-            sl.position_lost_since_s = v.t_s
+        if not pos.lost:
+            return actions  # ok, or never had a fix (booting): nothing lost
+        if change is not None:
             text = "EKF: position lost"
             if v.flying:
                 text += f", dead reckoning ({float(cfg.pos_timeout_s):g} s)"
             actions.append(Say(text, Severity.WARNING))
         if not v.flying or la.pos_acted:
             return actions
-        lost_s = v.t_s - sl.position_lost_since_s
+        lost_s = v.t_s - pos.lost_since_s
         if lost_s < float(cfg.pos_timeout_s):
             return actions
         la.pos_acted = True
@@ -394,25 +413,20 @@ class Failsafes:
             actions.append(EnterMode(FlightMode.LAND, "position failsafe"))
         return actions
 
-    def _heading_baro(self, s: SensorHealth) -> list[FailsafeAction]:
+    def _heading_baro(self, v: FailsafeView, s: SensorHealth) -> list[FailsafeAction]:
+        """Heading and barometer: reported, no failsafe (the EKF degrades: yaw from the gyro,
+        altitude from the position fixes)."""
         sl = self.sensor_latch
         actions: list[FailsafeAction] = []
-        if s.heading_ok:
-            sl.heading_seen = True
-            if sl.heading_lost:
-                sl.heading_lost = False
-                actions.append(Say("EKF: heading restored", Severity.NOTICE))
-        elif sl.heading_seen and not sl.heading_lost:
-            sl.heading_lost = True
-            actions.append(Say("EKF: heading lost, yaw from the gyro", Severity.WARNING))
-        if s.baro_ok:
-            sl.baro_seen = True
-            if sl.baro_lost:
-                sl.baro_lost = False
-                actions.append(Say("EKF: barometer restored", Severity.NOTICE))
-        elif sl.baro_seen and not sl.baro_lost:
-            sl.baro_lost = True
-            actions.append(Say("EKF: barometer lost, altitude from the position fixes", Severity.WARNING))
+        for presence, ok, lost_text, restored_text in (
+                (sl.heading, s.heading_ok, "EKF: heading lost, yaw from the gyro", "EKF: heading restored"),
+                (sl.baro, s.baro_ok, "EKF: barometer lost, altitude from the position fixes",
+                 "EKF: barometer restored")):
+            change = presence.update(ok, v.t_s)
+            if change is not None:
+                lost = change[0] == "lost"
+                actions.append(Say(lost_text if lost else restored_text,
+                                   Severity.WARNING if lost else Severity.NOTICE))
         return actions
 
     # ---- control saturation ----------------------------------------------------------------
