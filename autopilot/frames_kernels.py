@@ -26,7 +26,7 @@ changing a scalar variant, the kernel-vs-Python equivalence tests fail until the
 from __future__ import annotations
 
 from autopilot import frames as _fr
-from autopilot.jit import jit, numba_enabled
+from autopilot.jit import jit, numba_enabled, warm_up_once
 
 AVAILABLE = numba_enabled("SITL_NO_NUMBA") or numba_enabled("AUTOPILOT_NO_NUMBA")
 
@@ -72,18 +72,10 @@ COMPILED = (
     quat_times_exp_s, so3_coefficients_s,
 )
 
-_warm = False
-
-
-def warm_up() -> float:
+@warm_up_once(AVAILABLE)
+def warm_up() -> None:
     """Compile (first run on this machine) or load the cached functions now, for float64
     arguments; returns the seconds taken."""
-    global _warm
-    if not AVAILABLE or _warm:
-        return 0.0
-    import time
-
-    t0 = time.perf_counter()
     r = quat_to_rotation_s(1.0, 0.0, 0.0, 0.0)
     quat_body_z_s(1.0, 0.0, 0.0, 0.0)
     rotate_s(r, 0.0, 0.0, 1.0)
@@ -100,5 +92,3 @@ def warm_up() -> float:
     quat_exp_s(0.0, 0.0, 0.0)
     quat_times_exp_s(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     so3_coefficients_s(0.0)
-    _warm = True
-    return time.perf_counter() - t0

@@ -6,12 +6,15 @@
 ``autopilot.frames``) each ask :func:`numba_enabled` whether to
 compile, with their own environment variable to fall back to plain Python, and decorate their
 kernels with :func:`jit`: ``cache=True`` (compiled once per machine, loaded from ``__pycache__``
-afterwards), no fastmath (results equal to the Python reference), ``nogil``.
+afterwards), no fastmath (results equal to the Python reference), ``nogil``; and each has a
+``warm_up()`` made by :func:`warm_up_once`, called at construction so nothing compiles mid-flight.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import time
 from typing import Callable, TypeVar
 
 F = TypeVar("F", bound=Callable)
@@ -38,3 +41,27 @@ def jit(enabled: bool) -> Callable[[F], F]:
     import numba
 
     return numba.njit(cache=True, fastmath=False, nogil=True)
+
+
+def warm_up_once(enabled: bool) -> Callable[[Callable[[], None]], Callable[[], float]]:
+    """Decorator of a kernel module's warm-up body (calls of every kernel with the argument types
+    flight uses): the decorated ``warm_up()`` runs the body once when ``enabled`` (compiling on a
+    machine's first run, loading the cache afterwards) and returns the seconds it took; later
+    calls, and every call with the kernels disabled, return 0.0 at once."""
+
+    def decorate(body: Callable[[], None]) -> Callable[[], float]:
+        done = False
+
+        @functools.wraps(body)
+        def warm_up() -> float:
+            nonlocal done
+            if not enabled or done:
+                return 0.0
+            t0 = time.perf_counter()  # compile/load time, reported by the callers' logs
+            body()
+            done = True
+            return time.perf_counter() - t0
+
+        return warm_up
+
+    return decorate

@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from autopilot import frames_kernels as FK
-from autopilot.jit import jit, numba_enabled
+from autopilot.jit import jit, numba_enabled, warm_up_once
 
 AVAILABLE = numba_enabled("SITL_NO_NUMBA")
 
@@ -264,22 +264,12 @@ def gust_table(gusts) -> np.ndarray:
     return G
 
 
-_warm = False
-
-
-def warm_up() -> float:
+@warm_up_once(AVAILABLE)
+def warm_up() -> None:
     """Compile (first run on this machine) or load the cached kernel now; returns seconds taken."""
-    global _warm
-    if not AVAILABLE or _warm:
-        return 0.0
-    import time
-
-    t0 = time.perf_counter()
     P = np.zeros(P_SIZE)
     P[P_M] = P[P_IXX] = P[P_IYY] = P[P_IZZ] = 1.0
     P[P_DT] = 1e-3
     W = np.zeros(W_SIZE)
     W[W_X + 6] = 1.0
     rb_frame(W, P, np.zeros((0, G_COLS)), 0, 1, 0, np.zeros((1, 13)))
-    _warm = True
-    return time.perf_counter() - t0

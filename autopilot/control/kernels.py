@@ -29,7 +29,7 @@ import os
 
 import numpy as np
 
-from autopilot.jit import jit, numba_enabled
+from autopilot.jit import jit, numba_enabled, warm_up_once
 
 AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
 
@@ -336,14 +336,9 @@ def position_step_data(pos, vel, att, use_att, psi, u_prev, u1_scale, lin_point,
     return relin
 
 
-_warm = False
-
-
+@warm_up_once(AVAILABLE)
 def warm_up() -> None:
     """Compile (first run on this machine) or load the cached kernels now, not mid-flight."""
-    global _warm
-    if not AVAILABLE or _warm:
-        return
     K = np.zeros((2, 3))
     out = np.zeros(2)
     step_data(K, np.zeros(2), np.zeros(3), out)
@@ -367,4 +362,3 @@ def warm_up() -> None:
                  np.zeros(1), np.zeros(1))
     condense(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), 3, 2, np.zeros((3, 2)), np.zeros((3, 1)),
              np.zeros((3, 2)), np.zeros((3, 2)))
-    _warm = True

@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from autopilot import frames_kernels as FK
-from autopilot.jit import jit, numba_enabled
+from autopilot.jit import jit, numba_enabled, warm_up_once
 
 AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
 
@@ -323,17 +323,9 @@ def spd_check(P, L):
     return True
 
 
-_warm = False
-
-
-def warm_up() -> float:
+@warm_up_once(AVAILABLE)
+def warm_up() -> None:
     """Compile (first run on this machine) or load the cached kernels now; returns seconds."""
-    global _warm
-    if not AVAILABLE or _warm:
-        return 0.0
-    import time
-
-    t0 = time.perf_counter()
     z3 = np.zeros(3)
     q = np.array([1.0, 0.0, 0.0, 0.0])
     P = np.eye(N)
@@ -353,8 +345,6 @@ def warm_up() -> float:
                              z3.copy(), np.empty((N, m)), np.empty((N, N)), W, np.empty(N))
     spd_check(P, np.empty((N, N)))
     matrix_sum(P)
-    _warm = True
-    return time.perf_counter() - t0
 
 
 @_jit

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from autopilot.jit import jit, numba_enabled
+from autopilot.jit import jit, numba_enabled, warm_up_once
 
 AVAILABLE = numba_enabled("AUTOPILOT_NO_NUMBA")
 
@@ -116,14 +116,9 @@ def leg_states(tau_s, t0, s0, v0, v1, ramp_T, duration_s, s_scale, c, node_s, no
         acc[r, 0], acc[r, 1], acc[r, 2] = tx * a + k0 * vv, ty * a + k1 * vv, tz * a + k2 * vv
 
 
-_warm = False
-
-
+@warm_up_once(AVAILABLE)
 def warm_up() -> None:
     """Compile (first run on this machine) or load the cached kernel now, not mid-flight."""
-    global _warm
-    if not AVAILABLE or _warm:
-        return
     c = np.zeros((1, 4, 3))
     c[0, 1, 0] = 1.0
     f1 = np.zeros(1)
@@ -131,4 +126,3 @@ def warm_up() -> None:
     leg_states(np.zeros(1), f1, f1, f1, np.ones(1), np.ones(1), 1.0, 1.0, c, np.zeros(1),
                np.zeros(1, dtype=np.int64), np.zeros(1), 1.0, np.full(5, 0.5), np.full(5, 0.2),
                out, out.copy(), out.copy())
-    _warm = True
