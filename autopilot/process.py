@@ -75,6 +75,7 @@ from autopilot.configuration.schema import Config  # noqa: E402
 from autopilot.loop_timing import OverrunMonitor, SpeedupMonitor, plan_backlog  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
+from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
@@ -125,7 +126,7 @@ class AutopilotProcess:
 
     def __init__(self, config: Config, *, instance: int = 0, mavlink_urls: list[str] | None = None,
                  estimator: str | None = None, connect: list[str] | None = None, listen: list[str] | None = None,
-                 log_dir: Path | None = None, endpoint: Any | None = None) -> None:
+                 log_dir: Path | None = None, endpoint: Any | None = None, state_dir: Path | None = None) -> None:
         """``estimator`` overrides ``config.estimator.kind`` (so the EKF_KIND parameter shows the
         kind in use); ``endpoint`` replaces the MAVLink endpoint built from ``mavlink_urls``
         (tests pass a fake one)."""
@@ -145,7 +146,10 @@ class AutopilotProcess:
         self._install_core(self._new_core(config))
         if endpoint is None:
             urls = list(mavlink_urls) if mavlink_urls else default_endpoints(self.instance)
-            endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1)
+            # MAVLink 2 signing: key store in state_dir (default [mavlink.signing] state_dir / cwd)
+            signing = VehicleSigning.from_config(config.mavlink.signing, self.instance, state_dir)
+            log.info("%s", signing.describe())
+            endpoint = MavlinkEndpoint(urls, system_id=1 + self.instance, component_id=1, signing=signing)
         self.endpoint = endpoint
         # the server subscribes itself and the mission store (home, navigation) to the registry
         self.sim = SimForwarder(self.registry)
@@ -619,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=None, metavar="ZENOH_ENDPOINT",
                    help="zenoh endpoint to listen on as well (optional)")
     p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write autopilot-<I>.csv and autopilot.log here")
+    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                   help="keep the MAVLink signing key store (mavlink-signing-<I>.json) here "
+                        "(default: config mavlink.signing.state_dir, else the working directory)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (wall clock)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
@@ -639,7 +646,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         proc = AutopilotProcess(config, instance=args.instance, mavlink_urls=args.mavlink, estimator=args.estimator,
-                                connect=args.connect, listen=args.listen, log_dir=args.log)
+                                connect=args.connect, listen=args.listen, log_dir=args.log, state_dir=args.state_dir)
     except ValueError as exc:
         print(f"autopilot: {exc}", file=sys.stderr)
         return 2

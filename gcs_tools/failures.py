@@ -52,6 +52,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from gcs_tools.api import GcsError, Vehicle, connect, mavlink  # noqa: E402
 from gcs_tools.errors import MAV_RESULT, enum_name  # noqa: E402
+from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
 
 #: name (lower case, short and full) -> FAILURE_UNIT_* value of the dialect
 UNITS: dict[str, int] = {}
@@ -446,6 +447,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--wall-limit-s", type=float, default=600.0, help="wall seconds any one wait may take")
     ap.add_argument("--out", help="write the report as JSON to this file")
     ap.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_signing_arguments(ap)
     a = ap.parse_args(argv)
     try:
         script = parse_script(a.script)
@@ -454,7 +456,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     log = (lambda *_: None) if a.quiet else (lambda s: print(s, flush=True))
     try:
-        with connect(a.connect, timeout_s=a.timeout_s) as v:
+        with connect(a.connect, timeout_s=a.timeout_s, signing_key=signing_key(a)) as v:
             report = run(v, script, log=log, wall_limit_s=a.wall_limit_s)
     except GcsError as e:
         print(f"gcs-failures: error: {e}", file=sys.stderr)

@@ -4,6 +4,9 @@
 CRC-valid frames of harmless kinds (GCS heartbeats, parameter reads, telemetry-type messages a
 vehicle ignores) and REQUEST_DATA_STREAM with random streams, rates and start flags. No commands,
 setpoints, mission or parameter-set messages: nothing in it may legitimately move the vehicle.
+
+``signing_key`` (32 bytes): the CRC-valid frames are MAVLink 2 signed with it (link id 0,
+timestamps from the wall clock), so a signing vehicle parses and checks every one of them.
 """
 
 from __future__ import annotations
@@ -15,10 +18,17 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 
-def mixed_flood(n: int, seed: int = 1, system_id: int = 1) -> bytes:
+def mixed_flood(n: int, seed: int = 1, system_id: int = 1, signing_key: bytes | None = None) -> bytes:
     rng = random.Random(seed)
     gcs = mavlink.MAVLink(None, 250, 190)
     gcs.robust_parsing = True
+    if signing_key is not None:
+        from gcs_tools.link import signing_timestamp
+
+        gcs.signing.secret_key = bytes(signing_key)
+        gcs.signing.sign_outgoing = True
+        gcs.signing.link_id = 0
+        gcs.signing.timestamp = signing_timestamp()
     out = bytearray()
     for i in range(n):
         k = rng.randrange(8)

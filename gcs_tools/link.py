@@ -5,11 +5,23 @@ recorder) see every message, and a GCS HEARTBEAT (MAV_TYPE_GCS) is sent once per
 Messages from the target system are cached (:meth:`Link.last`); its STATUSTEXTs (chunks joined)
 and MISSION_ITEM_REACHED are kept. Commands (:meth:`Link.command_long`) follow the MAVLink
 command protocol: retransmission with a rising ``confirmation``, IN_PROGRESS extends the wait.
+
+MAVLink 2 signing: :func:`add_signing_arguments` gives a tool ``--signing-key HEX`` and
+``--signing-passphrase TEXT`` (hashed exactly as MAVProxy's ``signing setup``: SHA-256 of the
+ASCII passphrase); :func:`signing_key` reads them back and :func:`apply_signing` sets a pymavlink
+connection to sign everything it sends and to accept only frames signed with that key (and the
+unsigned RADIO_STATUS a radio modem injects, as MAVProxy does). A tool adds both with::
+
+    add_signing_arguments(ap)                                # in the parser
+    v = connect(a.connect, signing_key=signing_key(a))       # everything sent is signed
 """
 
 from __future__ import annotations
 
+import argparse
+import hashlib
 import math
+import re
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -52,6 +64,80 @@ class StatusText:
 
 
 Listener = Callable[[Any], None]
+
+#: Unsigned messages a signing ground station still accepts (MAVProxy's list: radio modems).
+UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, 166})  # 166: ardupilotmega RADIO
+
+
+def passphrase_to_key(passphrase: str) -> bytes:
+    """The 32-byte signing key of a passphrase, as MAVProxy's ``signing setup PASSPHRASE``
+    computes it: SHA-256 of the passphrase's ASCII bytes (ValueError if not ASCII or empty)."""
+    try:
+        raw = passphrase.encode("ascii")
+    except UnicodeEncodeError:
+        raise ValueError("the signing passphrase must be ASCII (MAVProxy hashes its ASCII bytes)") from None
+    if not raw:
+        raise ValueError("the signing passphrase is empty")
+    return hashlib.sha256(raw).digest()
+
+
+def parse_signing_key(text: str) -> bytes:
+    """A key of 64 hex digits (``0x``, spaces and colons allowed) -> 32 bytes (ValueError)."""
+    s = re.sub(r"[\s:]", "", text.strip())
+    if s.lower().startswith("0x"):
+        s = s[2:]
+    if not re.fullmatch(r"[0-9a-fA-F]{64}", s):
+        raise ValueError("a signing key is 64 hex digits (32 bytes)")
+    return bytes.fromhex(s)
+
+
+def _key_arg(text: str) -> bytes:
+    try:
+        return parse_signing_key(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _passphrase_arg(text: str) -> bytes:
+    try:
+        return passphrase_to_key(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def add_signing_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--signing-key HEX`` / ``--signing-passphrase TEXT`` (one of them) to a tool."""
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--signing-key", dest="signing_key", type=_key_arg, default=None, metavar="HEX",
+                   help="MAVLink 2 signing key (64 hex digits): sign everything sent, accept only signed frames")
+    g.add_argument("--signing-passphrase", dest="signing_key", type=_passphrase_arg, metavar="TEXT",
+                   help="MAVLink 2 signing key as a passphrase (SHA-256, as MAVProxy's 'signing setup')")
+
+
+def signing_key(args: argparse.Namespace) -> bytes | None:
+    """The key :func:`add_signing_arguments` parsed (None: no signing)."""
+    return getattr(args, "signing_key", None)
+
+
+def signing_timestamp(unix_s: float | None = None) -> int:
+    """A MAVLink signing timestamp (10 us units since 2015-01-01 UTC) of a Unix time (now)."""
+    t = time.time() if unix_s is None else unix_s
+    return max(0, int((t - 1_420_070_400) * 100_000))
+
+
+def apply_signing(conn: Any, key: bytes | None, link_id: int | None = None,
+                  initial_timestamp: int | None = None) -> None:
+    """Sign everything ``conn`` (a mavutil connection) sends with ``key`` and accept only frames
+    signed with it (plus :data:`UNSIGNED_ACCEPTED`); ``key`` None switches signing off."""
+    if key is None:
+        conn.disable_signing()
+        return
+    if len(key) != 32:
+        raise ValueError("a signing key is 32 bytes")
+    conn.setup_signing(bytes(key), sign_outgoing=True,
+                       allow_unsigned_callback=lambda _mav, msg_id: msg_id in UNSIGNED_ACCEPTED,
+                       initial_timestamp=signing_timestamp() if initial_timestamp is None else initial_timestamp,
+                       link_id=link_id)
 
 
 class Link:

@@ -24,6 +24,7 @@ from pathlib import Path
 os.environ.setdefault("MAVLINK20", "1")
 
 from gcs_tools.api import GcsError, ParamError, Vehicle, float32_equal, connect  # noqa: E402
+from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
 
 
 def format_value(v: float) -> str:
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="gcs-params", description="MAVLink parameter list/get/set/save/load.")
     ap.add_argument("--connect", default="tcp:127.0.0.1:5760", help="pymavlink connection string")
     ap.add_argument("--timeout-s", type=float, default=10.0, help="seconds to wait for the vehicle")
+    add_signing_arguments(ap)
     sub = ap.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="print all parameters")
     g = sub.add_parser("get", help="print one parameter")
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"gcs-params: error: {e}", file=sys.stderr)
             return 1
     try:
-        v = connect(a.connect, timeout_s=a.timeout_s)
+        v = connect(a.connect, timeout_s=a.timeout_s, signing_key=signing_key(a))
     except GcsError as e:
         print(f"gcs-params: error: {e}", file=sys.stderr)
         return 2

@@ -58,6 +58,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from gcs_tools.api import GcsError, Home, SimState, Vehicle, connect, mavlink  # noqa: E402
 from gcs_tools.geodesy import latlon_to_enu  # noqa: E402
+from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
 
 CSV_COLUMNS: tuple[str, ...] = (
     "t_recv_s", "t_boot_s", "msg",
@@ -297,6 +298,8 @@ class Recorder:
 
     def _on_tx(self, msg: Any) -> None:
         assert self.tlog is not None
+        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
+            return  # the secret key never goes into a log (MAVLink signing spec)
         self.tlog.write(msg)
 
     def start(self, request: bool = True) -> None:
@@ -327,9 +330,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="seconds to record (default: until Ctrl-C)")
     ap.add_argument("--rate-hz", type=float, default=25.0, help="requested stream rate (Hz)")
     ap.add_argument("--timeout-s", type=float, default=10.0, help="seconds to wait for a heartbeat")
+    add_signing_arguments(ap)
     a = ap.parse_args(argv)
     try:
-        v = connect(a.connect, timeout_s=a.timeout_s)
+        v = connect(a.connect, timeout_s=a.timeout_s, signing_key=signing_key(a))
     except GcsError as e:
         print(f"gcs-record: error: {e}", file=sys.stderr)
         return 2

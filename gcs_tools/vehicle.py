@@ -27,7 +27,7 @@ from gcs_tools.errors import (
     enum_name,
     mavlink,
 )
-from gcs_tools.link import Link
+from gcs_tools.link import Link, apply_signing
 from gcs_tools.mission_client import MissionClient
 from gcs_tools.param_client import ParamClient
 from pymavlink import mavutil
@@ -329,9 +329,12 @@ class Vehicle(Link):
 def connect(conn_str: str = "tcp:127.0.0.1:5760", source_system: int = 255,
             source_component: int = mavlink.MAV_COMP_ID_MISSIONPLANNER, timeout_s: float = 10.0,
             wait_heartbeat: bool = True, target_system: int | None = None,
-            link_timeout_s: float = 5.0) -> Vehicle:
+            link_timeout_s: float = 5.0, signing_key: bytes | None = None) -> Vehicle:
     """Open a pymavlink connection (``tcp:host:port``, ``udpin:0.0.0.0:14550``, ``udpout:...``,
     serial device, ...) and, by default, wait up to ``timeout_s`` s for a vehicle HEARTBEAT.
+
+    ``signing_key`` (32 bytes, :func:`gcs_tools.link.signing_key`): MAVLink 2 signing from the
+    first frame on; only frames signed with that key are accepted.
 
     Raises :class:`NoHeartbeat` if the connection cannot be opened or no vehicle answers.
     """
@@ -348,10 +351,18 @@ def connect(conn_str: str = "tcp:127.0.0.1:5760", source_system: int = 255,
             if time.monotonic() >= end:
                 raise NoHeartbeat(f"cannot open {conn_str}: {e} (is the vehicle running?)") from None
             time.sleep(0.5)
+    if signing_key is not None:
+        apply_signing(conn, signing_key)
     v = Vehicle(conn, conn_str, link_timeout_s=link_timeout_s)
     if wait_heartbeat:
         try:
             v.wait_heartbeat(max(0.1, end - time.monotonic()), target_system=target_system)
+        except NoHeartbeat as e:
+            v.close()
+            if signing_key is not None and conn.mav.signing.reject_count:
+                raise NoHeartbeat(f"{e}; {conn.mav.signing.reject_count} frames were refused for their "
+                                  "signature: does the vehicle use this signing key?") from None
+            raise
         except BaseException:
             v.close()
             raise

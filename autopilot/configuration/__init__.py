@@ -20,7 +20,7 @@ from autopilot.configuration.loader import (
 from autopilot.configuration.schema import Config
 
 DEFAULT_CONFIG_DIR = Path(__file__).resolve().parents[2] / "config"
-BASE_FILES = ("vehicle.toml", "sensors.toml", "controller.toml", "estimator.toml", "link.toml", "home.toml", "navigation.toml", "failsafe.toml")
+BASE_FILES = ("vehicle.toml", "sensors.toml", "controller.toml", "estimator.toml", "link.toml", "home.toml", "navigation.toml", "failsafe.toml", "mavlink.toml")
 
 
 def available_scenarios(config_dir: Path | None = None) -> list[str]:

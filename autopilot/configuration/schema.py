@@ -8,6 +8,7 @@ One frozen dataclass per section. Units are SI and carried in the field names. F
 - ``config/estimator.toml``  -> ``[estimator]``   (EKF noise and gates)
 - ``config/link.toml``       -> ``[link]``        (zenoh plant link)
 - ``config/failsafe.toml``   -> ``[failsafe]``, ``[failure]`` (failsafes; failure injection)
+- ``config/mavlink.toml``    -> ``[mavlink.signing]`` (MAVLink 2 signing of the vehicle)
 - ``config/scenarios/NAME.toml`` -> ``[scenario]`` (plant model, initial state, wind,
   parameter uncertainty); a scenario file may also override keys of any other section.
 
@@ -251,6 +252,58 @@ class FailureConfig:
 
 
 # --------------------------------------------------------------------------------------------
+# MAVLink (autopilot/mavlink/signing.py, docs/mavlink.md "Signing")
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MavlinkSigningConfig:
+    """MAVLink 2 signing of the vehicle. Signing is on while a key is active: one given here
+    (installed at every start) or one a ground station provisioned with SETUP_SIGNING (kept in
+    the key store file ``mavlink-signing-<instance>.json`` of ``state_dir``)."""
+
+    key: str = param("", doc="secret key, 64 hex digits (empty: none); at most one of key, passphrase, key_file")
+    passphrase: str = param("", doc="secret key as a passphrase, hashed as MAVProxy's 'signing setup' (SHA-256 of its ASCII)")
+    key_file: str = param("", doc="file holding the key (64 hex digits or 32 raw bytes)")
+    state_dir: str = param("", doc="directory of the key store file (empty: the working directory, as ArduPilot SITL's eeprom; "
+                                   "autopilot --state-dir overrides)")
+    allow_unsigned: str = param("", doc="comma-separated endpoints that accept unsigned frames with a key active: "
+                                        "'loopback', 'all' or an endpoint as given to --mavlink (tcpin:127.0.0.1:5760)")
+    timestamp_margin_s: float = param(30.0, unit="s", lo=1.0, hi=3600.0,
+                                      doc="added to the stored signing timestamp at start (covers frames sent after the last save)")
+    timestamp_save_period_s: float = param(10.0, unit="s", lo=1.0, hi=60.0,
+                                           doc="wall time between saves of the signing timestamp while it advances")
+
+    def validate(self) -> None:
+        from autopilot.mavlink.signing import parse_allow_unsigned, parse_hex_key, passphrase_to_key
+
+        given = [n for n in ("key", "passphrase", "key_file") if getattr(self, n)]
+        if len(given) > 1:
+            raise ConfigError(f"give only one of {given}", key=f"mavlink.signing.{given[1]}")
+        try:
+            if self.key:
+                parse_hex_key(self.key)
+            if self.passphrase:
+                passphrase_to_key(self.passphrase)
+        except ValueError as exc:
+            raise ConfigError(str(exc), key=f"mavlink.signing.{given[0]}") from None
+        try:
+            parse_allow_unsigned(self.allow_unsigned)
+        except ValueError as exc:
+            raise ConfigError(str(exc), key="mavlink.signing.allow_unsigned") from None
+        if self.timestamp_margin_s < self.timestamp_save_period_s:
+            raise ConfigError("must be at least timestamp_save_period_s (the frames sent after the last save "
+                              "must stay covered)", key="mavlink.signing.timestamp_margin_s")
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """The vehicle's MAVLink surface (endpoints are command-line options: ``--mavlink``)."""
+
+    signing: MavlinkSigningConfig = MavlinkSigningConfig()
+
+
+# --------------------------------------------------------------------------------------------
 # Link
 # --------------------------------------------------------------------------------------------
 
@@ -465,6 +518,7 @@ class Config:
     navigation: NavigationConfig = NavigationConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     failure: FailureConfig = FailureConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
 
     def validate(self) -> None:
         plant_hz = self.scenario.plant.integration_rate_hz

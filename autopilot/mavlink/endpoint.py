@@ -41,6 +41,15 @@ Receive mute (the MAVLink-signal failure of ``MAV_CMD_INJECT_FAILURE``, ``docs/f
 that arrives (and every one still queued) is dropped and counted in ``rx_muted``, before the GCS
 heartbeat tracking, so :meth:`~MavlinkEndpoint.gcs_seen` stops advancing and the GCS-loss failsafe
 runs as on a real link loss. Sending is unaffected (telemetry still goes out).
+
+MAVLink 2 signing (``autopilot/mavlink/signing.py``, ``signing=`` a
+:class:`~autopilot.mavlink.signing.VehicleSigning`): with a key active every frame sent is
+signed (each channel its own link id, the channel's ``link_id`` modulo 256) and every frame
+received is checked in the I/O thread, right after the mute and before anything else looks at
+it (GCS heartbeat tracking included): a dropped frame changes nothing and is counted by reason
+in the signing counters (``stats.rx_signing_dropped`` counts them all). Whether a channel
+accepts unsigned frames is decided when it opens (``Channel.allow_unsigned``, from its endpoint
+URL and peer address). :class:`Received` carries ``signed`` (a good signature of the active key).
 """
 
 from __future__ import annotations
@@ -58,6 +67,8 @@ from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from autopilot.mavlink.signing import VehicleSigning, Verdict  # noqa: E402
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
 PORT_STEP_PER_INSTANCE = 10
@@ -123,6 +134,7 @@ class EndpointStats:
     tx_dropped: int = 0  # TCP backlog full or socket error
     tcp_accepted: int = 0
     tcp_closed: int = 0
+    rx_signing_dropped: int = 0  # refused by the signing policy (reasons: VehicleSigning counters)
 
 
 @dataclass
@@ -144,6 +156,7 @@ class Channel:
     last_rx_wall_s: float | None = None
     rx_messages: int = 0
     rx: collections.deque = field(default_factory=lambda: collections.deque(maxlen=RX_QUEUE_PER_LINK))
+    allow_unsigned: bool = False  # signing: this link accepts unsigned frames (configuration)
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +164,7 @@ class Received:
     link_id: int
     msg: Any
     wall_s: float
+    signed: bool = False  # arrived with a good signature of the active signing key
 
 
 def _new_mav(system_id: int, component_id: int) -> Any:
@@ -172,6 +186,7 @@ class MavlinkEndpoint:
         urls: endpoint strings (see the module docstring).
         system_id, component_id: our MAVLink identity (component 1 = MAV_COMP_ID_AUTOPILOT1).
         clock: wall clock used for receive timestamps and GCS tracking (injectable for tests).
+        signing: the vehicle's MAVLink 2 signing (None: never signs, accepts unsigned).
     """
 
     def __init__(
@@ -180,7 +195,9 @@ class MavlinkEndpoint:
         system_id: int = 1,
         component_id: int = 1,
         clock: Callable[[], float] = time.monotonic,
+        signing: VehicleSigning | None = None,
     ) -> None:
+        self.signing = signing
         self.urls = [str(u) for u in urls]
         self.specs = [parse_endpoint(u) for u in self.urls]
         self.system_id = int(system_id)
@@ -217,7 +234,7 @@ class MavlinkEndpoint:
                     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                     s.setblocking(False)
                     s.bind(("0.0.0.0" if host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
-                    ch = self._add_channel(url, kind, s, addr=(host, port))
+                    ch = self._add_channel(url, kind, s, addr=(host, port), url=url)
                     self._udp.append((s, kind, url, (host, port)))
                     self.bound_addresses[url] = s.getsockname()
                     del ch
@@ -346,8 +363,11 @@ class MavlinkEndpoint:
         else:
             ch = self.channel(link_id)
             targets = [ch] if ch is not None and ch.alive else []
+        signing = self.signing
         for ch in targets:
             try:
+                if signing is not None:
+                    signing.prepare_packer(ch.packer, ch.link_id)
                 buf = msg.pack(ch.packer)
                 ch.packer.seq = (ch.packer.seq + 1) % 256
             except Exception:
@@ -364,12 +384,15 @@ class MavlinkEndpoint:
         return self.bound_addresses[url]
 
     # ---- internals ----------------------------------------------------------------------
-    def _add_channel(self, name: str, kind: str, sock: socket.socket | None, addr: tuple[str, int] | None = None) -> Channel:
+    def _add_channel(self, name: str, kind: str, sock: socket.socket | None, addr: tuple[str, int] | None = None,
+                     url: str | None = None) -> Channel:
+        sg = self.signing
+        allow = sg is not None and sg.allows_unsigned(url or name, addr)
         with self._chan_lock:
             link_id = self._next_id
             self._next_id += 1
             ch = Channel(link_id, name, kind, sock, _new_mav(self.system_id, self.component_id),
-                         _new_mav(self.system_id, self.component_id), addr=addr)
+                         _new_mav(self.system_id, self.component_id), addr=addr, allow_unsigned=allow)
             self._channels[link_id] = ch
         return ch
 
@@ -446,6 +469,14 @@ class MavlinkEndpoint:
                 # injected signal loss: dropped before the GCS tracking, so gcs_seen() ages
                 self.stats.rx_muted += 1
                 continue
+            signed = False
+            sg = self.signing
+            if sg is not None and sg.active:
+                verdict = sg.check_message(m, ch.allow_unsigned)
+                if not verdict.accepted:
+                    self.stats.rx_signing_dropped += 1
+                    continue
+                signed = verdict is Verdict.SIGNED
             ts, tc = _target_of(m)
             if (ts not in (None, 0, self.system_id)) or (tc not in (None, 0, self.component_id, mavlink.MAV_COMP_ID_ALL)):
                 if mtype != "HEARTBEAT":
@@ -465,7 +496,7 @@ class MavlinkEndpoint:
             q = ch.rx
             if len(q) >= RX_QUEUE_PER_LINK:
                 self.stats.rx_dropped += 1  # the append below pushes the oldest out
-            q.append(Received(ch.link_id, m, now))
+            q.append(Received(ch.link_id, m, now, signed))
 
     def _udp_channel_for(self, sock: socket.socket, kind: str, name: str, addr: tuple[str, int]) -> Channel | None:
         with self._chan_lock:
@@ -477,7 +508,7 @@ class MavlinkEndpoint:
             return None
         if peers >= MAX_UDP_PEERS:
             return None
-        return self._add_channel(f"{name}#{addr[0]}:{addr[1]}", kind, sock, addr=addr)
+        return self._add_channel(f"{name}#{addr[0]}:{addr[1]}", kind, sock, addr=addr, url=name)
 
     def _service_tcp_out(self, now: float) -> None:
         for t in self._tcp_out:
@@ -508,7 +539,7 @@ class MavlinkEndpoint:
                     connected = False
                 if connected and err == 0:
                     s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    t["chan"] = self._add_channel(t["url"], "tcp", s)
+                    t["chan"] = self._add_channel(t["url"], "tcp", s, addr=t["addr"], url=t["url"])
                     t["connecting"] = None
                 elif err != 0 or now - t["since"] > 3.0:
                     _close(s)
@@ -610,7 +641,7 @@ class MavlinkEndpoint:
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.stats.tcp_accepted += 1
-            self._add_channel(f"{url}#{addr[0]}:{addr[1]}", "tcpin", conn, addr=addr)
+            self._add_channel(f"{url}#{addr[0]}:{addr[1]}", "tcpin", conn, addr=addr, url=url)
 
     def _read_udp(self, udp: tuple[socket.socket, str, str, tuple[str, int]], now: float, buf_size: int) -> None:
         s, kind, name, _ = udp

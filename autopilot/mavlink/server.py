@@ -21,6 +21,12 @@ GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` an
 MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.commands.FailureInjector` (its SIM_
 settings are set through the parameter protocol, :meth:`ParamProtocol.set_values`; the
 MAVLink-signal failure mutes the endpoint's receive side, :meth:`MavlinkEndpoint.mute_rx`).
+
+MAVLink 2 signing (``autopilot/mavlink/signing.py``): the endpoint's ``signing`` checks and
+signs the frames; the server handles SETUP_SIGNING (refused while armed, and unsigned while a
+key is active; answered by a STATUSTEXT that never contains the key), saves the signing
+timestamp periodically and on :meth:`close`, and reports dropped frames (a rate-limited
+STATUSTEXT WARNING, also in the process log).
 """
 
 from __future__ import annotations
@@ -214,6 +220,8 @@ class MavlinkServer:
         self._status_sent: dict[tuple[int, str], float] = {}  # (link, status message) -> wall s
         self._last_refusal_wall = -math.inf
         self._last_error_wall = -math.inf
+        self.signing = getattr(endpoint, "signing", None)  # VehicleSigning or None
+        self._rx_signed = False  # the message being handled arrived with a good signature
 
     # ---- home ---------------------------------------------------------------------------
     def set_local_frame(self, frame: LocalFrame) -> None:
@@ -253,6 +261,8 @@ class MavlinkServer:
 
     def close(self) -> None:
         self.endpoint.close()
+        if self.signing is not None:
+            self.signing.close()  # the timestamp survives the restart
 
     # ---- sending ------------------------------------------------------------------------
     def _send(self, msg: Any, link_id: int | None) -> None:
@@ -300,6 +310,7 @@ class MavlinkServer:
         if received:
             self.current_snapshot()
         for rx in received:
+            self._rx_signed = rx.signed
             try:
                 self._handle(rx.msg, rx.link_id, wall)
             except Exception as exc:  # nothing a client sends may break the loop
@@ -312,6 +323,10 @@ class MavlinkServer:
         self.missions.tick(wall)
         self.commands.tick(wall)
         self.failures.tick()
+        if self.signing is not None:
+            text = self.signing.service(wall)
+            if text is not None:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
         self.params.service()
         self.forward_events()
         self._send_telemetry(sim, wall)
@@ -417,6 +432,16 @@ class MavlinkServer:
 
     def _on_heartbeat(self, msg: Any, link_id: int, wall: float) -> None:
         pass  # GCS tracking is done by the endpoint
+
+    def _on_setup_signing(self, msg: Any, link_id: int, wall: float) -> None:
+        """SETUP_SIGNING: install or remove the key (rules: ``signing.setup_signing_decision``).
+        Never logged with its content and never forwarded."""
+        if self.signing is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Signing setup refused: signing not supported here")
+            return
+        d = self.signing.handle_setup_signing(msg, armed=self.commander.armed, frame_signed=self._rx_signed)
+        sev = mavlink.MAV_SEVERITY_WARNING if d.action == "refuse" else mavlink.MAV_SEVERITY_NOTICE
+        self.statustext(sev, d.text)
 
     def _on_set_mode(self, msg: Any, link_id: int, wall: float) -> None:
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
