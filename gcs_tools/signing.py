@@ -59,12 +59,18 @@ def provision(vehicle: Vehicle, new_key: bytes | None, *, refusal_wait_s: float 
     since = time.time()
     vehicle.conn.mav.setup_signing_send(vehicle.target_system, vehicle.target_component, list(key),
                                         signing_timestamp())
-    end = time.monotonic() + refusal_wait_s
-    while time.monotonic() < end:
-        vehicle.recv(0.1)
-        for t in list(vehicle.statustexts):
-            if t.t_s >= since and t.text.startswith("Signing setup refused"):
-                raise SigningRefused(t.text)
+    # no GCS heartbeat under the old signing while the vehicle may already use the new one (it
+    # would only be dropped and counted there)
+    heartbeats, vehicle.gcs_heartbeat_enabled = vehicle.gcs_heartbeat_enabled, False
+    try:
+        end = time.monotonic() + refusal_wait_s
+        while time.monotonic() < end:
+            vehicle.recv(0.1)
+            for t in list(vehicle.statustexts):
+                if t.t_s >= since and t.text.startswith("Signing setup refused"):
+                    raise SigningRefused(t.text)
+    finally:
+        vehicle.gcs_heartbeat_enabled = heartbeats
     apply_signing(vehicle.conn, new_key)
     vehicle.wait_message("HEARTBEAT", confirm_wait_s, what="a vehicle HEARTBEAT under the new signing")
 

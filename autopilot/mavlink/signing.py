@@ -331,7 +331,7 @@ def setup_signing_decision(secret_key: bytes | Iterable[int], initial_timestamp:
     if armed:
         return SetupDecision("refuse", "Signing setup refused: vehicle armed")
     if key_active and not frame_signed:
-        return SetupDecision("refuse", "Signing setup refused: unsigned while signing is active")
+        return SetupDecision("refuse", "Signing setup refused: not signed")
     if len(key) != KEY_LEN:
         return SetupDecision("refuse", "Signing setup refused: bad key length")
     if is_zero_key(key):
@@ -606,9 +606,19 @@ class VehicleSigning:
             log.error("cannot save the signing key store %s: %s", self.store.path, exc)
 
     def close(self) -> None:
-        """Save the timestamp on the way out (if a key is, or was, active)."""
+        """Save the timestamp on the way out (if a key is, or was, active) and log the counters."""
         if self.store is not None and (self.state.active or self.store.path.exists()):
             self.save()
+        c = self.state.counters
+        if c.accepted_signed or c.accepted_unsigned or c.dropped() or c.setup_accepted or c.setup_refused:
+            log.info("%s", self.summary())
+
+    def summary(self) -> str:
+        """The counters in one line (the autopilot logs it when it stops)."""
+        c = self.state.counters
+        return (f"MAVLink signing counters: accepted {c.accepted_signed} signed, {c.accepted_unsigned} unsigned "
+                f"allowed; dropped {c.unsigned} unsigned, {c.bad_signature} bad signature, {c.replay} replayed, "
+                f"{c.stale} stale; SETUP_SIGNING {c.setup_accepted} accepted, {c.setup_refused} refused")
 
     def describe(self) -> str:
         """One line for the log: on/off, key fingerprint and source, timestamp (never the key)."""

@@ -211,7 +211,7 @@ def test_setup_signing_rules() -> None:
     d = sg.setup_signing_decision(KEY, 123, armed=True, key_active=False, frame_signed=False)
     assert d.action == "refuse" and "armed" in d.text
     d = sg.setup_signing_decision(KEY, 123, armed=False, key_active=True, frame_signed=False)
-    assert d.action == "refuse" and "unsigned" in d.text
+    assert d.action == "refuse" and "not signed" in d.text
     d = sg.setup_signing_decision(KEY, 123, armed=False, key_active=True, frame_signed=True)
     assert d.action == "set" and d.key == KEY and d.timestamp == 123
     d = sg.setup_signing_decision(KEY, 123, armed=False, key_active=False, frame_signed=False)
