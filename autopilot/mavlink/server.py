@@ -59,6 +59,7 @@ from autopilot.mavlink.commands import (  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
+from autopilot.mavlink.signing import SIGNATURE_BLOCK_LEN  # noqa: E402
 from autopilot.mavlink.telemetry import (  # noqa: E402
     MIN_INTERVAL_US,
     STREAM_FRAME_BYTES,
@@ -171,6 +172,7 @@ class MavlinkServer:
                  wall_clock: Callable[[], float] = time.monotonic,
                  unix_clock: Callable[[], float] = time.time) -> None:
         self.endpoint = endpoint
+        self.signing = getattr(endpoint, "signing", None)  # VehicleSigning or None (a fake endpoint)
         self.commander = commander
         self.store = mission_store
         self.registry = registry
@@ -220,7 +222,6 @@ class MavlinkServer:
         self._status_sent: dict[tuple[int, str], float] = {}  # (link, status message) -> wall s
         self._last_refusal_wall = -math.inf
         self._last_error_wall = -math.inf
-        self.signing = getattr(endpoint, "signing", None)  # VehicleSigning or None
         self._rx_signed = False  # the message being handled arrived with a good signature
 
     # ---- home ---------------------------------------------------------------------------
@@ -267,13 +268,18 @@ class MavlinkServer:
     # ---- sending ------------------------------------------------------------------------
     def _send(self, msg: Any, link_id: int | None) -> None:
         """A protocol reply or event: sent now, charged to the budget, never refused."""
-        n = frame_bytes(msg)
+        n = frame_bytes(msg) + self._signature_bytes()
         if link_id is None:
             for ch in self.endpoint.channels():
                 self.budget.charge(ch.link_id, n, self._wall)
         else:
             self.budget.charge(link_id, n, self._wall)
         self.endpoint.send(msg, link_id)
+
+    def _signature_bytes(self) -> int:
+        """Bytes a signature adds to every frame sent now (the send budget counts them)."""
+        sg = self.signing
+        return SIGNATURE_BLOCK_LEN if sg is not None and sg.active else 0
 
     def telemetry_dropped(self, link_id: int) -> int:
         """Stream messages skipped on ``link_id`` because its send budget was spent."""
@@ -376,8 +382,9 @@ class MavlinkServer:
                 names.remove("HEARTBEAT")
                 names.insert(0, "HEARTBEAT")
         budget = self.budget
+        sig = self._signature_bytes()
         for name in names:
-            n = STREAM_FRAME_BYTES[name]
+            n = STREAM_FRAME_BYTES[name] + sig
             targets = due[name]
             if name not in BUDGET_EXEMPT:
                 floor = name in STATUS_FLOOR
