@@ -463,9 +463,12 @@ class DropReporter:
     def __init__(self, period_s: float = REPORT_PERIOD_S) -> None:
         self.period_s = float(period_s)
         self._reported: dict[Verdict, int] = {}
+        self._reported_total = 0
         self._last_s = -math.inf
 
     def poll(self, counters: SigningCounters, wall_s: float) -> str | None:
+        if counters.dropped() == self._reported_total:
+            return None  # the common case, every control-loop pass: nothing new
         now = counters.by_reason()
         new = {r: n - self._reported.get(r, 0) for r, n in now.items() if n > self._reported.get(r, 0)}
         if not new:
@@ -475,6 +478,7 @@ class DropReporter:
             return None
         self._last_s = wall_s
         self._reported = dict(now)
+        self._reported_total = sum(now.values())
         parts = [f"{n} {DROP_REASONS[r]}" for r, n in new.items()]
         return f"Signing: dropped {', '.join(parts)} (total {counters.dropped()})"
 
