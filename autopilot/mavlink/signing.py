@@ -288,8 +288,7 @@ class SigningState:
                  src_component: int) -> Verdict:
         if not signed or len(frame) < 12 + SIGNATURE_BLOCK_LEN or frame[0] != 0xFD:
             return Verdict.UNSIGNED
-        mv = memoryview(frame)
-        if frame_signature(key, mv[:-6]) != bytes(mv[-6:]):
+        if frame_signature(key, frame[:-6]) != frame[-6:]:
             return Verdict.BAD_SIGNATURE
         link_id, ts = signature_fields(frame)
         stream = (link_id, int(src_system), int(src_component))
