@@ -269,7 +269,7 @@ class MavlinkSigningConfig:
                                    "autopilot --state-dir overrides)")
     allow_unsigned: str = param("", doc="comma-separated endpoints that accept unsigned frames with a key active: "
                                         "'loopback', 'all' or an endpoint as given to --mavlink (tcpin:127.0.0.1:5760)")
-    timestamp_margin_s: float = param(30.0, unit="s", lo=1.0, hi=3600.0,
+    timestamp_margin_s: float = param(10.0, unit="s", lo=1.0, hi=3600.0,
                                       doc="added to the stored signing timestamp at start (covers frames sent after the last save)")
     timestamp_save_period_s: float = param(10.0, unit="s", lo=1.0, hi=60.0,
                                            doc="wall time between saves of the signing timestamp while it advances")

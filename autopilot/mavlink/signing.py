@@ -497,7 +497,7 @@ class VehicleSigning:
     """
 
     def __init__(self, store: KeyStore | None = None, config_key: bytes | None = None,
-                 allow_unsigned: Iterable[str] = (), margin_s: float = 30.0, save_period_s: float = 10.0,
+                 allow_unsigned: Iterable[str] = (), margin_s: float = 10.0, save_period_s: float = 10.0,
                  unix_clock: Callable[[], float] = time.time) -> None:
         self.store = store
         self.allow_unsigned = tuple(allow_unsigned)
