@@ -287,6 +287,8 @@ class Recorder:
         self._last_flush = 0.0
 
     def _on_rx(self, msg: Any) -> None:
+        if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
+            return  # a signing key never goes into a log (MAVLink signing spec)
         t = getattr(msg, "_timestamp", None) or time.time()
         assert self.tlog is not None and self.csv is not None
         self.tlog.write(msg, t)

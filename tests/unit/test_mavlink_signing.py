@@ -408,3 +408,67 @@ def test_endpoint_signs_checks_and_counts() -> None:
             conn.close()
     finally:
         ep.close()
+
+
+# ---- ground tools -----------------------------------------------------------------------------------
+def test_gcs_signing_arguments() -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    gcs_link.add_signing_arguments(ap)
+    assert gcs_link.signing_key(ap.parse_args([])) is None
+    assert gcs_link.signing_key(ap.parse_args(["--signing-key", KEY.hex()])) == KEY
+    assert gcs_link.signing_key(ap.parse_args(["--signing-passphrase", "abc"])) == sg.passphrase_to_key("abc")
+    for bad in (["--signing-key", "123"], ["--signing-key", KEY.hex(), "--signing-passphrase", "x"],
+                ["--signing-passphrase", ""]):
+        with pytest.raises(SystemExit):
+            ap.parse_args(bad)
+
+
+def test_recorder_keeps_setup_signing_out_of_the_tlog(tmp_path) -> None:
+    from gcs_tools.record import Recorder
+
+    class FakeVehicle:
+        target_system = 1
+
+        def __init__(self) -> None:
+            self.rx, self.tx = [], []
+
+        def add_listener(self, fn, sent: bool = False) -> None:
+            (self.tx if sent else self.rx).append(fn)
+
+        def remove_listener(self, fn) -> None:
+            pass
+
+    v = FakeVehicle()
+    rec = Recorder(v, tmp_path, "t")
+    rec.start(request=False)
+    gcs = _gcs(None)
+    setup = mavlink.MAVLink_setup_signing_message(1, 1, list(KEY), 1)
+    setup.pack(gcs)
+    hb = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+    hb.pack(gcs)
+    for fn in v.tx + v.rx:
+        fn(setup)
+        fn(hb)
+    rec.stop()
+    data = (tmp_path / "t.tlog").read_bytes()
+    assert rec.tlog.count == 2  # the two heartbeats
+    assert KEY not in data
+
+
+def test_flood_frames_signed_with_a_key_pass_the_check() -> None:
+    from gcs_tools.flood import mixed_flood
+
+    st = sg.SigningState(KEY)
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    msgs = [m for m in p.parse_buffer(mixed_flood(400, signing_key=KEY)) if m.get_type() != "BAD_DATA"]
+    assert len(msgs) > 100
+    import collections
+
+    n = collections.Counter(_check(st, bytes(m.get_msgbuf())) for m in msgs)
+    # the intact frames pass; a bit flipped in a signature (outside the CRC) or in the signed
+    # flag is caught here; timestamps rise frame by frame: nothing is a replay
+    assert n[sg.Verdict.SIGNED] > 100 and n[sg.Verdict.REPLAY] == n[sg.Verdict.STALE] == 0
+    assert n[sg.Verdict.SIGNED] > 5 * (n[sg.Verdict.BAD_SIGNATURE] + n[sg.Verdict.UNSIGNED])
