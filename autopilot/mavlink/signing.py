@@ -40,8 +40,8 @@ STATUSTEXT, and the message is never forwarded.
 Key store (:class:`KeyStore`): one small JSON file per vehicle instance
 (``mavlink-signing-<I>.json`` in the state directory, mode 0600) holding the key and the
 timestamp, written atomically (temporary file, fsync, rename) when the key changes, every
-``timestamp_save_period_s`` of wall time while the timestamp advances and when the autopilot
-stops. On load the timestamp is the stored one plus ``timestamp_margin_s`` (the frames sent
+``timestamp_save_period_s`` of wall time while the timestamp advances (in a worker thread: the
+control loop never waits for the disk) and when the autopilot stops. On load the timestamp is the stored one plus ``timestamp_margin_s`` (the frames sent
 after the last save are covered), and never behind the wall clock.
 
 Counters (:class:`SigningCounters`) are plain ints read from any thread; :class:`DropReporter`
@@ -516,6 +516,14 @@ class VehicleSigning:
         self.state = SigningState(key, ts, floor, unix_clock=unix_clock)
         self._saved_ts = -1
         self._last_save_wall: float | None = None
+        # saves run in a worker thread: the control loop never waits for the disk (an fsync can
+        # take tens of ms on a busy machine, several 4 ms frames)
+        self._save_lock = threading.Lock()
+        self._save_wanted = threading.Event()
+        self._saver: threading.Thread | None = None
+        self._closing = False
+        self._save_requests = 0
+        self._saves_done = 0
         if store is not None and key is not None and (stored is None or stored.key != key):
             self.save()
 
@@ -582,7 +590,7 @@ class VehicleSigning:
             self.state.set_key(d.key, d.timestamp)
             log.warning("SETUP_SIGNING from %d/%d: new key %s installed", msg.get_srcSystem(),
                         msg.get_srcComponent(), key_fingerprint(d.key))
-        self.save()
+        self.request_save()
         return d
 
     def service(self, wall_s: float) -> str | None:
@@ -593,23 +601,57 @@ class VehicleSigning:
         elif wall_s - self._last_save_wall >= self.save_period_s:
             self._last_save_wall = wall_s
             if self.state.active and self.state.timestamp != self._saved_ts:
-                self.save()
+                self.request_save()
         return self.reporter.poll(self.state.counters, wall_s)
 
     def save(self) -> None:
-        """Write the key and the current timestamp to the store (errors are logged, not raised:
-        the vehicle keeps flying signed with the key it has)."""
+        """Write the key and the current timestamp to the store now (errors are logged, not
+        raised: the vehicle keeps flying signed with the key it has)."""
         if self.store is None:
             return
-        ts = self.state.now_timestamp()
-        try:
-            self.store.save(self.state.key, ts)
-            self._saved_ts = self.state.timestamp
-        except OSError as exc:
-            log.error("cannot save the signing key store %s: %s", self.store.path, exc)
+        with self._save_lock:
+            key, ts = self.state.key, self.state.now_timestamp()
+            try:
+                self.store.save(key, ts)
+                self._saved_ts = self.state.timestamp
+            except OSError as exc:
+                log.error("cannot save the signing key store %s: %s", self.store.path, exc)
+
+    def request_save(self) -> None:
+        """:meth:`save` in the background (returns at once)."""
+        if self.store is None or self._closing:
+            return
+        self._save_requests += 1
+        if self._saver is None:
+            self._saver = threading.Thread(target=self._save_worker, name="signing-store", daemon=True)
+            self._saver.start()
+        self._save_wanted.set()
+
+    def _save_worker(self) -> None:
+        while True:
+            self._save_wanted.wait()
+            self._save_wanted.clear()
+            if self._closing:
+                return
+            n = self._save_requests
+            self.save()
+            self._saves_done = n
+
+    def wait_saved(self, timeout_s: float = 5.0) -> bool:
+        """Wait until every requested save is on disk (tests); False on timeout."""
+        end = time.monotonic() + timeout_s
+        while self._saves_done < self._save_requests:
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.005)
+        return True
 
     def close(self) -> None:
         """Save the timestamp on the way out (if a key is, or was, active) and log the counters."""
+        self._closing = True
+        if self._saver is not None:
+            self._save_wanted.set()
+            self._saver.join(timeout=5.0)
         if self.store is not None and (self.state.active or self.store.path.exists()):
             self.save()
         c = self.state.counters

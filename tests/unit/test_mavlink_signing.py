@@ -233,6 +233,7 @@ def test_vehicle_signing_handles_setup_and_persists(tmp_path) -> None:
     assert not vs.active and not store.path.exists()
     assert vs.handle_setup_signing(m, armed=False, frame_signed=False).action == "set"
     assert vs.active and vs.state.key == KEY
+    assert vs.wait_saved()  # saved by a worker thread, not by the control loop
     saved = store.load()
     assert saved is not None and saved.key == KEY
     assert stat.S_IMODE(os.stat(store.path).st_mode) == 0o600
@@ -242,11 +243,13 @@ def test_vehicle_signing_handles_setup_and_persists(tmp_path) -> None:
     assert vs.handle_setup_signing(m2, armed=False, frame_signed=False).action == "refuse"
     assert vs.state.key == KEY
     assert vs.handle_setup_signing(m2, armed=False, frame_signed=True).action == "set"
+    assert vs.wait_saved()
     assert vs.state.key == OTHER and store.load().key == OTHER
     # the all-zero key removes signing, and the removal persists
     m3 = _parse(_gcs(None).setup_signing_encode(1, 1, [0] * 32, 0).pack(_gcs(None)))
     assert vs.handle_setup_signing(m3, armed=False, frame_signed=True).action == "remove"
     assert not vs.active
+    assert vs.wait_saved()
     assert store.load().key is None
     assert not sg.VehicleSigning(store, unix_clock=lambda: clock[0]).active
     assert (vs.state.counters.setup_accepted, vs.state.counters.setup_refused) == (3, 2)
@@ -280,10 +283,12 @@ def test_timestamp_saved_periodically_and_on_close(tmp_path) -> None:
     clock[0] += 5.0
     vs.state.next_tx_timestamp()
     vs.service(5.0)
+    assert vs.wait_saved()
     assert store.load().timestamp == first  # not yet
     clock[0] += 6.0
     vs.state.next_tx_timestamp()
     vs.service(11.0)
+    assert vs.wait_saved()
     assert store.load().timestamp >= sg.unix_to_timestamp(NOW + 11.0)
     clock[0] += 1.0
     vs.close()
