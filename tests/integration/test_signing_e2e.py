@@ -51,7 +51,10 @@ NO_ANSWER_S = 1.5  # how long a dropped command is given to (not) be answered
 # ---- processes ----------------------------------------------------------------------------------
 def _start_autopilot(processes: ProcessManager, zenoh_ep: str, state_dir: Path, ports: list[int], *extra: str,
                      name: str = "autopilot"):
-    args = ["-m", "autopilot", "--scenario", "ground-start", "--connect", zenoh_ep, "--state-dir", str(state_dir)]
+    # no idle auto-disarm: the test keeps the vehicle armed on the ground while SETUP_SIGNING is
+    # tried (10 s of simulated time pass quickly in unpaced lockstep)
+    args = ["-m", "autopilot", "--scenario", "ground-start", "--connect", zenoh_ep, "--state-dir", str(state_dir),
+            "--set", "failsafe.auto_disarm_idle_s=0"]
     for p in ports:
         args += ["--mavlink", f"tcpin:127.0.0.1:{p}"]
     ap = processes.start(name, args + list(extra))
