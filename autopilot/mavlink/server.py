@@ -21,6 +21,12 @@ GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` an
 MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.commands.FailureInjector` (its SIM_
 settings are set through the parameter protocol, :meth:`ParamProtocol.set_values`; the
 MAVLink-signal failure mutes the endpoint's receive side, :meth:`MavlinkEndpoint.mute_rx`).
+
+MAVLink 2 signing (``autopilot/mavlink/signing.py``): the endpoint's ``signing`` checks and
+signs the frames; the server handles SETUP_SIGNING (refused while armed, and unsigned while a
+key is active; answered by a STATUSTEXT that never contains the key), saves the signing
+timestamp periodically and on :meth:`close`, and reports dropped frames (a rate-limited
+STATUSTEXT WARNING, also in the process log).
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from autopilot.mavlink.commands import (  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
+from autopilot.mavlink.signing import SIGNATURE_BLOCK_LEN  # noqa: E402
 from autopilot.mavlink.telemetry import (  # noqa: E402
     MIN_INTERVAL_US,
     STREAM_FRAME_BYTES,
@@ -165,6 +172,7 @@ class MavlinkServer:
                  wall_clock: Callable[[], float] = time.monotonic,
                  unix_clock: Callable[[], float] = time.time) -> None:
         self.endpoint = endpoint
+        self.signing = getattr(endpoint, "signing", None)  # VehicleSigning or None (a fake endpoint)
         self.commander = commander
         self.store = mission_store
         self.registry = registry
@@ -214,6 +222,7 @@ class MavlinkServer:
         self._status_sent: dict[tuple[int, str], float] = {}  # (link, status message) -> wall s
         self._last_refusal_wall = -math.inf
         self._last_error_wall = -math.inf
+        self._rx_signed = False  # the message being handled arrived with a good signature
 
     # ---- home ---------------------------------------------------------------------------
     def set_local_frame(self, frame: LocalFrame) -> None:
@@ -253,17 +262,24 @@ class MavlinkServer:
 
     def close(self) -> None:
         self.endpoint.close()
+        if self.signing is not None:
+            self.signing.close()  # the timestamp survives the restart
 
     # ---- sending ------------------------------------------------------------------------
     def _send(self, msg: Any, link_id: int | None) -> None:
         """A protocol reply or event: sent now, charged to the budget, never refused."""
-        n = frame_bytes(msg)
+        n = frame_bytes(msg) + self._signature_bytes()
         if link_id is None:
             for ch in self.endpoint.channels():
                 self.budget.charge(ch.link_id, n, self._wall)
         else:
             self.budget.charge(link_id, n, self._wall)
         self.endpoint.send(msg, link_id)
+
+    def _signature_bytes(self) -> int:
+        """Bytes a signature adds to every frame sent now (the send budget counts them)."""
+        sg = self.signing
+        return SIGNATURE_BLOCK_LEN if sg is not None and sg.active else 0
 
     def telemetry_dropped(self, link_id: int) -> int:
         """Stream messages skipped on ``link_id`` because its send budget was spent."""
@@ -300,6 +316,7 @@ class MavlinkServer:
         if received:
             self.current_snapshot()
         for rx in received:
+            self._rx_signed = rx.signed
             try:
                 self._handle(rx.msg, rx.link_id, wall)
             except Exception as exc:  # nothing a client sends may break the loop
@@ -312,6 +329,10 @@ class MavlinkServer:
         self.missions.tick(wall)
         self.commands.tick(wall)
         self.failures.tick()
+        if self.signing is not None:
+            text = self.signing.service(wall)
+            if text is not None:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, text)
         self.params.service()
         self.forward_events()
         self._send_telemetry(sim, wall)
@@ -361,8 +382,9 @@ class MavlinkServer:
                 names.remove("HEARTBEAT")
                 names.insert(0, "HEARTBEAT")
         budget = self.budget
+        sig = self._signature_bytes()
         for name in names:
-            n = STREAM_FRAME_BYTES[name]
+            n = STREAM_FRAME_BYTES[name] + sig
             targets = due[name]
             if name not in BUDGET_EXEMPT:
                 floor = name in STATUS_FLOOR
@@ -417,6 +439,16 @@ class MavlinkServer:
 
     def _on_heartbeat(self, msg: Any, link_id: int, wall: float) -> None:
         pass  # GCS tracking is done by the endpoint
+
+    def _on_setup_signing(self, msg: Any, link_id: int, wall: float) -> None:
+        """SETUP_SIGNING: install or remove the key (rules: ``signing.setup_signing_decision``).
+        Never logged with its content and never forwarded."""
+        if self.signing is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Signing setup refused: signing not supported here")
+            return
+        d = self.signing.handle_setup_signing(msg, armed=self.commander.armed, frame_signed=self._rx_signed)
+        sev = mavlink.MAV_SEVERITY_WARNING if d.action == "refuse" else mavlink.MAV_SEVERITY_NOTICE
+        self.statustext(sev, d.text)
 
     def _on_set_mode(self, msg: Any, link_id: int, wall: float) -> None:
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
