@@ -129,7 +129,7 @@ class AutopilotProcess:
         """``estimator`` overrides ``config.estimator.kind`` (so the EKF_KIND parameter shows the
         kind in use); ``endpoint`` replaces the MAVLink endpoint built from ``mavlink_urls``
         (tests pass a fake one)."""
-        from autopilot.plant_link import plant_endpoint
+        from autopilot.plant_link.security import autopilot_endpoints
 
         self.instance = int(instance)
         if estimator is not None and estimator != config.estimator.kind:
@@ -152,8 +152,8 @@ class AutopilotProcess:
         self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.frame,
                                     on_calibrate=self._calibrate, on_param_same_value=self.sim.set_again)
         link = config.link
-        self.connect = connect or [plant_endpoint(link.listen_host, link.base_port, self.instance)]
-        self.listen = listen or []
+        # direct link: the plant's default endpoint; routed (link.router): the router
+        self.listen, self.connect = autopilot_endpoints(link, self.instance, connect, listen)
         self.log_dir = Path(log_dir) if log_dir else None
         self.stats = LoopStats()
         self.overruns = self._new_overrun_monitor()
@@ -336,13 +336,18 @@ class AutopilotProcess:
 
         link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
                                listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw,
-                               on_clock=on_clock, low_latency=self.config.link.low_latency)
+                               on_clock=on_clock, low_latency=self.config.link.low_latency, link=self.config.link,
+                               stop_requested=self._stop.is_set)
         self._link = link
         frames = link.sensors
         self._open_log()
         t_start = time.monotonic()
         try:
-            link.open()
+            try:
+                link.open()
+            except InterruptedError as exc:  # stopped while waiting for the router (routed link)
+                log.info("%s", exc)
+                return 0
             link.send_hello()
             while not self._stop.is_set():
                 if duration_s is not None and time.monotonic() - t_start > duration_s:
@@ -618,6 +623,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="zenoh endpoint of the plant (default tcp/<link.listen_host>:<link.base_port+I>)")
     p.add_argument("--listen", action="append", default=None, metavar="ZENOH_ENDPOINT",
                    help="zenoh endpoint to listen on as well (optional)")
+    p.add_argument("--router", default=None, metavar="ZENOH_ENDPOINT",
+                   help="reach the plant through the zenoh router at this endpoint (python -m sitl.router) as its "
+                        "client (default link.router; empty: direct peer link)")
     p.add_argument("--log", type=Path, default=None, metavar="DIR", help="write autopilot-<I>.csv and autopilot.log here")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (wall clock)")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
@@ -634,6 +642,14 @@ def main(argv: list[str] | None = None) -> int:
                         handlers=handlers)
     try:
         config = config_from_args(args)
+        if args.router is not None:  # --router overrides link.router (checked like it)
+            config = dataclasses.replace(config, link=dataclasses.replace(config.link, router=args.router))
+            config.link.validate()
+        from autopilot.plant_link.security import autopilot_endpoints, session_config
+        from autopilot.plant_link.transport import check_link_files
+        zl, zc = autopilot_endpoints(config.link, args.instance, args.connect, args.listen)
+        session_config("autopilot", config.link, listen=zl, connect=zc, instance=args.instance)
+        check_link_files(config.link, "autopilot", args.instance)
     except ValueError as exc:
         print(f"autopilot: {exc}", file=sys.stderr)
         return 2

@@ -16,7 +16,7 @@ Examples::
     sitl --speedup max --scenario paper-nominal --truth-log out/truth.csv
     sitl --instance 1 --speedup 4          # second vehicle: port 7448, keys quad/1/..., lockstep <= 4x
     sitl --free-running                    # free-running at real time (ESC-style command timeout)
-    sitl --connect tcp/10.0.0.2:7447       # also reach a zenoh router
+    sitl --router tcp/10.0.0.1:7446        # through a zenoh router (python -m sitl.router) on another host
 
 Exit codes: 0 clean stop (signal or --duration), 1 runtime/link error, 2 bad arguments or
 configuration (the message names the file and key).
@@ -29,6 +29,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import logging  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
@@ -85,7 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="zenoh endpoint to listen on (repeatable; default tcp/<link.listen_host>:<base_port+I>)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="zenoh endpoint to connect to, e.g. a router (repeatable)")
+                   help="zenoh endpoint to connect to as well (repeatable)")
+    p.add_argument("--router", default=None, metavar="ENDPOINT",
+                   help="reach the autopilot through the zenoh router at ENDPOINT (e.g. tcp/10.0.0.1:7446, "
+                        "python -m sitl.router) as its client; the plant then listens nowhere unless --listen "
+                        "(default link.router)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of simulated time")
     p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     return p
@@ -107,6 +112,23 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         config = config_from_args(args)
+    except ConfigError as exc:
+        print(f"sitl: configuration error: {exc}", file=sys.stderr)
+        return 2
+    from autopilot.plant_link.security import plant_endpoints, session_config
+    from autopilot.plant_link.transport import check_link_files
+
+    if args.router is not None:
+        try:
+            config = dataclasses.replace(config, link=dataclasses.replace(config.link, router=args.router))
+            config.link.validate()
+        except ConfigError as exc:
+            print(f"sitl: --router {args.router!r}: {exc}", file=sys.stderr)
+            return 2
+    try:
+        listen, connect = plant_endpoints(config.link, args.instance, args.listen, args.connect)
+        session_config("plant", config.link, listen=listen, connect=connect, instance=args.instance)
+        check_link_files(config.link, "plant", args.instance)
     except ConfigError as exc:
         print(f"sitl: configuration error: {exc}", file=sys.stderr)
         return 2

@@ -61,6 +61,8 @@ import numpy as np
 from autopilot import plant_link as pl
 from autopilot.configuration import Config
 from autopilot.plant_link import codec
+from autopilot.plant_link.security import plant_endpoints, session_config
+from autopilot.plant_link.transport import open_link_session
 
 log = logging.getLogger("sitl")
 
@@ -158,9 +160,8 @@ class PlantServer:
         self._rate_sim0 = 0
         self._status_wall0 = 0.0
         self._status_sim0 = 0
-        self.listen = list(listen) if listen is not None else [
-            pl.plant_endpoint(self.link.listen_host, self.link.base_port, self.instance)]
-        self.connect = list(connect or [])
+        # direct link: listen on the default endpoint; routed (link.router): connect to the router
+        self.listen, self.connect = plant_endpoints(self.link, self.instance, listen, connect or [])
         self.truth_log = truth_log
         self.duration_us = None if duration_s is None else int(round(duration_s * 1e6))
         self.keys = pl.link_keys(self.link.key_prefix, self.instance)
@@ -206,8 +207,11 @@ class PlantServer:
     def _open(self) -> None:
         import zenoh
 
-        log.info("zenoh peer: listen %s, connect %s, multicast scouting off", self.listen, self.connect or "[]")
-        self._session = zenoh.open(pl.plant_zenoh_config(self.listen, self.connect, self.link.low_latency))
+        cfg = session_config("plant", self.link, listen=self.listen, connect=self.connect, instance=self.instance)
+        log.info("zenoh %s: listen %s, connect %s, multicast scouting off%s%s", cfg["mode"], self.listen,
+                 self.connect or "[]", ", TLS" if self.link.tls.enabled else "",
+                 ", access control" if "access_control" in cfg else "")
+        self._session = open_link_session(cfg, stop_requested=self._stop.is_set, what="plant link")
         # Lockstep waits for answers anyway, so never drop; free-running must not stall on a slow peer.
         cc = zenoh.CongestionControl.BLOCK if self.lockstep else zenoh.CongestionControl.DROP
         for name in ("sensors", "truth", "clock"):
@@ -475,7 +479,11 @@ class PlantServer:
     # -- main loops -----------------------------------------------------------------------------
     def run(self) -> int:
         """Serve until stopped; returns the process exit code (0 clean stop)."""
-        self._open()
+        try:
+            self._open()
+        except InterruptedError as exc:  # SIGINT/SIGTERM while waiting for the router
+            log.info("%s", exc)
+            return 0
         try:
             self._t_start_wall = time.monotonic()
             self._last_status = self._t_start_wall

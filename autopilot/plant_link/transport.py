@@ -2,7 +2,9 @@
 
 What goes over the wire is ``docs/plant-link.md`` (normative), implemented by
 :mod:`autopilot.plant_link.schema` (tables) and :mod:`autopilot.plant_link.codec` (bytes); this
-module only moves those bytes: zenoh peer configurations for both ends (page "Transport") and
+module only moves those bytes: zenoh configurations for both ends (page "Transport"; built by
+:mod:`autopilot.plant_link.security` from ``[link]``: direct peer link or through a router, TLS,
+access control), :func:`open_link_session` (opens one, waiting for a router) and
 :class:`PlantLinkClient`, the autopilot's end of the link (also used by tests and tools).
 zenoh is imported only when a session is opened or a configuration is built.
 """
@@ -11,8 +13,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import threading
+import time
 from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
@@ -25,6 +29,13 @@ from autopilot.plant_link.codec import (
     encode_sim,
     peek_header,
     truth_frame,
+)
+from autopilot.plant_link.security import (
+    LinkSecurityError,
+    autopilot_endpoints,
+    plant_endpoints,
+    session_config,
+    tls_files,
 )
 from autopilot.plant_link.schema import (
     FLAG_HELLO,
@@ -41,6 +52,11 @@ from autopilot.samples import RotorCommand
 
 if TYPE_CHECKING:  # zenoh is imported only when used
     import zenoh
+
+    from autopilot.configuration.schema import LinkConfig
+
+__all__ = ["LinkSecurityError", "PlantLinkClient", "autopilot_endpoints", "autopilot_zenoh_config",
+           "check_link_files", "open_link_session", "plant_endpoint", "plant_endpoints", "plant_zenoh_config"]
 
 log = logging.getLogger("autopilot.plant_link")
 
@@ -74,27 +90,87 @@ def _zenoh_config_dict(listen: Sequence[str], connect: Sequence[str],
 
 
 def plant_zenoh_config(listen: Sequence[str] = ("tcp/127.0.0.1:7447",), connect: Sequence[str] = (),
-                       low_latency: bool = True) -> zenoh.Config:
+                       low_latency: bool = True, *, link: LinkConfig | None = None,
+                       instance: int = 0) -> zenoh.Config:
     """zenoh config of the plant: a peer listening on ``listen`` (loopback by default), optionally
-    also connecting to ``connect`` (e.g. a router), multicast scouting off, the low-latency
-    transport unless ``low_latency`` is false (``link.low_latency``)."""
+    also connecting to ``connect``, multicast scouting off, the low-latency transport unless
+    ``low_latency`` is false (``link.low_latency``).
+
+    With ``link`` the configuration follows ``[link]`` instead (``low_latency`` is then
+    ``link.low_latency``): a client of ``link.router`` when routed, TLS and access control when
+    enabled (:func:`autopilot.plant_link.security.session_config`)."""
     import zenoh
 
-    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, None, low_latency)))
+    if link is not None:
+        d = session_config("plant", link, listen=listen, connect=connect, instance=instance)
+    else:
+        d = _zenoh_config_dict(listen, connect, None, low_latency)
+    return zenoh.Config.from_json5(json.dumps(d))
 
 
 def autopilot_zenoh_config(connect: Sequence[str] = ("tcp/127.0.0.1:7447",), listen: Sequence[str] = (),
-                           connect_timeout_s: float | None = None, low_latency: bool = True) -> zenoh.Config:
-    """zenoh config of the autopilot side: a peer that connects to the plant (or a router) and,
-    by default, listens nowhere; multicast scouting off.
+                           connect_timeout_s: float | None = None, low_latency: bool = True, *,
+                           link: LinkConfig | None = None, instance: int = 0) -> zenoh.Config:
+    """zenoh config of the autopilot side: a peer that connects to the plant and, by default,
+    listens nowhere; multicast scouting off. With ``link``: as ``[link]`` says (a client of the
+    router when routed, TLS, access control), see :func:`plant_zenoh_config`.
 
     ``connect_timeout_s=None`` opens the session at once and keeps retrying in the background (the
     plant may start later); a number makes :func:`zenoh.open` wait that long for the connection
-    and fail if no endpoint answers.
+    and fail if no endpoint answers. (Routed: the time of one attempt, see :func:`open_link_session`.)
     """
     import zenoh
 
-    return zenoh.Config.from_json5(json.dumps(_zenoh_config_dict(listen, connect, connect_timeout_s, low_latency)))
+    if link is not None:
+        d = session_config("autopilot", link, listen=listen, connect=connect, instance=instance,
+                           connect_timeout_s=connect_timeout_s)
+    else:
+        d = _zenoh_config_dict(listen, connect, connect_timeout_s, low_latency)
+    return zenoh.Config.from_json5(json.dumps(d))
+
+
+def check_link_files(link: LinkConfig, role: str, instance: int | None = None) -> None:
+    """Raise :class:`LinkSecurityError` (naming the key) if TLS is on and a certificate or key
+    file of ``role`` does not exist (the path templates resolved for this role and instance)."""
+    if not link.tls.enabled:
+        return
+    for key, path in tls_files(link.tls, role, instance).items():
+        if not os.path.isfile(path):
+            raise LinkSecurityError(f"key '{key}': file {path!r} (for {role}"
+                                    f"{'' if instance is None or role == 'router' else f' {instance}'}) does not exist",
+                                    key=key)
+
+
+def open_link_session(config: dict, *, stop_requested: Callable[[], bool] | None = None,
+                      what: str = "plant link") -> zenoh.Session:
+    """Open a zenoh session from a :func:`~autopilot.plant_link.security.session_config` dict.
+
+    A peer opens at once (it retries its connections in the background). A client (routed) can
+    only open once its router answers, so each attempt waits ``connect.timeout_ms`` and, while
+    ``stop_requested`` is given and false, the next attempt follows (either side may start
+    before the router; a signal stops the wait within one attempt). Without ``stop_requested`` a
+    client makes one attempt. Raises ``zenoh.ZError`` when it gives up, ``InterruptedError`` when
+    stopped while waiting.
+    """
+    import zenoh
+
+    text = json.dumps(config)
+    if config.get("mode") != "client" or stop_requested is None:
+        return zenoh.open(zenoh.Config.from_json5(text))
+    attempt, t0 = 0, time.monotonic()
+    while True:
+        t_try = time.monotonic()
+        try:
+            return zenoh.open(zenoh.Config.from_json5(text))
+        except zenoh.ZError as exc:
+            if time.monotonic() - t_try < 0.2:
+                time.sleep(0.5)  # an attempt that failed at once (e.g. bad address): do not spin
+            attempt += 1
+            if attempt == 1 or attempt % 10 == 0:
+                log.warning("%s: router %s not reachable yet (%s); retrying (%.0f s so far)", what,
+                            ", ".join(config["connect"]["endpoints"]), str(exc).split(" at ")[0], time.monotonic() - t0)
+        if stop_requested():
+            raise InterruptedError(f"{what}: stopped while waiting for the router")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -116,6 +192,12 @@ class PlantLinkClient:
     the samples it uses, with :meth:`decode_truth_payload` (the autopilot needs truth only for
     SIM_STATE telemetry unless it flies on truth, so this keeps ~30 us per frame of decoding
     off a thread that competes with the control loop).
+
+    ``link`` (a ``[link]`` configuration) makes the session follow it: a client of
+    ``link.router`` when routed (``open`` then waits for the router, retrying while
+    ``stop_requested`` is given and false), TLS with this instance's ``autopilot-<I>``
+    certificate, access control on a direct link (``autopilot/plant_link/security.py``). Without
+    it the session is the plain loopback peer of ``low_latency``.
 
     Example::
 
@@ -141,6 +223,8 @@ class PlantLinkClient:
         queue_size: int = 1024,
         epoch: int | None = None,
         low_latency: bool = True,
+        link: LinkConfig | None = None,
+        stop_requested: Callable[[], bool] | None = None,
     ) -> None:
         self.instance = int(instance)
         self.keys = link_keys(key_prefix, instance)
@@ -149,6 +233,8 @@ class PlantLinkClient:
         self._listen = list(listen)
         self._connect_timeout_s = connect_timeout_s
         self._low_latency = bool(low_latency)
+        self._link = link                  # [link]: router, TLS, access control (None: plain peer)
+        self._stop_requested = stop_requested
         self._on_sensors = on_sensors
         self._on_truth = on_truth
         self._on_truth_raw = on_truth_raw
@@ -171,8 +257,14 @@ class PlantLinkClient:
     def open(self) -> "PlantLinkClient":
         import zenoh
 
-        self._session = zenoh.open(autopilot_zenoh_config(self._connect, self._listen, self._connect_timeout_s,
-                                                          self._low_latency))
+        if self._link is None:
+            self._session = zenoh.open(autopilot_zenoh_config(self._connect, self._listen, self._connect_timeout_s,
+                                                              self._low_latency))
+        else:
+            check_link_files(self._link, "autopilot", self.instance)
+            cfg = session_config("autopilot", self._link, listen=self._listen, connect=self._connect,
+                                 instance=self.instance, connect_timeout_s=self._connect_timeout_s)
+            self._session = open_link_session(cfg, stop_requested=self._stop_requested)
         self._publisher = self._session.declare_publisher(
             self.keys.command, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         # SIM settings are rare and must not be lost: reliable, blocking, like commands.
