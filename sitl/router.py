@@ -60,15 +60,24 @@ def _describe_link(link: Any) -> str:
 
 
 class Router:
-    """The router session and its connect/disconnect log; :meth:`close` ends it."""
+    """The router session and its connect/disconnect log; :meth:`close` ends it.
+
+    Connections are logged from zenoh's link events (address, certificate name) and
+    disconnections from its transport events (the low-latency transport reports no link removal).
+    """
 
     def __init__(self, config: dict) -> None:
         import zenoh
 
         self.session = zenoh.open(zenoh.Config.from_json5(json.dumps(config)))
-        self.connected = 0
+        self.sessions = 0                  # remote sessions (clients, peers, routers) connected now
+        self._names: dict[str, str] = {}   # zid -> what its link said (address, certificate)
         self._lock = threading.Lock()
-        self._listener = self.session.info.declare_link_events_listener(self._on_link, history=True)
+        # history=False: zenoh 1.10's Python binding panics ("no reactor running") when it lists
+        # transports or links that already exist (history, info.links()); declared right after
+        # open, a session that connected in that instant is only missing from the log.
+        self._listeners = [self.session.info.declare_transport_events_listener(self._on_transport, history=False),
+                           self.session.info.declare_link_events_listener(self._on_link, history=False)]
 
     @property
     def zid(self) -> str:
@@ -77,19 +86,31 @@ class Router:
     def _on_link(self, event: Any) -> None:
         import zenoh
 
+        if event.kind == zenoh.SampleKind.PUT:
+            desc = _describe_link(event.link)
+            with self._lock:
+                self._names[str(event.link.zid)] = desc
+            log.info("connected: %s", desc)
+
+    def _on_transport(self, event: Any) -> None:
+        import zenoh
+
+        zid = str(event.transport.zid)
         with self._lock:
             if event.kind == zenoh.SampleKind.PUT:
-                self.connected += 1
-                log.info("connected: %s, %d link(s)", _describe_link(event.link), self.connected)
-            else:
-                self.connected = max(0, self.connected - 1)
-                log.info("disconnected: %s, %d link(s)", _describe_link(event.link), self.connected)
+                self.sessions += 1
+                return
+            self.sessions = max(0, self.sessions - 1)
+            desc = self._names.pop(zid, f"zid {zid}")
+            n = self.sessions
+        log.info("disconnected: %s (%s), %d session(s) left", desc, str(event.transport.whatami).split(".")[-1].lower(), n)
 
     def close(self) -> None:
-        try:
-            self._listener.undeclare()
-        except Exception:  # pragma: no cover - closing anyway
-            pass
+        for listener in self._listeners:
+            try:
+                listener.undeclare()
+            except Exception:  # pragma: no cover - closing anyway
+                pass
         self.session.close()
 
 
