@@ -644,7 +644,10 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_args(args)
         if args.router is not None:  # --router overrides link.router (checked like it)
             config = dataclasses.replace(config, link=dataclasses.replace(config.link, router=args.router))
-            config.link.validate()
+            try:
+                config.link.validate()
+            except ValueError as exc:
+                raise ValueError(f"--router {args.router!r}: {exc}") from None
         from autopilot.plant_link.security import autopilot_endpoints, session_config
         from autopilot.plant_link.transport import check_link_files
         zl, zc = autopilot_endpoints(config.link, args.instance, args.connect, args.listen)
