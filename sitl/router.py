@@ -103,7 +103,8 @@ class Router:
             self.sessions = max(0, self.sessions - 1)
             desc = self._names.pop(zid, f"zid {zid}")
             n = self.sessions
-        log.info("disconnected: %s (%s), %d session(s) left", desc, str(event.transport.whatami).split(".")[-1].lower(), n)
+        kind = str(event.transport.whatami).split(".")[-1].lower()   # client / peer / router
+        log.info("disconnected: %s (%s), %d session(s) left", desc, kind, n)
 
     def close(self) -> None:
         for listener in self._listeners:
