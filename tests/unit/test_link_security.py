@@ -270,3 +270,32 @@ def test_config_error_names_link_toml(tmp_path: Path) -> None:
 
 def test_dataclass_defaults_match_link_toml() -> None:
     assert load_config().link == dataclasses.replace(LinkConfig())
+
+
+# ---- certificates (python -m sitl.certs) ----------------------------------------------------
+
+@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="the openssl command is not installed")
+def test_generated_certificates_name_role_and_instance_and_chain_to_the_ca(tmp_path: Path) -> None:
+    import subprocess
+
+    from sitl.certs import generate, normalise_san
+
+    issued = generate(tmp_path, instances=2, sans=("DNS:localhost", "IP:127.0.0.1", "IP:10.0.0.1"), days=2)
+    assert set(issued) == {"ca", "router", "plant-0", "autopilot-0", "plant-1", "autopilot-1"}
+    for cn, c in issued.items():
+        assert c.cert.exists() and c.key.exists() and (c.key.stat().st_mode & 0o077) == 0, cn  # keys private
+        if cn == "ca":
+            continue
+        text = subprocess.run(["openssl", "x509", "-in", str(c.cert), "-noout", "-subject", "-ext",
+                               "subjectAltName,extendedKeyUsage,basicConstraints"],
+                              capture_output=True, text=True, check=True).stdout
+        assert f"CN = {cn}" in text or f"CN={cn}" in text, text
+        assert "IP Address:10.0.0.1" in text and "DNS:localhost" in text, text
+        assert "TLS Web Server Authentication" in text and "TLS Web Client Authentication" in text, text
+        assert "CA:FALSE" in text, text
+        ok = subprocess.run(["openssl", "verify", "-CAfile", str(tmp_path / "ca.pem"), str(c.cert)],
+                            capture_output=True, text=True)
+        assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert normalise_san("10.1.2.3") == "IP:10.1.2.3" and normalise_san("sim-a.lab") == "DNS:sim-a.lab"
+    with pytest.raises(ValueError):
+        normalise_san("IP:not-an-address")
