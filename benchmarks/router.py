@@ -227,6 +227,7 @@ def bench_lockstep_routed(seconds: float, routed: bool, scenario: str = "paper-n
             f1, n1 = ans.last_frame, len(ans.lat)
             el = time.perf_counter() - t0
             ans.answering = False
+            time.sleep(0.05)  # let a callback in flight finish before the session goes
             s.close()
             return {"round_trips_per_s": (f1 - f0) / el,
                     "sim_real_time_factor": (f1 - f0) / config.sensors.imu.rate_hz / el, **stats_us(ans.lat[n0:n1])}
