@@ -7,6 +7,7 @@ or PX4's ``make px4_sitl``::
     sim-vehicle --scenario ground-disturbed --speedup max --seed 3   # lockstep, as fast as possible
     sim-vehicle --speedup 5                           # lockstep, simulated time <= 5x wall clock
     sim-vehicle --free-running                        # free-running plant at real time
+    sim-vehicle --count 3 --speedup max               # a fleet: instances 0, 1, 2 (docs/fleet.md)
 
 Both children get the same ``--scenario``, ``--config``, ``--set``, ``--seed`` and
 ``--instance``. As in PX4 and ArduPilot SITL the plant always runs in lockstep (never a frame
@@ -16,6 +17,17 @@ the CPU cannot keep up; the achieved factor is in sitl's status line and CLOCK m
 free at N x wall clock, holding the last command and cutting the motors after
 ``link.command_timeout_s`` without one. SIGINT/SIGTERM are forwarded so both stop cleanly; if either child
 dies the other is stopped and ``sim-vehicle`` exits non-zero.
+
+Fleets (docs/fleet.md, layout in :mod:`sitl.fleet`): ``--count N`` starts instances
+``--instance`` .. ``--instance + N - 1``, each its own ``sitl`` and ``autopilot`` with system id
+``1 + I``, MAVLink ports ``+10 I`` (``--mavlink`` endpoints: ``+10 k`` for the k-th vehicle),
+plant port ``link.base_port + I``, keys ``<prefix>/I/...``, seed ``--seed + k``, logs in
+``--log DIR/vehicle-<I>/`` and a home ``k * DIST`` m along ``--auto-offset-line BEARING,DIST``
+(default 90,5: a line to the east, 5 m apart). It prints a table of every vehicle. One
+supervisor for all: SIGINT/SIGTERM stop every child; a child that fails (non-zero exit) stops the
+whole fleet and ``sim-vehicle`` exits 1; a vehicle whose plant ends cleanly (``--duration``)
+is stopped alone and the others go on (exit 0 once all have). ``--count 1`` (the default) is the
+single-vehicle launcher, unchanged.
 """
 
 from __future__ import annotations
@@ -29,15 +41,17 @@ import time
 from pathlib import Path
 
 from autopilot.configuration import ConfigError, add_config_arguments, config_from_args
-
-#: MAVLink ports of instance 0; instance I adds 10 * I (as ArduPilot SITL does per instance).
-MAVLINK_PORT_STEP = 10
-
-
-def default_mavlink_endpoints(instance: int) -> list[str]:
-    """The autopilot's default MAVLink endpoints for ``instance`` (docs/mavlink.md "Connecting")."""
-    k = MAVLINK_PORT_STEP * instance
-    return [f"udpout:127.0.0.1:{14550 + k}", f"udpout:127.0.0.1:{14540 + k}", f"tcpin:127.0.0.1:{5760 + k}"]
+from autopilot.navigation.geodesy import GeoPoint
+from sitl.fleet import (  # noqa: F401  (MAVLINK_PORT_STEP, default_mavlink_endpoints: public names of this module)
+    DEFAULT_OFFSET_LINE,
+    MAVLINK_PORT_STEP,
+    FleetVehicle,
+    default_mavlink_endpoints,
+    fleet_table,
+    gcs_hint,
+    parse_offset_line,
+    plan_fleet,
+)
 
 
 def parse_speedup(text: str) -> float | None:
@@ -53,6 +67,23 @@ def parse_speedup(text: str) -> float | None:
     return value
 
 
+def _parse_count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--count must be a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"--count must be >= 1, got {value}")
+    return value
+
+
+def _parse_offset_line(text: str):
+    try:
+        return parse_offset_line(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--auto-offset-line: {exc}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -63,13 +94,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--free-running", action="store_true",
                    help="run the plant free (not lockstep) at --speedup x real time, ESC-style motor cut "
                         "after link.command_timeout_s without a command")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random source of the plant")
-    p.add_argument("--instance", type=int, default=0, help="vehicle instance (system id 1+I, ports shifted)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random source of the plant "
+                                                       "(vehicle k of a fleet: seed + k)")
+    p.add_argument("--instance", type=int, default=0,
+                   help="vehicle instance (system id 1+I, ports shifted); with --count: the first instance")
+    p.add_argument("--count", type=_parse_count, default=1, metavar="N",
+                   help="start N vehicles, instances I..I+N-1, each its own plant and autopilot (default 1)")
+    p.add_argument("--auto-offset-line", type=_parse_offset_line, default=parse_offset_line(DEFAULT_OFFSET_LINE),
+                   metavar="BEARING,DIST",
+                   help="with --count: vehicle k's home is k*DIST m from the configured home towards BEARING "
+                        f"(deg from north; default {DEFAULT_OFFSET_LINE}: a line to the east, 5 m apart; 0,0: "
+                        "all at the same home)")
     p.add_argument("--estimator", choices=["ekf", "truth"], default=None, help="autopilot state source")
     p.add_argument("--mavlink", action="append", default=None, metavar="ENDPOINT",
-                   help="autopilot MAVLink endpoint (repeatable; default the three standard ones)")
+                   help="autopilot MAVLink endpoint (repeatable; default the three standard ones); with "
+                        "--count, vehicle k gets each endpoint's port + 10*k")
     p.add_argument("--log", type=Path, default=None, metavar="DIR",
-                   help="directory for the truth log and both processes' logs")
+                   help="directory for the truth log and both processes' logs (a fleet: DIR/vehicle-<I>/)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of simulated time")
     return p
@@ -98,12 +139,28 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def build_commands(args: argparse.Namespace) -> tuple[list[str], list[str]]:
-    """The ``sitl`` and ``autopilot`` command lines for the parsed options."""
-    common = ["--config", str(args.config), "--scenario", args.scenario, "--instance", str(args.instance)]
+def vehicle_log_dir(args: argparse.Namespace, vehicle: FleetVehicle | None) -> Path | None:
+    """Where ``vehicle``'s logs go: ``--log`` itself for one vehicle, ``--log/vehicle-<I>`` in a fleet."""
+    if args.log is None:
+        return None
+    return args.log / vehicle.log_subdir if vehicle is not None and vehicle.log_subdir else args.log
+
+
+def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None) -> tuple[list[str], list[str]]:
+    """The ``sitl`` and ``autopilot`` command lines for the parsed options.
+
+    ``vehicle``: one vehicle of a fleet (:func:`sitl.fleet.plan_fleet`); None (or vehicle 0 of a
+    fleet of one) is the single vehicle ``--instance`` exactly as the options say.
+    """
+    instance = args.instance if vehicle is None else vehicle.instance
+    seed = args.seed if vehicle is None else vehicle.seed
+    common = ["--config", str(args.config), "--scenario", args.scenario, "--instance", str(instance)]
     for item in args.overrides:
         common += ["--set", item]
-    sitl = [sys.executable, "-m", "sitl", *common, "--seed", str(args.seed)]
+    if vehicle is not None:  # after the user's --set, so a fleet home wins over a home.* override
+        for item in vehicle.home_overrides():
+            common += ["--set", item]
+    sitl = [sys.executable, "-m", "sitl", *common, "--seed", str(seed)]
     if args.free_running:
         sitl += ["--free-running"]
     sitl += ["--speedup", "max" if args.speedup is None else repr(args.speedup)]
@@ -112,12 +169,27 @@ def build_commands(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     autopilot = [sys.executable, "-m", "autopilot", *common]
     if args.estimator:
         autopilot += ["--estimator", args.estimator]
-    for endpoint in args.mavlink or []:
+    endpoints = (args.mavlink or []) if vehicle is None or args.mavlink is None else list(vehicle.mavlink)
+    for endpoint in endpoints:
         autopilot += ["--mavlink", endpoint]
-    if args.log is not None:
-        sitl += ["--truth-log", str(args.log / "truth.csv")]
-        autopilot += ["--log", str(args.log)]
+    log_dir = vehicle_log_dir(args, vehicle)
+    if log_dir is not None:
+        sitl += ["--truth-log", str(log_dir / "truth.csv")]
+        autopilot += ["--log", str(log_dir)]
     return sitl, autopilot
+
+
+def plan_from_args(args: argparse.Namespace) -> list[FleetVehicle]:
+    """The fleet the options describe (one vehicle without ``--count``).
+
+    Raises ConfigError for a bad configuration and ValueError for a fleet that cannot exist
+    (instances or ports out of range, a malformed ``--mavlink``).
+    """
+    config = config_from_args(args)  # validate once here so a bad value is reported before anything starts
+    home = GeoPoint(config.home.lat_deg, config.home.lon_deg, config.home.alt_m)
+    link = config.link
+    return plan_fleet(args.count, args.instance, args.seed, home, args.auto_offset_line, link.listen_host,
+                      link.base_port, link.key_prefix, args.mavlink)
 
 
 def mode_text(args: argparse.Namespace) -> str:
@@ -126,19 +198,60 @@ def mode_text(args: argparse.Namespace) -> str:
     return "lockstep (as fast as possible)" if args.speedup is None else f"lockstep paced x{args.speedup:g}"
 
 
+class _Child:
+    """One started process of a vehicle."""
+
+    def __init__(self, vehicle: FleetVehicle, name: str, proc: subprocess.Popen, log) -> None:
+        self.vehicle = vehicle
+        self.name = name
+        self.proc = proc
+        self.log = log
+        self.reported = False
+        self.stopped = False  # sim-vehicle stopped it (its exit code is not a failure)
+
+    def describe(self, fleet: bool) -> str:
+        return f"{self.vehicle.label} {self.name}" if fleet else self.name
+
+
+def _terminate(children: list[_Child]) -> None:
+    for c in children:
+        if c.proc.poll() is None:
+            c.stopped = True
+            try:
+                os.killpg(c.proc.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+
+def _reap(children: list[_Child], fleet: bool, timeout_s: float = 5.0) -> None:
+    """Wait for ``children`` (already signalled) for ``timeout_s`` in all; SIGKILL the rest."""
+    deadline = time.monotonic() + timeout_s
+    for c in children:
+        try:
+            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            print(f"sim-vehicle: {c.describe(fleet)} did not stop, killing it", file=sys.stderr, flush=True)
+            os.killpg(c.proc.pid, signal.SIGKILL)
+            c.proc.wait()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.free_running and args.speedup is None:
         parser.error("--free-running needs a numeric --speedup (max is lockstep only)")
     try:
-        config_from_args(args)  # validate once here so a bad value is reported before anything starts
+        vehicles = plan_from_args(args)
     except ConfigError as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
+    except ValueError as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
+    fleet = len(vehicles) > 1
     if args.log is not None:
-        args.log.mkdir(parents=True, exist_ok=True)
-    sitl_cmd, autopilot_cmd = build_commands(args)
+        for v in vehicles:
+            vehicle_log_dir(args, v).mkdir(parents=True, exist_ok=True)
     env = child_env()
     stopping = False
 
@@ -149,54 +262,69 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _forward)
     signal.signal(signal.SIGTERM, _forward)
 
-    def _open_log(name: str):
-        return open(args.log / name, "w") if args.log is not None else None
-
-    logs = [_open_log("sitl.log"), _open_log("autopilot.log")]
-    children: dict[str, subprocess.Popen] = {}
-    children["sitl"] = subprocess.Popen(sitl_cmd, env=env, stderr=logs[0], stdout=logs[0], start_new_session=True,
-                                        preexec_fn=_die_with_parent)
-    children["autopilot"] = subprocess.Popen(autopilot_cmd, env=env, stderr=logs[1], stdout=logs[1],
-                                             start_new_session=True, preexec_fn=_die_with_parent)
+    children: list[_Child] = []
     mode = mode_text(args)
-    print(f"sim-vehicle: scenario {args.scenario}, seed {args.seed}, instance {args.instance}, {mode}", flush=True)
-    print(f"sim-vehicle: sitl pid {children['sitl'].pid}, autopilot pid {children['autopilot'].pid}", flush=True)
-    for endpoint in args.mavlink or default_mavlink_endpoints(args.instance):
-        kind, _, rest = endpoint.partition(":")
-        hint = {"udpout": f"udp:{rest} (listen)", "tcpin": f"tcp:{rest}", "udpin": f"udpout:{rest}"}.get(kind, endpoint)
-        print(f"sim-vehicle: MAVLink {endpoint}  ->  connect a GCS with {hint}", flush=True)
-    if args.log is not None:
-        print(f"sim-vehicle: logs in {args.log}", flush=True)
-
     exit_code = 0
     try:
+        for v in vehicles:
+            sitl_cmd, autopilot_cmd = build_commands(args, v if fleet else None)
+            log_dir = vehicle_log_dir(args, v if fleet else None)
+            for name, cmd in (("sitl", sitl_cmd), ("autopilot", autopilot_cmd)):
+                fh = open(log_dir / f"{name}.log", "w") if log_dir is not None else None
+                try:
+                    proc = subprocess.Popen(cmd, env=env, stderr=fh, stdout=fh, start_new_session=True,
+                                            preexec_fn=_die_with_parent)
+                except BaseException:
+                    if fh is not None:
+                        fh.close()
+                    raise
+                children.append(_Child(v, name, proc, fh))
+            if fleet:
+                pids = [c.proc.pid for c in children[-2:]]
+                print(f"sim-vehicle: vehicle {v.instance} sysid {v.system_id} sitl pid {pids[0]}, "
+                      f"autopilot pid {pids[1]}", flush=True)
+        if fleet:
+            first, last = vehicles[0].instance, vehicles[-1].instance
+            print(f"sim-vehicle: {len(vehicles)} vehicles (instances {first}..{last}), scenario {args.scenario}, "
+                  f"seeds {vehicles[0].seed}..{vehicles[-1].seed}, {mode}", flush=True)
+            for line in fleet_table(vehicles):
+                print(f"sim-vehicle: {line}", flush=True)
+        else:
+            by_name = {c.name: c.proc for c in children}
+            print(f"sim-vehicle: scenario {args.scenario}, seed {args.seed}, instance {args.instance}, {mode}",
+                  flush=True)
+            print(f"sim-vehicle: sitl pid {by_name['sitl'].pid}, autopilot pid {by_name['autopilot'].pid}", flush=True)
+            for endpoint in args.mavlink or default_mavlink_endpoints(args.instance):
+                print(f"sim-vehicle: MAVLink {endpoint}  ->  connect a GCS with {gcs_hint(endpoint)}", flush=True)
+        if args.log is not None:
+            print(f"sim-vehicle: logs in {args.log}" + (" (vehicle-<I>/ per vehicle)" if fleet else ""), flush=True)
+
         while not stopping:
-            dead = [(name, p.returncode) for name, p in children.items() if p.poll() is not None]
-            if dead:
-                for name, code in dead:
-                    print(f"sim-vehicle: {name} exited with code {code}", file=sys.stderr, flush=True)
-                # A plant that reached --duration ends with 0; anything else is a failure.
-                exit_code = 0 if all(code == 0 for _, code in dead) else 1
+            failed = False
+            for c in children:
+                code = c.proc.poll()
+                if code is None or c.reported or c.stopped:
+                    continue
+                c.reported = True
+                print(f"sim-vehicle: {c.describe(fleet)} exited with code {code}", file=sys.stderr, flush=True)
+                if code != 0:
+                    failed = True
+                else:  # a plant that reached --duration ends with 0: that vehicle is done
+                    _terminate([o for o in children if o.vehicle is c.vehicle])
+            if failed:
+                exit_code = 1  # one child failed: the whole fleet stops (docs/fleet.md)
+                break
+            if all(c.proc.poll() is not None for c in children):
                 break
             time.sleep(0.1)
+        if fleet and stopping:
+            print("sim-vehicle: stopping all vehicles", file=sys.stderr, flush=True)
     finally:
-        for p in children.values():
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + 5.0
-        for name, p in children.items():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                print(f"sim-vehicle: {name} did not stop, killing it", file=sys.stderr, flush=True)
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-        for fh in logs:
-            if fh is not None:
-                fh.close()
+        _terminate(children)
+        _reap(children, fleet)
+        for c in children:
+            if c.log is not None:
+                c.log.close()
     return exit_code
 
 

@@ -1,0 +1,187 @@
+"""A fleet of SITL vehicles: who is who, where their homes are, which ports and keys they use.
+
+Pure logic for ``sim-vehicle --count N`` (docs/fleet.md); no I/O, no processes. Vehicle ``k``
+(``k = 0 .. N-1``) of a fleet started at base instance ``B`` is instance ``I = B + k``:
+
+=================  ============================================================================
+system id          ``1 + I``
+MAVLink            the autopilot's default endpoints of instance ``I`` (ports ``+10 I``), or the
+                   ``--mavlink`` endpoints given for the fleet with their ports shifted ``+10 k``
+zenoh              the plant listens on ``tcp/<link.listen_host>:<link.base_port + I>``, keys
+                   ``<link.key_prefix>/<I>/...``
+seed               ``seed + k`` (every vehicle its own noise and turbulence)
+home               the base home moved ``k * DIST`` metres along ``BEARING`` (``--auto-offset-line
+                   BEARING,DIST``, as ArduPilot's ``sim_vehicle.py``); the base home is the
+                   configuration's ``[home]`` (with ``--set home.*``)
+logs               ``DIR/vehicle-<I>/`` (a single vehicle keeps ``DIR`` itself)
+=================  ============================================================================
+
+Homes: the offset is a local east/north displacement from the base home (bearing in degrees
+clockwise from true north, distance in metres), mapped to latitude/longitude with the autopilot's
+own local-frame map (:class:`autopilot.navigation.geodesy.LocalFrame`), so vehicle ``k``'s home
+is exactly at ENU ``(k d sin b, k d cos b, 0)`` in vehicle 0's frame. All homes share the base
+altitude (the simulated ground is flat).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.mavlink.endpoint import parse_endpoint
+from autopilot.navigation.geodesy import GeoPoint, LocalFrame
+from autopilot.plant_link.schema import link_keys
+
+#: MAVLink ports of instance 0; instance I adds 10 * I (as ArduPilot SITL does per instance).
+MAVLINK_PORT_STEP = 10
+#: Instances the processes accept (``sitl --instance`` range).
+MAX_INSTANCE = 1000
+#: Default spacing of ``--count N`` homes: a line to the east, 5 m apart (helices of 1 m radius
+#: flown around each home never come closer than 3 m).
+DEFAULT_OFFSET_LINE = "90,5"
+
+
+@dataclass(frozen=True, slots=True)
+class OffsetLine:
+    """Homes along a line: vehicle ``k`` at ``k * distance_m`` metres towards ``bearing_deg``
+    (deg clockwise from true north)."""
+
+    bearing_deg: float
+    distance_m: float
+
+    def offset_enu_m(self, k: int) -> tuple[float, float]:
+        """(east, north) offset (m) of vehicle ``k`` from the base home."""
+        b = math.radians(self.bearing_deg)
+        d = k * self.distance_m
+        return d * math.sin(b), d * math.cos(b)
+
+
+def parse_offset_line(text: str) -> OffsetLine:
+    """``"BEARING_DEG,DIST_M"`` -> :class:`OffsetLine`; ValueError naming the problem.
+
+    The distance must be finite and >= 0 (0: every vehicle at the base home).
+    """
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2:
+        raise ValueError(f"offset line must be BEARING_DEG,DIST_M, got {text!r}")
+    try:
+        bearing, dist = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"offset line must be two numbers BEARING_DEG,DIST_M, got {text!r}") from None
+    if not (math.isfinite(bearing) and math.isfinite(dist)):
+        raise ValueError(f"offset line values must be finite, got {text!r}")
+    if dist < 0.0:
+        raise ValueError(f"offset line distance must be >= 0 m, got {dist:g}")
+    return OffsetLine(bearing % 360.0, dist)
+
+
+def fleet_homes(base: GeoPoint, count: int, line: OffsetLine) -> list[GeoPoint]:
+    """Homes of a ``count``-vehicle fleet: vehicle 0 at ``base``, vehicle k ``k`` steps along ``line``.
+
+    ``base``: WGS-84 latitude/longitude (deg) and altitude AMSL (m). Raises ValueError for a
+    count below 1 or a base the local frame cannot be built around (pole, out of range).
+    """
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    frame = LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m)
+    homes = [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
+    for k in range(1, count):
+        e, n = line.offset_enu_m(k)
+        g = frame.enu_to_global([e, n, 0.0])
+        homes.append(GeoPoint(g.lat_deg, g.lon_deg, base.alt_amsl_m))
+    return homes
+
+
+def shift_endpoint(url: str, k: int) -> str:
+    """MAVLink endpoint ``url`` with its port moved by ``10 * k`` (ValueError if malformed or > 65535)."""
+    kind, host, port = parse_endpoint(url)
+    new = port + MAVLINK_PORT_STEP * k
+    if new > 65535:
+        raise ValueError(f"MAVLink endpoint {url!r} shifted for vehicle {k} needs port {new} > 65535")
+    return f"{kind}:{host}:{new}"
+
+
+def default_mavlink_endpoints(instance: int) -> list[str]:
+    """The autopilot's default MAVLink endpoints for ``instance`` (docs/mavlink.md "Connecting")."""
+    k = MAVLINK_PORT_STEP * instance
+    return [f"udpout:127.0.0.1:{14550 + k}", f"udpout:127.0.0.1:{14540 + k}", f"tcpin:127.0.0.1:{5760 + k}"]
+
+
+def gcs_hint(endpoint: str) -> str:
+    """How a ground station connects to the autopilot endpoint ``endpoint`` (pymavlink string)."""
+    kind, _, rest = endpoint.partition(":")
+    return {"udpout": f"udp:{rest} (listen)", "tcpin": f"tcp:{rest}", "udpin": f"udpout:{rest}"}.get(kind, endpoint)
+
+
+@dataclass(frozen=True, slots=True)
+class FleetVehicle:
+    """One vehicle of a fleet (see the module docstring for the numbering)."""
+
+    index: int                      # k, 0 .. count-1
+    instance: int                   # I = base instance + k
+    system_id: int                  # 1 + I
+    seed: int                       # plant seed: base seed + k
+    home: GeoPoint                  # deg, deg, m AMSL
+    offset_enu_m: tuple[float, float]  # (east, north) m of the home from vehicle 0's
+    mavlink: tuple[str, ...]        # the autopilot's endpoints
+    zenoh_endpoint: str             # where its plant listens
+    key_base: str                   # "<prefix>/<I>": keys <key_base>/sensors|command|truth|clock|sim
+    log_subdir: str                 # "" (single vehicle) or "vehicle-<I>"
+
+    @property
+    def label(self) -> str:
+        return f"vehicle {self.instance}"
+
+    def home_overrides(self) -> list[str]:
+        """``--set`` items that give this vehicle its home (none for the base home)."""
+        if self.index == 0:
+            return []
+        return [f"home.lat_deg={self.home.lat_deg!r}", f"home.lon_deg={self.home.lon_deg!r}",
+                f"home.alt_m={self.home.alt_amsl_m!r}"]
+
+
+def plan_fleet(count: int, base_instance: int, base_seed: int, base_home: GeoPoint,
+               line: OffsetLine, listen_host: str, base_port: int, key_prefix: str,
+               mavlink: list[str] | None = None) -> list[FleetVehicle]:
+    """Every vehicle of the fleet; ValueError (a message for the user) when one cannot exist.
+
+    ``base_port``/``listen_host``/``key_prefix``: the ``[link]`` configuration. ``mavlink``: the
+    fleet's ``--mavlink`` endpoints (vehicle k gets their ports + 10 k), None for the defaults.
+    """
+    if count < 1:
+        raise ValueError(f"--count must be >= 1, got {count}")
+    if base_instance < 0:
+        raise ValueError(f"--instance must be >= 0, got {base_instance}")
+    last = base_instance + count - 1
+    if last > MAX_INSTANCE:
+        raise ValueError(f"instances {base_instance}..{last} exceed the maximum instance {MAX_INSTANCE}")
+    if base_port + last > 65535:
+        raise ValueError(f"link.base_port {base_port} + instance {last} is beyond port 65535")
+    if mavlink is None and 14550 + MAVLINK_PORT_STEP * last > 65535:
+        raise ValueError(f"instance {last}'s MAVLink ports would be beyond 65535")
+    homes = fleet_homes(base_home, count, line)
+    out = []
+    for k in range(count):
+        inst = base_instance + k
+        eps = tuple(shift_endpoint(u, k) for u in mavlink) if mavlink else tuple(default_mavlink_endpoints(inst))
+        keys = link_keys(key_prefix, inst)
+        out.append(FleetVehicle(
+            index=k, instance=inst, system_id=1 + inst, seed=base_seed + k, home=homes[k],
+            offset_enu_m=line.offset_enu_m(k), mavlink=eps,
+            zenoh_endpoint=f"tcp/{listen_host}:{base_port + inst}", key_base=keys.sensors.rsplit("/", 1)[0],
+            log_subdir="" if count == 1 else f"vehicle-{inst}"))
+    return out
+
+
+def fleet_table(vehicles: list[FleetVehicle]) -> list[str]:
+    """Lines of the table ``sim-vehicle --count N`` prints: a header, one line per vehicle, a hint."""
+    lines = [f"{'inst':>4} {'sysid':>5}  {'home lat, lon (deg), alt (m)':30} {'E,N (m)':>11}  "
+             f"{'plant (zenoh)':21} {'keys':9}  MAVLink endpoints"]
+    for v in vehicles:
+        home = f"{v.home.lat_deg:.7f}, {v.home.lon_deg:.7f}, {v.home.alt_amsl_m:g}"
+        off = f"{v.offset_enu_m[0]:.1f},{v.offset_enu_m[1]:.1f}"
+        lines.append(f"{v.instance:>4} {v.system_id:>5}  {home:30} {off:>11}  {v.zenoh_endpoint:21} "
+                     f"{v.key_base + '/*':9}  {' '.join(v.mavlink)}")
+    lines.append("connect a GCS to tcpin:H:P with tcp:H:P, to udpout:H:P by listening on udp:H:P "
+                 "(docs/fleet.md: UDP ports are shared between neighbouring instances, TCP is one per vehicle)")
+    return lines
