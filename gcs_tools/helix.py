@@ -12,7 +12,8 @@ The mission (vehicle seq numbers; +1 for all when a home item is sent, see ``--h
 0     MAV_CMD_DO_CHANGE_SPEED, ground speed |v| = sqrt(0.5^2 + 0.1^2) ~ 0.51 m/s, the helix's
       speed, so the flight keeps the paper's timing
 1     MAV_CMD_NAV_TAKEOFF to the start altitude above home (``--no-takeoff-item`` drops it)
-2..   MAV_CMD_NAV_WAYPOINT at the helix samples, the first at (1, 0, start_alt) ENU
+2..   MAV_CMD_NAV_WAYPOINT at the helix samples, the first at (1, 0, start_alt) ENU (``--phase-deg P``:
+      the helix rotated by P degrees about home, first point (cos P, sin P, start_alt))
 last  MAV_CMD_NAV_LAND below the last helix point (``--end rtl``: NAV_RETURN_TO_LAUNCH)
 ====  ======================================================================================
 
@@ -111,9 +112,13 @@ class HelixMission:
     def metadata(self, home_item_sent: bool) -> dict[str, Any]:
         """What ``gcs-plot`` needs to rebuild the reference (written as helix.json)."""
         off = 1 if home_item_sent else 0
+        helix: dict[str, Any] = {"duration_s": self.helix.duration_s, "start_alt_m": self.helix.start_alt_m,
+                                 "formula": "x=cos(t/2), y=sin(t/2), z=t/10+start_alt (ENU m around home)"}
+        if self.helix.phase_deg != 0.0:  # the paper's helix keeps its metadata as it was
+            helix["phase_deg"] = self.helix.phase_deg
+            helix["formula"] = "x=cos(t/2+phase), y=sin(t/2+phase), z=t/10+start_alt (ENU m around home)"
         return {
-            "helix": {"duration_s": self.helix.duration_s, "start_alt_m": self.helix.start_alt_m,
-                      "formula": "x=cos(t/2), y=sin(t/2), z=t/10+start_alt (ENU m around home)"},
+            "helix": helix,
             "frame": self.frame,
             "points": len(self.times_s),
             "speed_m_s": self.speed_m_s,
@@ -443,6 +448,72 @@ def _landed(vehicle: Vehicle) -> bool:
     return alt is not None and alt < 0.15 and (lp is None or abs(lp.vz_m_s) < 0.1)
 
 
+@dataclass(frozen=True)
+class FlightOptions:
+    """How :func:`fly_helix` flies and records (the ``gcs-helix`` options)."""
+
+    frame: str = "global-rel"
+    points: int | None = None
+    spacing_s: float | None = DEFAULT_SPACING_S
+    takeoff_item: bool = True
+    end: str = "land"
+    yaw_deg: float = math.nan
+    home_item: str = "auto"          # auto | yes | no
+    home: Home | None = None         # used when the vehicle gives no home
+    record: bool = True              # helix.tlog / helix.csv in the output directory
+    plot: bool = True                # figures and summary.json (needs record)
+    rate_hz: float = 25.0            # recorded stream rate, Hz
+    timeout_s: float = 600.0         # wall-clock limit of the flight, s
+    progress: bool = True            # tqdm progress bar
+
+
+def _build(helix: Helix, home: Home, frame: str, points: int | None, spacing_s: float | None, takeoff_item: bool,
+           end: str, yaw_deg: float) -> HelixMission:
+    try:
+        return build_mission(helix, home, frame, points, spacing_s, takeoff_item, end, yaw_deg)
+    except ValueError as e:
+        raise ExitError(1, str(e)) from None
+
+
+def fly_helix(vehicle: Vehicle, helix: Helix, out_dir: str | Path, opts: FlightOptions = FlightOptions(),
+              log=print) -> dict[str, Any]:
+    """The whole ``gcs-helix`` flight on a connected ``vehicle``: record, read home, build the
+    mission around it, write the mission files to ``out_dir``, fly (:func:`fly`), stop recording,
+    plot. Raises :class:`ExitError` (with the exit status) on failure.
+
+    Returns ``{"facts": fly's facts, "home": Home, "mission": HelixMission, "files": mission files,
+    "tlog"/"csv": recorded paths (when recording), "summary": gcs-plot's summary (when plotting)}``.
+    Does not close the vehicle.
+    """
+    out = Path(out_dir)
+    rec = None
+    result: dict[str, Any] = {}
+    try:
+        if opts.record:
+            from gcs_tools.record import Recorder
+
+            rec = Recorder(vehicle, out, "helix", opts.rate_hz)
+            rec.start()
+        home = _get_home(vehicle, opts.home)
+        m = _build(helix, home, opts.frame, opts.points, opts.spacing_s, opts.takeoff_item, opts.end, opts.yaw_deg)
+        send_home = opts.home_item == "yes" or (opts.home_item == "auto"
+                                                and vehicle.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+        result.update(home=home, mission=m, files=write_mission_files(out, m, home_item_sent=send_home))
+        upload = m.with_home_item() if send_home else m.items
+        result["facts"] = fly(vehicle, m, upload, send_home, opts.timeout_s, helix.start_alt_m, opts.progress, log)
+        vehicle.pump(1.0)  # trailing telemetry into the log
+    finally:
+        if rec is not None:
+            rec.stop()
+    if rec is not None:
+        result["tlog"], result["csv"] = rec.tlog_path, rec.csv_path
+        if opts.plot:
+            from gcs_tools.plot import make_report
+
+            result["summary"] = make_report(rec.csv_path, out, helix)
+    return result
+
+
 def _parse_home(text: str | None) -> Home | None:
     if text is None:
         return None
@@ -457,7 +528,13 @@ def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="gcs-helix", description="Fly the paper's helix (Eq. 19) as a MAVLink mission.",
                                  epilog="Exit status: 0 ok; 1 other failure; 2 no vehicle / link lost; "
                                         "3 arming refused; 4 mission rejected; 5 command failed.")
-    ap.add_argument("--connect", default="tcp:127.0.0.1:5760", help="pymavlink connection string (default %(default)s)")
+    ap.add_argument("--connect", default=None,
+                    help="pymavlink connection string (default tcp:127.0.0.1:5760 + 10 * --instance)")
+    ap.add_argument("--instance", type=int, default=0, metavar="I",
+                    help="the sim-vehicle instance to fly (its TCP port 5760 + 10*I; default 0)")
+    ap.add_argument("--phase-deg", type=float, default=0.0, metavar="DEG",
+                    help="rotate the helix by DEG degrees about home (counter-clockwise from above; default 0, "
+                         "the paper's helix starting east of home)")
     ap.add_argument("--duration", type=float, default=60.0, help="helix time span, s (default 60)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--points", type=int, default=None, help="number of helix waypoints (evenly spaced)")
@@ -483,12 +560,23 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def instance_connect(instance: int, host: str = "127.0.0.1") -> str:
+    """The pymavlink connection string of sim-vehicle instance ``instance``'s TCP endpoint
+    (``tcpin`` port 5760 + 10 * I, docs/mavlink.md "Connecting")."""
+    return f"tcp:{host}:{5760 + 10 * int(instance)}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    a = parser().parse_args(argv)
+    ap = parser()
+    a = ap.parse_args(argv)
+    if a.instance < 0 or 5760 + 10 * a.instance > 65535:
+        ap.error(f"--instance {a.instance} has no TCP port")
+    if a.connect is None:
+        a.connect = instance_connect(a.instance)
     if a.points is None and a.spacing_s is None:
         a.spacing_s = DEFAULT_SPACING_S
     try:
-        helix = Helix(a.duration, a.start_alt)
+        helix = Helix(a.duration, a.start_alt, a.phase_deg)
     except ValueError as e:
         print(f"gcs-helix: error: {e}", file=sys.stderr)
         return 1
@@ -497,15 +585,10 @@ def main(argv: list[str] | None = None) -> int:
     def log(msg: str) -> None:
         print(f"gcs-helix: {msg}", file=sys.stderr)
 
-    def build(home: Home) -> HelixMission:
-        try:
-            return build_mission(helix, home, a.frame, a.points, a.spacing_s, not a.no_takeoff_item, a.end, a.yaw_deg)
-        except ValueError as e:
-            raise ExitError(1, str(e)) from None
-
     try:
         if a.no_fly:
-            m = build(_parse_home(a.home) or DEFAULT_HOME)
+            m = _build(helix, _parse_home(a.home) or DEFAULT_HOME, a.frame, a.points, a.spacing_s,
+                       not a.no_takeoff_item, a.end, a.yaw_deg)
             files = write_mission_files(out, m)
             for k, p in files.items():
                 print(f"{k}: {p}")
@@ -514,42 +597,30 @@ def main(argv: list[str] | None = None) -> int:
             vehicle = connect(a.connect, timeout_s=a.connect_timeout_s)
         except NoHeartbeat as e:
             raise ExitError(2, str(e)) from None
-        rec = None
+        log(f"vehicle system {vehicle.target_system} ({mavlink.enums['MAV_AUTOPILOT'][vehicle.autopilot].name}) "
+            f"on {a.connect}")
+        opts = FlightOptions(frame=a.frame, points=a.points, spacing_s=a.spacing_s, takeoff_item=not a.no_takeoff_item,
+                             end=a.end, yaw_deg=a.yaw_deg, home_item=a.home_item, home=_parse_home(a.home),
+                             record=bool(a.out), plot=not a.no_plot, rate_hz=a.rate_hz, timeout_s=a.timeout_s,
+                             progress=not a.no_progress)
         try:
-            log(f"vehicle system {vehicle.target_system} ({mavlink.enums['MAV_AUTOPILOT'][vehicle.autopilot].name}) "
-                f"on {a.connect}")
-            if a.out:
-                from gcs_tools.record import Recorder
-
-                rec = Recorder(vehicle, out, "helix", a.rate_hz)
-                rec.start()
-            home = _get_home(vehicle, _parse_home(a.home))
-            m = build(home)
-            send_home = a.home_item == "yes" or (a.home_item == "auto" and vehicle.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
-            files = write_mission_files(out, m, home_item_sent=send_home)
-            upload = m.with_home_item() if send_home else m.items
-            facts = fly(vehicle, m, upload, send_home, a.timeout_s, a.start_alt, not a.no_progress, log)
-            vehicle.pump(1.0)  # trailing telemetry into the log
+            result = fly_helix(vehicle, helix, out, opts, log)
         finally:
-            if rec is not None:
-                rec.stop()
             vehicle.close()
-        log(f"mission complete, landed and disarmed ({facts['flight_wall_s']:.1f} s wall from arming)")
-        for k, p in files.items():
+        log(f"mission complete, landed and disarmed ({result['facts']['flight_wall_s']:.1f} s wall from arming)")
+        for k, p in result["files"].items():
             print(f"{k}: {p}")
-        if rec is not None:
-            print(f"tlog: {rec.tlog_path}")
-            print(f"csv: {rec.csv_path}")
-            if not a.no_plot:
-                from gcs_tools.plot import make_report
-
-                summary = make_report(rec.csv_path, out, helix)
-                for k, p in summary["files"].items():
-                    print(f"{k}: {p}")
-                if not summary["helix_window_valid"]:
-                    log("warning: the recorded flight does not cover the whole helix")
-                print(f"rms distance to helix: {100 * summary['rms_distance_m']:.2f} cm, "
-                      f"max {100 * summary['max_distance_m']:.2f} cm ({summary['source']})")
+        if result.get("tlog"):
+            print(f"tlog: {result['tlog']}")
+            print(f"csv: {result['csv']}")
+        summary = result.get("summary")
+        if summary is not None:
+            for k, p in summary["files"].items():
+                print(f"{k}: {p}")
+            if not summary["helix_window_valid"]:
+                log("warning: the recorded flight does not cover the whole helix")
+            print(f"rms distance to helix: {100 * summary['rms_distance_m']:.2f} cm, "
+                  f"max {100 * summary['max_distance_m']:.2f} cm ({summary['source']})")
         return 0
     except ExitError as e:
         print(f"gcs-helix: error: {e}", file=sys.stderr)

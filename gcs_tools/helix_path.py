@@ -3,11 +3,14 @@
 No I/O, no MAVLink. Frame: the paper's world frame, ENU metres around home (x east, y north,
 z up), with the helix raised by a start altitude above the ground::
 
-    x(t) = cos(t / 2)      y(t) = sin(t / 2)      z(t) = t / 10 + start_alt_m
+    x(t) = cos(t / 2 + phi)      y(t) = sin(t / 2 + phi)      z(t) = t / 10 + start_alt_m
 
-for the helix time ``t`` in seconds, ``0 <= t <= duration_s``. The helix starts at
-(1, 0, start_alt_m), turns counter-clockwise seen from above with radius 1 m, climbs 0.1 m/s and
-is flown at the constant speed |v| = sqrt(0.5^2 + 0.1^2) ~ 0.51 m/s.
+for the helix time ``t`` in seconds, ``0 <= t <= duration_s``, and the phase ``phi`` (``phase_deg``,
+default 0: the paper's helix). The helix starts at (cos phi, sin phi, start_alt_m) = (1, 0,
+start_alt_m) for the paper, turns counter-clockwise seen from above with radius 1 m, climbs
+0.1 m/s and is flown at the constant speed |v| = sqrt(0.5^2 + 0.1^2) ~ 0.51 m/s. A phase rotates
+the whole helix about the vertical axis through home (a fleet flies phase-shifted helices,
+``gcs_tools.fleet``).
 
 Latitude/longitude conversions are :mod:`gcs_tools.geodesy`'s.
 """
@@ -25,32 +28,43 @@ HELIX_SPEED_M_S: float = math.sqrt(0.5**2 + 0.1**2)
 
 @dataclass(frozen=True, slots=True)
 class Helix:
-    """The paper's helix over ``0 <= t <= duration_s`` (s), raised by ``start_alt_m`` (m)."""
+    """The paper's helix over ``0 <= t <= duration_s`` (s), raised by ``start_alt_m`` (m), rotated
+    by ``phase_deg`` (deg, counter-clockwise seen from above) about the vertical through home."""
 
     duration_s: float = 60.0
     start_alt_m: float = 1.0
+    phase_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0.0 and math.isfinite(self.duration_s)):
             raise ValueError(f"helix duration_s must be > 0, got {self.duration_s!r}")
         if not math.isfinite(self.start_alt_m):
             raise ValueError(f"helix start_alt_m must be finite, got {self.start_alt_m!r}")
+        if not math.isfinite(self.phase_deg):
+            raise ValueError(f"helix phase_deg must be finite, got {self.phase_deg!r}")
+
+    @property
+    def phase_rad(self) -> float:
+        """The phase in radians."""
+        return math.radians(self.phase_deg)
 
     def position_enu_m(self, t_s: np.ndarray | float) -> np.ndarray:
         """Helix point(s) at helix time(s) ``t_s`` (s): array (..., 3) ENU metres."""
         t = np.asarray(t_s, dtype=float)
-        return np.stack([np.cos(t / 2.0), np.sin(t / 2.0), t / 10.0 + self.start_alt_m], axis=-1)
+        a = t / 2.0 + self.phase_rad
+        return np.stack([np.cos(a), np.sin(a), t / 10.0 + self.start_alt_m], axis=-1)
 
     def velocity_enu_m_s(self, t_s: np.ndarray | float) -> np.ndarray:
         """Helix velocity at ``t_s`` (m/s, ENU), constant magnitude :data:`HELIX_SPEED_M_S`."""
         t = np.asarray(t_s, dtype=float)
+        a = t / 2.0 + self.phase_rad
         return np.stack(
-            [-0.5 * np.sin(t / 2.0), 0.5 * np.cos(t / 2.0), np.full_like(t, 0.1)], axis=-1
+            [-0.5 * np.sin(a), 0.5 * np.cos(a), np.full_like(t, 0.1)], axis=-1
         )
 
     @property
     def start_enu_m(self) -> np.ndarray:
-        """First point (1, 0, start_alt_m)."""
+        """First point (cos phi, sin phi, start_alt_m); (1, 0, start_alt_m) for the paper's helix."""
         return self.position_enu_m(0.0)
 
     @property
@@ -116,10 +130,12 @@ def distance_to_helix(
     dist = np.empty(len(p))
     tbest = np.empty(len(p))
 
+    phi = helix.phase_rad
+
     def d2(t: np.ndarray, q: np.ndarray) -> np.ndarray:
         return (
-            (np.cos(t / 2.0) - q[:, 0]) ** 2
-            + (np.sin(t / 2.0) - q[:, 1]) ** 2
+            (np.cos(t / 2.0 + phi) - q[:, 0]) ** 2
+            + (np.sin(t / 2.0 + phi) - q[:, 1]) ** 2
             + (t / 10.0 + helix.start_alt_m - q[:, 2]) ** 2
         )
 

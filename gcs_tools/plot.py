@@ -178,7 +178,8 @@ def summarize(tel: Telemetry, helix: Helix) -> dict[str, Any]:
         "end_point_miss_m": float(np.linalg.norm(tr.enu_m[i1] - helix.end_enu_m)),
         "flight_time_s": flight_time_s(tr),
         "helix_window_valid": True,
-        "helix": {"duration_s": helix.duration_s, "start_alt_m": helix.start_alt_m},
+        "helix": {"duration_s": helix.duration_s, "start_alt_m": helix.start_alt_m,
+                  **({"phase_deg": helix.phase_deg} if helix.phase_deg else {})},
     }
     miss = max(out["start_point_miss_m"], out["end_point_miss_m"])
     if miss > WINDOW_MISS_LIMIT_M or len(d) < 10 or out["helix_window_s"] < 0.5 * helix.duration_s:
@@ -196,7 +197,7 @@ def _helix_from_metadata(path: Path) -> Helix | None:
         if cand.is_file():
             try:
                 h = json.loads(cand.read_text())["helix"]
-                return Helix(float(h["duration_s"]), float(h["start_alt_m"]))
+                return Helix(float(h["duration_s"]), float(h["start_alt_m"]), float(h.get("phase_deg", 0.0)))
             except (KeyError, ValueError, TypeError):
                 continue
     return None
@@ -301,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="output directory (default: beside the input)")
     ap.add_argument("--duration", type=float, default=None, help="helix duration, s (default: helix.json or 60)")
     ap.add_argument("--start-alt", type=float, default=None, help="helix start altitude, m (default: helix.json or 1)")
+    ap.add_argument("--phase-deg", type=float, default=None, help="helix phase, deg (default: helix.json or 0)")
     a = ap.parse_args(argv)
     p = Path(a.input)
     if not p.is_file():
@@ -308,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     base = _helix_from_metadata(p) or Helix()
     helix = Helix(a.duration if a.duration is not None else base.duration_s,
-                  a.start_alt if a.start_alt is not None else base.start_alt_m)
+                  a.start_alt if a.start_alt is not None else base.start_alt_m,
+                  a.phase_deg if a.phase_deg is not None else base.phase_deg)
     try:
         s = make_report(p, a.out, helix)
     except ValueError as e:
