@@ -81,7 +81,7 @@ def _parse_offset_line(text: str):
     try:
         return parse_offset_line(text)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"--auto-offset-line: {exc}") from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
