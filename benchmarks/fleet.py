@@ -70,23 +70,20 @@ def _free_run(count: int, step: int) -> int:
 
 
 class _Pilot(threading.Thread):
-    """Connects to one vehicle, takes it off, then keeps pumping its link (latest simulated time)."""
+    """Takes one connected vehicle off, then keeps pumping its link (latest simulated time)."""
 
-    def __init__(self, index: int, url: str, alt_m: float, ready: threading.Barrier, stop: threading.Event) -> None:
+    def __init__(self, index: int, vehicle, alt_m: float, stop: threading.Event) -> None:
         super().__init__(daemon=True, name=f"vehicle-{index}")
-        self.index, self.url, self.alt_m = index, url, alt_m
-        self.ready, self.stop_event = ready, stop
+        self.index, self.vehicle, self.alt_m = index, vehicle, alt_m
+        self.ready = threading.Event()  # hovering, settled (or failed: see error)
+        self.stop_event = stop
         self.sim_s = -1.0
         self.error: str | None = None
         self.hover_alt_m: float | None = None
 
     def run(self) -> None:
-        from gcs_tools import api
-
-        v = None
+        v = self.vehicle
         try:
-            v = api.connect(self.url, timeout_s=120.0)
-
             def sim_s() -> float:
                 m = v.last("ATTITUDE") or v.last("LOCAL_POSITION_NED")
                 return -1.0 if m is None else m.time_boot_ms * 1e-3
@@ -97,26 +94,22 @@ class _Pilot(threading.Thread):
             v.takeoff(self.alt_m, wait_s=300.0, tol_m=0.3)
             s0 = sim_s()
             v.wait_for(lambda: sim_s() - s0 >= SETTLE_SIM_S, 300.0, "settling after the takeoff")
-        except Exception as e:  # reported in the result; the barrier is broken so nobody waits forever
+        except Exception as e:  # reported in the result
             self.error = f"{type(e).__name__}: {e}"
-            self.ready.abort()
-            if v is not None:
-                v.close()
+            self.ready.set()
             return
         try:
+            # keep reading while the others get ready: a link left unread would hold a backlog of
+            # old telemetry, and the window's first simulated time would be stale
             self.sim_s = sim_s()
-            self.ready.wait(timeout=600.0)
+            self.ready.set()
             while not self.stop_event.is_set():
                 v.recv(0.05)
                 self.sim_s = sim_s()
             lp = v.local_position()
             self.hover_alt_m = None if lp is None else lp.enu_m[2]
-        except threading.BrokenBarrierError:
-            self.error = self.error or "another vehicle failed before the window"
         except Exception as e:
             self.error = f"{type(e).__name__}: {e}"
-        finally:
-            v.close()
 
 
 def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario: str = "ground-start",
@@ -137,6 +130,7 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
         sim = subprocess.Popen(cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL, stdout=out,
                                stderr=subprocess.STDOUT, start_new_session=True)
     pilots: list[_Pilot] = []
+    links: list = []
     stop = threading.Event()
     pids: dict[int, tuple[int, int]] = {}
     try:
@@ -153,17 +147,24 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
             if sim.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"sim-vehicle did not start its fleet:\n{text[-2000:]}")
             time.sleep(0.2)
-        ready = threading.Barrier(count + 1)
-        pilots = [_Pilot(k, f"tcp:127.0.0.1:{mport + 10 * k}", alt_m, ready, stop) for k in range(count)]
+        from gcs_tools import api
+
         t_start = time.perf_counter()
+        # connected one after the other in this thread: gcs_tools' connect() silences pymavlink by
+        # swapping sys.stdout, which is not safe from several threads at once
+        for k in range(count):
+            links.append(api.connect(f"tcp:127.0.0.1:{mport + 10 * k}", timeout_s=120.0))
+        pilots = [_Pilot(k, links[k], alt_m, stop) for k in range(count)]
         for p in pilots:
             p.start()
-        try:
-            ready.wait(timeout=900.0)
-        except threading.BrokenBarrierError:
-            raise RuntimeError("; ".join(f"vehicle {p.index}: {p.error}" for p in pilots if p.error)
-                               or "the fleet did not get ready") from None
+        for p in pilots:
+            p.ready.wait(timeout=max(1.0, 900.0 - (time.perf_counter() - t_start)))
+        errors = [f"vehicle {p.index}: {p.error or 'not ready in time'}" for p in pilots
+                  if p.error or not p.ready.is_set()]
+        if errors:
+            raise RuntimeError("; ".join(errors))
         res["takeoff_wall_s"] = time.perf_counter() - t_start
+        time.sleep(2.0)  # every link read up to now
         for _, ap in pids.values():
             os.kill(ap, signal.SIGUSR1)  # open the autopilots' loop windows
         w0 = time.perf_counter()
@@ -191,6 +192,8 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
         stop.set()
         for p in pilots:
             p.join(timeout=10.0)
+        for v in links:
+            v.close()
         if sim.poll() is None:
             os.killpg(sim.pid, signal.SIGINT)
         try:
@@ -252,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if any(n < 1 for n in a.counts):
         ap.error("--counts must be >= 1")
-    print(f"fleet: lockstep --speedup max, hover at {a.alt_m:g} m, {os.cpu_count()} CPUs")
+    print(f"fleet: lockstep --speedup max, hover at {a.alt_m:g} m, {os.cpu_count()} CPUs", flush=True)
     results = []
     for n in a.counts:
         try:
@@ -261,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
             r = {"count": n, "error": f"{type(e).__name__}: {e}"}
         results.append(r)
         print_fleet(r)
+        sys.stdout.flush()
     if a.json:
         a.json.write_text(json.dumps({"fleet": results}, indent=2) + "\n")
     return 0 if all("vehicles" in r for r in results) else 1
