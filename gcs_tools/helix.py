@@ -5,6 +5,9 @@ Steps: connect, read home, sample the helix into waypoints, write them as a QGC 
 download, set the speed, switch to GUIDED, arm, take off to the start altitude, start the mission
 (MAV_CMD_MISSION_START, else mode AUTO), show progress, wait for landing and disarm. With
 ``--out DIR`` the flight is recorded (``helix.tlog``, ``helix.csv``) and plotted (``gcs-plot``).
+``--instance I`` flies sim-vehicle instance I (``tcp:127.0.0.1:5760+10I``, e.g. one vehicle of a
+``sim-vehicle --count N`` fleet) and ``--phase-deg P`` rotates the helix by P degrees about home;
+``gcs-fleet`` (:mod:`gcs_tools.fleet`) flies a whole fleet at once with :func:`fly_helix`.
 
 The mission (vehicle seq numbers; +1 for all when a home item is sent, see ``--home-item``):
 

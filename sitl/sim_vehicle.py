@@ -46,6 +46,7 @@ from sitl.fleet import (  # noqa: F401  (MAVLINK_PORT_STEP, default_mavlink_endp
     DEFAULT_OFFSET_LINE,
     MAVLINK_PORT_STEP,
     FleetVehicle,
+    OffsetLine,
     default_mavlink_endpoints,
     fleet_table,
     gcs_hint,
@@ -77,7 +78,7 @@ def _parse_count(text: str) -> int:
     return value
 
 
-def _parse_offset_line(text: str):
+def _parse_offset_line(text: str) -> OffsetLine:
     try:
         return parse_offset_line(text)
     except ValueError as exc:
