@@ -14,9 +14,11 @@ one common wall-clock window (``--window-s``); per vehicle:
   log line, as ``benchmarks.stack`` reads it) and the plant's final counters.
 
 Fleet figures: ``aggregate_real_time_factor`` = the sum over vehicles (vehicle-seconds simulated
-per wall second), ``min``/``max`` per vehicle, ``cpu_cores`` of all processes together, and the
-machine's 1-minute load average before the fleet started and at the end of the window (other
-work on the machine shows there). Lockstep keeps every vehicle correct whatever the load; only
+per wall second), ``min``/``max`` per vehicle, ``cpu_cores`` of the fleet's processes together,
+``machine_busy_cores`` (the whole machine's busy CPU in the window, /proc/stat) and
+``other_busy_cores`` (the difference: this benchmark's own ground-station threads and any other
+work on the machine), and the 1-minute load average before the fleet started and at the end of
+the window. Lockstep keeps every vehicle correct whatever the load; only
 its speed changes.
 
 ``--json FILE`` writes every figure. The function :func:`bench_fleet` is what ``python -m
@@ -67,6 +69,17 @@ def _free_run(count: int, step: int) -> int:
         if all(q <= 65535 and not _port_in_use(q) for q in ports):
             return p
     raise RuntimeError("no free port run")
+
+
+def _machine_busy_s() -> float | None:
+    """CPU seconds the whole machine has been busy since boot (all CPUs; Linux /proc/stat)."""
+    try:
+        with open("/proc/stat") as fh:
+            f = [int(x) for x in fh.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = f[3] + (f[4] if len(f) > 4 else 0)  # idle + iowait
+    return (sum(f[:8]) - idle) / os.sysconf("SC_CLK_TCK")
 
 
 class _Pilot(threading.Thread):
@@ -170,7 +183,9 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
         w0 = time.perf_counter()
         sim0 = [p.sim_s for p in pilots]
         cpu0 = {k: [_proc_cpu_s(pid) for pid in pair] for k, pair in pids.items()}
+        busy0 = _machine_busy_s()
         time.sleep(window_s)
+        busy1 = _machine_busy_s()
         w1 = time.perf_counter()
         sim1 = [p.sim_s for p in pilots]
         cpu1 = {k: [_proc_cpu_s(pid) for pid in pair] for k, pair in pids.items()}
@@ -178,6 +193,8 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
             os.kill(ap, signal.SIGUSR1)
         res["load_avg_1min_window_end"] = os.getloadavg()[0]
         wall = w1 - w0
+        if busy0 is not None and busy1 is not None:
+            res["machine_busy_cores"] = (busy1 - busy0) / wall
         vehicles = []
         for k, p in enumerate(pilots):
             cpu = [None if a is None or b is None else b - a for a, b in zip(cpu0[k], cpu1[k])]
@@ -225,6 +242,8 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
         res["max_real_time_factor"] = max(rtf)
         cores = [c for v in res["vehicles"] for c in (v["sitl_cpu_cores"], v["autopilot_cpu_cores"]) if c is not None]
         res["cpu_cores"] = sum(cores)
+        if "machine_busy_cores" in res:  # everything else: the benchmark itself and other work on the machine
+            res["other_busy_cores"] = res["machine_busy_cores"] - res["cpu_cores"]
     return res
 
 
@@ -235,7 +254,8 @@ def print_fleet(r: dict) -> None:
     per = ", ".join(f"x{v['real_time_factor']:.2f}" for v in r["vehicles"])
     print(f"  {r['count']} vehicle{'s' if r['count'] > 1 else ' '}: aggregate x{r['aggregate_real_time_factor']:.2f} "
           f"vehicle-s per wall s; per vehicle {per} (min x{r['min_real_time_factor']:.2f}); "
-          f"{r['cpu_cores']:.2f} CPU cores busy; load avg {r['load_avg_1min_before']:.2f} before, "
+          f"fleet {r['cpu_cores']:.2f} CPU cores, everything else {r.get('other_busy_cores', float('nan')):.2f}; "
+          f"load avg {r['load_avg_1min_before']:.2f} before, "
           f"{r['load_avg_1min_window_end']:.2f} at the end ({r['window_wall_s']:.1f} s window)")
     for v in r["vehicles"]:
         lw = v.get("autopilot_loop_window") or {}
