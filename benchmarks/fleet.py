@@ -1,7 +1,7 @@
 """Cost per vehicle: the lockstep stack's speed with 1, 2, 4 vehicles (``python -m benchmarks.fleet``).
 
 For each count N (``--counts 1 2 4``) one fleet is started exactly as a user starts it,
-``python -m sitl.sim_vehicle --count N --speedup max`` (free localhost ports: ``--mavlink
+``python -m sitl.sim_vehicle --count N --speedup max`` (``--speedup``: another pace; free localhost ports: ``--mavlink
 tcpin:127.0.0.1:P`` shifted +10 per vehicle, ``--set link.base_port=Z``). Every vehicle is
 connected over its own TCP link and, all at once (one thread per vehicle), put in GUIDED, armed,
 taken off to ``--alt-m`` and left to settle 5 s of simulated time. Then all of them hover through
@@ -126,17 +126,21 @@ class _Pilot(threading.Thread):
 
 
 def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario: str = "ground-start",
-                base_instance: int = 0) -> dict:
-    """One fleet of ``count`` vehicles hovering together (see the module docstring)."""
+                base_instance: int = 0, speedup: str = "max") -> dict:
+    """One fleet of ``count`` vehicles hovering together (see the module docstring).
+
+    ``speedup``: sim-vehicle's ``--speedup`` (``max``: unpaced lockstep, the cost figure; a number
+    N: whether every vehicle holds N x real time).
+    """
     mport = _free_run(count, 10)
     zport = _free_run(count, 1)
     tmp = tempfile.TemporaryDirectory(prefix="bench-fleet-")
     log_dir = Path(tmp.name)
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1", PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "sitl.sim_vehicle", "--count", str(count), "--instance", str(base_instance),
-           "--speedup", "max", "--scenario", scenario, "--mavlink", f"tcpin:127.0.0.1:{mport}",
+           "--speedup", str(speedup), "--scenario", scenario, "--mavlink", f"tcpin:127.0.0.1:{mport}",
            "--set", f"link.base_port={zport - base_instance}", "--log", str(log_dir)]
-    res: dict = {"count": count, "window_s": window_s, "alt_m": alt_m, "scenario": scenario,
+    res: dict = {"count": count, "speedup": str(speedup), "window_s": window_s, "alt_m": alt_m, "scenario": scenario,
                  "load_avg_1min_before": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     out_path = log_dir / "sim-vehicle.out"
     with open(out_path, "w") as out:
@@ -271,15 +275,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--window-s", type=float, default=30.0, help="common hover window, wall seconds (default 30)")
     ap.add_argument("--alt-m", type=float, default=5.0, help="hover height, m (default 5)")
     ap.add_argument("--scenario", default="ground-start")
+    ap.add_argument("--speedup", default="max",
+                    help="sim-vehicle --speedup (default max; e.g. 1 to see whether every vehicle holds real time)")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this file")
     a = ap.parse_args(argv)
     if any(n < 1 for n in a.counts):
         ap.error("--counts must be >= 1")
-    print(f"fleet: lockstep --speedup max, hover at {a.alt_m:g} m, {os.cpu_count()} CPUs", flush=True)
+    print(f"fleet: lockstep --speedup {a.speedup}, hover at {a.alt_m:g} m, {os.cpu_count()} CPUs", flush=True)
     results = []
     for n in a.counts:
         try:
-            r = bench_fleet(n, a.window_s, a.alt_m, a.scenario)
+            r = bench_fleet(n, a.window_s, a.alt_m, a.scenario, speedup=a.speedup)
         except Exception as e:
             r = {"count": n, "error": f"{type(e).__name__}: {e}"}
         results.append(r)
