@@ -260,6 +260,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--rate-hz", type=float, default=25.0, help="recorded telemetry rate, Hz (default 25)")
     ap.add_argument("--timeout-s", type=float, default=900.0, help="wall-clock limit of each flight, s")
     ap.add_argument("--connect-timeout-s", type=float, default=60.0, help="seconds to wait for each vehicle")
+    ap.add_argument("--link-timeout-s", type=float, default=10.0,
+                    help="a vehicle's link counts as lost after this long without its HEARTBEAT, wall s "
+                         "(default 10: 2N busy processes on a small machine can starve a link for seconds)")
     ap.add_argument("--no-plot", action="store_true", help="record but make no figures")
     ap.add_argument("--launch", action="store_true",
                     help="start the fleet first (python -m sitl.sim_vehicle --count N --instance B, logs in "
@@ -301,7 +304,7 @@ def run(a: argparse.Namespace) -> int:
     try:
         for m in members:
             try:
-                m.vehicle = connect(m.connect, timeout_s=a.connect_timeout_s)
+                m.vehicle = connect(m.connect, timeout_s=a.connect_timeout_s, link_timeout_s=a.link_timeout_s)
             except NoHeartbeat as e:
                 print(f"gcs-fleet: error: {m.label}: {e}", file=sys.stderr)
                 return 2
