@@ -201,6 +201,14 @@ def make_fleet_figures(members: list[FleetMember], summary: dict[str, Any], out_
                 label=f"instance {m.instance} (sysid {v['system_id']}), phase {m.helix.phase_deg:g} deg, "
                       f"RMS {100 * s['rms_distance_m']:.1f} cm")
         ax.scatter([off[0]], [off[1]], [off[2]], color=c, marker="^", s=25)
+    # true proportions: the homes spread the fleet along one axis, circles must stay circles
+    pts = np.concatenate([tr.enu_m + np.asarray(v["offset_enu_m"]) for _, v, tr, _ in flown])
+    span = np.maximum(pts.max(axis=0) - pts.min(axis=0), 0.5)
+    ax.set_box_aspect(tuple(float(x) for x in span))
+    from matplotlib.ticker import MaxNLocator
+
+    for axis, n in zip((ax.xaxis, ax.yaxis, ax.zaxis), span):  # few ticks on a short axis
+        axis.set_major_locator(MaxNLocator(max(2, min(8, int(np.ceil(n / span.max() * 8))))))
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("z up (m)")
