@@ -263,3 +263,25 @@ def test_gcs_helix_instance_gives_the_instance_port():
     assert instance_connect(3) == "tcp:127.0.0.1:5790"
     a = helix_parser().parse_args(["--instance", "2", "--phase-deg", "120"])
     assert (a.instance, a.phase_deg, a.connect) == (2, 120.0, None)
+
+
+def test_fleet_summary_reports_a_failed_vehicle_without_figures(tmp_path):
+    """One vehicle failed (no home, no recording): the summary names its exit status and error,
+    the others' figures still count, and the fleet figures skip it."""
+    from gcs_tools.fleet import FleetMember, fleet_summary, make_fleet_figures
+
+    ok = FleetMember(0, 0, "tcp:127.0.0.1:5760", Helix(10.0, 1.0, 0.0), tmp_path / "vehicle-0", exit_code=0)
+    ok.result = {"home": Home(BASE.lat_deg, BASE.lon_deg, BASE.alt_amsl_m),
+                 "summary": {"rms_distance_m": 0.01, "max_distance_m": 0.02, "helix_window_valid": True,
+                             "flight_time_s": 20.0, "source": "SIM_STATE"},
+                 "facts": {"flight_wall_s": 12.0}}
+    bad = FleetMember(1, 1, "tcp:127.0.0.1:5770", Helix(10.0, 1.0, 180.0), tmp_path / "vehicle-1", exit_code=3,
+                      error="arming refused: estimator not converged")
+    s = fleet_summary([ok, bad])
+    assert s["count"] == 2 and s["completed"] == 1
+    assert s["worst_rms_distance_m"] == 0.01 and s["worst_max_distance_m"] == 0.02
+    v0, v1 = s["vehicles"]
+    assert v0["exit_code"] == 0 and v0["phase_deg"] == 0.0 and v0["rms_distance_m"] == 0.01
+    assert v1["exit_code"] == 3 and "arming refused" in v1["error"] and v1["rms_distance_m"] is None
+    assert v1["phase_deg"] == 180.0 and v1["offset_enu_m"] is None  # no home: no common-frame offset
+    assert make_fleet_figures([ok, bad], s, tmp_path) == {}  # nothing recorded: no figure, no crash
