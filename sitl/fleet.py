@@ -79,10 +79,13 @@ def fleet_homes(base: GeoPoint, count: int, line: OffsetLine) -> list[GeoPoint]:
     """Homes of a ``count``-vehicle fleet: vehicle 0 at ``base``, vehicle k ``k`` steps along ``line``.
 
     ``base``: WGS-84 latitude/longitude (deg) and altitude AMSL (m). Raises ValueError for a
-    count below 1 or a base the local frame cannot be built around (pole, out of range).
+    count below 1 or, with more than one vehicle, a base the local frame cannot be built around
+    (pole, out of range).
     """
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
+    if count == 1:  # one vehicle: the base home as configured, nothing to compute (or to refuse)
+        return [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
     frame = LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m)
     homes = [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
     for k in range(1, count):
