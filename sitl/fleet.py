@@ -16,6 +16,12 @@ home               the base home moved ``k * DIST`` metres along ``BEARING`` (``
 logs               ``DIR/vehicle-<I>/`` (a single vehicle keeps ``DIR`` itself)
 =================  ============================================================================
 
+A fleet file (``sim-vehicle --fleet FILE``, e.g. ``config/fleets/square.toml``) lists the
+vehicles instead: one ``[[vehicle]]`` table each, in order, with the home offset ``east_m`` /
+``north_m`` (m from the base home, default 0) and ``set``, a list of ``--set`` items for that
+vehicle only (its scenario values, weather, failures; applied after the command line's). See
+:func:`parse_fleet_file`.
+
 Homes: the offset is a local east/north displacement from the base home (bearing in degrees
 clockwise from true north, distance in metres), mapped to latitude/longitude with the autopilot's
 own local-frame map (:class:`autopilot.navigation.geodesy.LocalFrame`), so vehicle ``k``'s home
@@ -28,6 +34,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from autopilot.configuration import ConfigError
 from autopilot.mavlink.endpoint import parse_endpoint
 from autopilot.navigation.geodesy import GeoPoint, LocalFrame
 from autopilot.plant_link.schema import link_keys
@@ -73,6 +80,73 @@ def parse_offset_line(text: str) -> OffsetLine:
     if dist < 0.0:
         raise ValueError(f"offset line distance must be >= 0 m, got {dist:g}")
     return OffsetLine(bearing % 360.0, dist)
+
+
+@dataclass(frozen=True, slots=True)
+class FleetFileVehicle:
+    """One ``[[vehicle]]`` of a fleet file: home offset (m east, m north of the base home) and
+    ``--set`` items for this vehicle only."""
+
+    east_m: float = 0.0
+    north_m: float = 0.0
+    overrides: tuple[str, ...] = ()
+
+
+_VEHICLE_KEYS = ("east_m", "north_m", "set")
+
+
+def parse_fleet_file(data: dict, source: str) -> list[FleetFileVehicle]:
+    """The vehicles of a parsed fleet file (TOML as a dict); ConfigError naming ``source`` and the key.
+
+    Layout::
+
+        [[vehicle]]          # vehicle 0 (instance --instance)
+        east_m = 0.0         # m, home offset from the configured home (default 0)
+        north_m = 0.0        # m
+        set = ["atmosphere.wind.speed_m_s=3"]   # --set items for this vehicle only (default none)
+        [[vehicle]]          # vehicle 1 ...
+    """
+    unknown = sorted(set(data) - {"vehicle"})
+    if unknown:
+        raise ConfigError(f"{source}: unknown key {unknown[0]!r} (a fleet file has only [[vehicle]] tables)")
+    tables = data.get("vehicle")
+    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError(f"{source}: needs at least one [[vehicle]] table")
+    out = []
+    for i, t in enumerate(tables):
+        where = f"{source}: vehicle[{i}]"
+        bad = sorted(set(t) - set(_VEHICLE_KEYS))
+        if bad:
+            raise ConfigError(f"{where}: unknown key {bad[0]!r}; allowed: {', '.join(_VEHICLE_KEYS)}")
+        offs = []
+        for key in ("east_m", "north_m"):
+            v = t.get(key, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)) \
+                    or abs(float(v)) > 100_000.0:
+                raise ConfigError(f"{where}.{key}: must be a number of metres within +-100 km, got {v!r}")
+            offs.append(float(v))
+        items = t.get("set", [])
+        if not isinstance(items, list) or not all(isinstance(x, str) and "=" in x for x in items):
+            raise ConfigError(f"{where}.set: must be a list of \"section.key=value\" strings, got {items!r}")
+        out.append(FleetFileVehicle(offs[0], offs[1], tuple(items)))
+    return out
+
+
+def homes_at_offsets(base: GeoPoint, offsets_en_m: list[tuple[float, float]]) -> list[GeoPoint]:
+    """Homes ``(east, north)`` metres from ``base`` (vehicle 0's frame), at the base altitude."""
+    if not offsets_en_m:
+        raise ValueError("no vehicles")
+    if len(offsets_en_m) == 1 and offsets_en_m[0] == (0.0, 0.0):
+        return [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
+    frame = LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m)
+    homes = []
+    for e, n in offsets_en_m:
+        if e == 0.0 and n == 0.0:
+            homes.append(GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m))
+            continue
+        g = frame.enu_to_global([e, n, 0.0])
+        homes.append(GeoPoint(g.lat_deg, g.lon_deg, base.alt_amsl_m))
+    return homes
 
 
 def fleet_homes(base: GeoPoint, count: int, line: OffsetLine) -> list[GeoPoint]:
@@ -130,14 +204,15 @@ class FleetVehicle:
     zenoh_endpoint: str             # where its plant listens
     key_base: str                   # "<prefix>/<I>": keys <key_base>/sensors|command|truth|clock|sim
     log_subdir: str                 # "" (single vehicle) or "vehicle-<I>"
+    overrides: tuple[str, ...] = ()  # --set items for this vehicle only (fleet file)
 
     @property
     def label(self) -> str:
         return f"vehicle {self.instance}"
 
     def home_overrides(self) -> list[str]:
-        """``--set`` items that give this vehicle its home (none for the base home)."""
-        if self.index == 0:
+        """``--set`` items that give this vehicle its home (none at the base home)."""
+        if self.offset_enu_m == (0.0, 0.0):
             return []
         return [f"home.lat_deg={self.home.lat_deg!r}", f"home.lon_deg={self.home.lon_deg!r}",
                 f"home.alt_m={self.home.alt_amsl_m!r}"]
@@ -145,12 +220,17 @@ class FleetVehicle:
 
 def plan_fleet(count: int, base_instance: int, base_seed: int, base_home: GeoPoint,
                line: OffsetLine, listen_host: str, base_port: int, key_prefix: str,
-               mavlink: list[str] | None = None) -> list[FleetVehicle]:
+               mavlink: list[str] | None = None,
+               file_vehicles: list[FleetFileVehicle] | None = None) -> list[FleetVehicle]:
     """Every vehicle of the fleet; ValueError (a message for the user) when one cannot exist.
 
     ``base_port``/``listen_host``/``key_prefix``: the ``[link]`` configuration. ``mavlink``: the
     fleet's ``--mavlink`` endpoints (vehicle k gets their ports + 10 k), None for the defaults.
+    ``file_vehicles``: a fleet file's vehicles (their offsets replace ``line``; ``count`` must
+    be their number).
     """
+    if file_vehicles is not None and len(file_vehicles) != count:
+        raise ValueError(f"the fleet file lists {len(file_vehicles)} vehicles but --count is {count}")
     if count < 1:
         raise ValueError(f"--count must be >= 1, got {count}")
     if base_instance < 0:
@@ -162,7 +242,12 @@ def plan_fleet(count: int, base_instance: int, base_seed: int, base_home: GeoPoi
         raise ValueError(f"link.base_port {base_port} + instance {last} is beyond port 65535")
     if mavlink is None and 14550 + MAVLINK_PORT_STEP * last > 65535:
         raise ValueError(f"instance {last}'s MAVLink ports would be beyond 65535")
-    homes = fleet_homes(base_home, count, line)
+    if file_vehicles is not None:
+        offsets = [(v.east_m, v.north_m) for v in file_vehicles]
+        homes = homes_at_offsets(base_home, offsets)
+    else:
+        offsets = [line.offset_enu_m(k) for k in range(count)]
+        homes = fleet_homes(base_home, count, line)
     out = []
     for k in range(count):
         inst = base_instance + k
@@ -170,7 +255,8 @@ def plan_fleet(count: int, base_instance: int, base_seed: int, base_home: GeoPoi
         keys = link_keys(key_prefix, inst)
         out.append(FleetVehicle(
             index=k, instance=inst, system_id=1 + inst, seed=base_seed + k, home=homes[k],
-            offset_enu_m=line.offset_enu_m(k), mavlink=eps,
+            offset_enu_m=offsets[k], mavlink=eps,
+            overrides=file_vehicles[k].overrides if file_vehicles is not None else (),
             zenoh_endpoint=f"tcp/{listen_host}:{base_port + inst}", key_base=keys.sensors.rsplit("/", 1)[0],
             log_subdir="" if count == 1 else f"vehicle-{inst}"))
     return out

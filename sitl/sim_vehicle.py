@@ -23,7 +23,8 @@ Fleets (docs/fleet.md, layout in :mod:`sitl.fleet`): ``--count N`` starts instan
 ``1 + I``, MAVLink ports ``+10 I`` (``--mavlink`` endpoints: ``+10 k`` for the k-th vehicle),
 plant port ``link.base_port + I``, keys ``<prefix>/I/...``, seed ``--seed + k``, logs in
 ``--log DIR/vehicle-<I>/`` and a home ``k * DIST`` m along ``--auto-offset-line BEARING,DIST``
-(default 90,5: a line to the east, 5 m apart). It prints a table of every vehicle. One
+(default 90,5: a line to the east, 5 m apart), or the homes and per-vehicle ``--set`` items of a
+fleet file (``--fleet config/fleets/square.toml``). It prints a table of every vehicle. One
 supervisor for all: SIGINT/SIGTERM stop every child; a child that fails (non-zero exit) stops the
 whole fleet and ``sim-vehicle`` exits 1; a vehicle whose plant ends cleanly (``--duration``)
 is stopped alone and the others go on (exit 0 once all have). ``--count 1`` (the default) is the
@@ -40,16 +41,19 @@ import sys
 import time
 from pathlib import Path
 
-from autopilot.configuration import ConfigError, add_config_arguments, config_from_args
+from autopilot.configuration import ConfigError, add_config_arguments, config_from_args, load_config
+from autopilot.configuration.loader import read_toml
 from autopilot.navigation.geodesy import GeoPoint
 from sitl.fleet import (  # noqa: F401  (MAVLINK_PORT_STEP, default_mavlink_endpoints: public names of this module)
     DEFAULT_OFFSET_LINE,
     MAVLINK_PORT_STEP,
+    FleetFileVehicle,
     FleetVehicle,
     OffsetLine,
     default_mavlink_endpoints,
     fleet_table,
     gcs_hint,
+    parse_fleet_file,
     parse_offset_line,
     plan_fleet,
 )
@@ -99,8 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "(vehicle k of a fleet: seed + k)")
     p.add_argument("--instance", type=int, default=0,
                    help="vehicle instance (system id 1+I, ports shifted); with --count: the first instance")
-    p.add_argument("--count", type=_parse_count, default=1, metavar="N",
-                   help="start N vehicles, instances I..I+N-1, each its own plant and autopilot (default 1)")
+    p.add_argument("--count", type=_parse_count, default=None, metavar="N",
+                   help="start N vehicles, instances I..I+N-1, each its own plant and autopilot (default 1, "
+                        "or the fleet file's number of vehicles)")
+    p.add_argument("--fleet", type=Path, default=None, metavar="FILE",
+                   help="fleet file (e.g. config/fleets/square.toml): one [[vehicle]] per vehicle with its home "
+                        "offset east_m/north_m and its own --set items (replaces --auto-offset-line)")
     p.add_argument("--auto-offset-line", type=_parse_offset_line, default=parse_offset_line(DEFAULT_OFFSET_LINE),
                    metavar="BEARING,DIST",
                    help="with --count: vehicle k's home is k*DIST m from the configured home towards BEARING "
@@ -159,7 +167,7 @@ def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None
     for item in args.overrides:
         common += ["--set", item]
     if vehicle is not None:  # after the user's --set, so a fleet home wins over a home.* override
-        for item in vehicle.home_overrides():
+        for item in [*vehicle.home_overrides(), *vehicle.overrides]:
             common += ["--set", item]
     sitl = [sys.executable, "-m", "sitl", *common, "--seed", str(seed)]
     if args.free_running:
@@ -181,16 +189,28 @@ def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None
 
 
 def plan_from_args(args: argparse.Namespace) -> list[FleetVehicle]:
-    """The fleet the options describe (one vehicle without ``--count``).
+    """The fleet the options describe (one vehicle without ``--count`` or ``--fleet``).
 
-    Raises ConfigError for a bad configuration and ValueError for a fleet that cannot exist
-    (instances or ports out of range, a malformed ``--mavlink``).
+    Raises ConfigError for a bad configuration or fleet file (naming the file and key) and
+    ValueError for a fleet that cannot exist (instances or ports out of range, a malformed
+    ``--mavlink``, ``--count`` disagreeing with the fleet file).
     """
     config = config_from_args(args)  # validate once here so a bad value is reported before anything starts
+    file_vehicles: list[FleetFileVehicle] | None = None
+    if args.fleet is not None:
+        file_vehicles = parse_fleet_file(read_toml(args.fleet), str(args.fleet))
+        for k, fv in enumerate(file_vehicles):  # each vehicle's own configuration must load too
+            if fv.overrides:
+                try:
+                    load_config(scenario=args.scenario, overrides=[*args.overrides, *fv.overrides],
+                                config_dir=args.config)
+                except ConfigError as exc:
+                    raise ConfigError(f"{args.fleet}: vehicle[{k}].set: {exc}") from None
+    count = args.count if args.count is not None else (len(file_vehicles) if file_vehicles else 1)
     home = GeoPoint(config.home.lat_deg, config.home.lon_deg, config.home.alt_m)
     link = config.link
-    return plan_fleet(args.count, args.instance, args.seed, home, args.auto_offset_line, link.listen_host,
-                      link.base_port, link.key_prefix, args.mavlink)
+    return plan_fleet(count, args.instance, args.seed, home, args.auto_offset_line, link.listen_host,
+                      link.base_port, link.key_prefix, args.mavlink, file_vehicles)
 
 
 def mode_text(args: argparse.Namespace) -> str:
@@ -268,8 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     exit_code = 0
     try:
         for v in vehicles:
-            sitl_cmd, autopilot_cmd = build_commands(args, v if fleet else None)
-            log_dir = vehicle_log_dir(args, v if fleet else None)
+            per_vehicle = fleet or args.fleet is not None  # a one-vehicle fleet file still sets its home
+            sitl_cmd, autopilot_cmd = build_commands(args, v if per_vehicle else None)
+            log_dir = vehicle_log_dir(args, v if per_vehicle else None)
             for name, cmd in (("sitl", sitl_cmd), ("autopilot", autopilot_cmd)):
                 fh = open(log_dir / f"{name}.log", "w") if log_dir is not None else None
                 try:

@@ -4,6 +4,7 @@ ground station's pure parts (``gcs_tools.fleet``, the helix phase, ``gcs-helix -
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,8 +16,12 @@ from gcs_tools.fleet import parser as fleet_parser
 from gcs_tools.helix import build_mission, instance_connect
 from gcs_tools.helix import parser as helix_parser
 from gcs_tools.helix_path import Helix, distance_to_helix
+from autopilot.configuration import ConfigError
 from sitl.fleet import (
+    FleetFileVehicle,
     OffsetLine,
+    homes_at_offsets,
+    parse_fleet_file,
     fleet_homes,
     fleet_table,
     parse_offset_line,
@@ -146,7 +151,7 @@ def test_table_names_every_vehicle():
 
 def test_cli_count_defaults_to_one_and_keeps_the_single_vehicle_commands():
     a = build_parser().parse_args(["--instance", "2", "--seed", "3", "--log", "/tmp/x"])
-    assert a.count == 1
+    assert a.count is None and a.fleet is None  # one vehicle
     (v,) = plan_from_args(a)
     assert v.instance == 2 and v.seed == 3
     # the single-vehicle command lines (no vehicle given) are what they were: --instance and --seed
@@ -285,3 +290,67 @@ def test_fleet_summary_reports_a_failed_vehicle_without_figures(tmp_path):
     assert v1["exit_code"] == 3 and "arming refused" in v1["error"] and v1["rms_distance_m"] is None
     assert v1["phase_deg"] == 180.0 and v1["offset_enu_m"] is None  # no home: no common-frame offset
     assert make_fleet_figures([ok, bad], s, tmp_path) == {}  # nothing recorded: no figure, no crash
+
+
+# ---- fleet files ----------------------------------------------------------------------------
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_the_shipped_fleet_file_loads():
+    a = build_parser().parse_args(["--fleet", str(REPO / "config/fleets/square.toml"), "--log", "/tmp/sq"])
+    vs = plan_from_args(a)
+    assert [v.offset_enu_m for v in vs] == [(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)]
+    for v in vs:
+        assert _enu(vs[0].home, v.home)[:2] == pytest.approx(v.offset_enu_m, abs=1e-6)
+    assert vs[0].home_overrides() == [] and vs[0].overrides == ()
+    sitl, ap = build_commands(a, vs[2])
+    sets = [ap[i + 1] for i, x in enumerate(ap) if x == "--set"]
+    assert sets[-1] == "scenario.wind.mean_m_s=[2.0, 0.0, 0.0]" and sets[0].startswith("home.lat_deg=")
+    assert [sitl[i + 1] for i, x in enumerate(sitl) if x == "--set"] == sets  # both processes, same values
+
+
+def test_fleet_file_parsing():
+    vs = parse_fleet_file({"vehicle": [{}, {"east_m": 3, "north_m": -2.5, "set": ["a.b=1"]}]}, "f.toml")
+    assert vs == [FleetFileVehicle(), FleetFileVehicle(3.0, -2.5, ("a.b=1",))]
+
+
+@pytest.mark.parametrize("data, key", [
+    ({}, "[[vehicle]]"), ({"vehicle": []}, "[[vehicle]]"), ({"vehicles": [{}]}, "'vehicles'"),
+    ({"vehicle": [{"east": 1}]}, "vehicle[0]: unknown key 'east'"),
+    ({"vehicle": [{}, {"north_m": "10"}]}, "vehicle[1].north_m"),
+    ({"vehicle": [{"east_m": float("nan")}]}, "vehicle[0].east_m"),
+    ({"vehicle": [{"east_m": True}]}, "vehicle[0].east_m"),
+    ({"vehicle": [{"set": "a.b=1"}]}, "vehicle[0].set"), ({"vehicle": [{"set": ["nonsense"]}]}, "vehicle[0].set"),
+])
+def test_fleet_file_errors_name_the_file_and_key(data, key):
+    with pytest.raises(ConfigError) as e:
+        parse_fleet_file(data, "config/fleets/x.toml")
+    assert str(e.value).startswith("config/fleets/x.toml") and key in str(e.value)
+
+
+def test_fleet_file_cli_errors(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[vehicle]]\n[[vehicle]]\nset = ["scenario.wind.mean_m_s=5"]\n')
+    assert main(["--fleet", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: vehicle[1].set" in err and "scenario.wind.mean_m_s" in err
+    bad.write_text("[[vehicle]\n")
+    assert main(["--fleet", str(bad)]) == 2
+    assert "invalid TOML" in capsys.readouterr().err
+    assert main(["--fleet", str(REPO / "config/fleets/square.toml"), "--count", "3"]) == 2
+    assert "lists 4 vehicles but --count is 3" in capsys.readouterr().err
+
+
+def test_one_vehicle_fleet_file_still_moves_its_home(tmp_path):
+    f = tmp_path / "one.toml"
+    f.write_text("[[vehicle]]\neast_m = 4.0\n")
+    a = build_parser().parse_args(["--fleet", str(f)])
+    (v,) = plan_from_args(a)
+    assert v.offset_enu_m == (4.0, 0.0) and len(v.home_overrides()) == 3 and v.log_subdir == ""
+
+
+def test_homes_at_offsets():
+    hs = homes_at_offsets(BASE, [(0.0, 0.0), (-3.0, 4.0)])
+    assert hs[0] == BASE
+    assert _enu(BASE, hs[1]) == pytest.approx([-3.0, 4.0, 0.0], abs=1e-6)
