@@ -126,16 +126,18 @@ class _Pilot(threading.Thread):
 
 
 def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario: str = "ground-start",
-                base_instance: int = 0, speedup: str = "max") -> dict:
+                base_instance: int = 0, speedup: str = "max", keep_logs: Path | None = None) -> dict:
     """One fleet of ``count`` vehicles hovering together (see the module docstring).
 
-    ``speedup``: sim-vehicle's ``--speedup`` (``max``: unpaced lockstep, the cost figure; a number
+    ``keep_logs``: keep the fleet's logs in ``keep_logs/fleet-<count>/`` (default: a temporary
+    directory, removed). ``speedup``: sim-vehicle's ``--speedup`` (``max``: unpaced lockstep, the cost figure; a number
     N: whether every vehicle holds N x real time).
     """
     mport = _free_run(count, 10)
     zport = _free_run(count, 1)
     tmp = tempfile.TemporaryDirectory(prefix="bench-fleet-")
-    log_dir = Path(tmp.name)
+    log_dir = Path(tmp.name) if keep_logs is None else keep_logs / f"fleet-{count}"
+    log_dir.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1", PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "sitl.sim_vehicle", "--count", str(count), "--instance", str(base_instance),
            "--speedup", str(speedup), "--scenario", scenario, "--mavlink", f"tcpin:127.0.0.1:{mport}",
@@ -278,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", default="max",
                     help="sim-vehicle --speedup (default max; e.g. 1 to see whether every vehicle holds real time)")
     ap.add_argument("--json", type=Path, default=None, help="write every figure to this file")
+    ap.add_argument("--keep-logs", type=Path, default=None, metavar="DIR",
+                    help="keep every fleet's logs in DIR/fleet-<N>/ (sim-vehicle --log layout)")
     a = ap.parse_args(argv)
     if any(n < 1 for n in a.counts):
         ap.error("--counts must be >= 1")
@@ -285,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     for n in a.counts:
         try:
-            r = bench_fleet(n, a.window_s, a.alt_m, a.scenario, speedup=a.speedup)
+            r = bench_fleet(n, a.window_s, a.alt_m, a.scenario, speedup=a.speedup, keep_logs=a.keep_logs)
         except Exception as e:
             r = {"count": n, "error": f"{type(e).__name__}: {e}"}
         results.append(r)
