@@ -63,7 +63,11 @@ WIND_ACTION_LAND = 1
 @dataclass(frozen=True)
 class FailsafeConfig:
     plant_timeout_s: float = param(0.5, unit="s", lo=0.01, hi=60.0,
-                                   doc="no sensor frame for this long while flying -> cut motors")
+                                   doc="no sensor frame for this long while flying -> cut motors (a lockstep "
+                                       "plant: reported only, simulated time is paused)")
+    plant_lockstep_timeout_s: float = param(20.0, unit="s", lo=0.5, hi=3600.0,
+                                            doc="a lockstep plant silent this long (wall clock) -> taken as gone: "
+                                                "motors cut, disarm")
     estimator_timeout_s: float = param(1.0, unit="s", lo=0.0, hi=60.0,
                                        doc="estimator unhealthy for this long while flying -> LAND")
     gcs_action: int = param(GCS_ACTION_NONE, lo=0, hi=3,

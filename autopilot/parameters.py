@@ -201,6 +201,7 @@ PARAM_ID_OVERRIDES: dict[str, str] = {
     # -- failsafe (ArduPilot FS_ style) --
     "failsafe.estimator_timeout_s": "FS_EKF_TIMEOUT",
     "failsafe.plant_timeout_s": "FS_PLANT_TIMEOUT",
+    "failsafe.plant_lockstep_timeout_s": "FS_PLANT_LSTEP",
     "failsafe.gcs_action": "FS_GCS_ACT",
     "failsafe.gcs_timeout_s": "FS_GCS_TIMEOUT",
     "failsafe.fence_enabled": "FS_FENCE_EN",

@@ -390,7 +390,11 @@ class AutopilotProcess:
     def _link_status(self, wall: float) -> LinkStatus:
         plant_silence = math.inf if self._last_frame_wall is None else wall - self._last_frame_wall
         gcs = self.endpoint.gcs_seen()
-        return LinkStatus(plant_silence, None if gcs is None else wall - gcs)
+        clock = self._clock
+        from autopilot.plant_link import Mode, PlantState
+
+        lockstep = clock is not None and clock.mode == Mode.LOCKSTEP and clock.state != PlantState.STOPPING
+        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep)
 
     def _check_speedup(self) -> None:
         """The plant's CLOCK status, when a new one arrived: a STATUSTEXT when lockstep falls

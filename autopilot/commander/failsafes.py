@@ -1,7 +1,9 @@
 """Failsafes (``FailsafeConfig``), pure logic on simulated time and the process's link facts.
 
 * Plant link lost (no sensor frame for ``plant_timeout_s``) while armed -> motors cut and disarm
-  (EMERGENCY when it happened in flight); disarmed, only reported.
+  (EMERGENCY when it happened in flight); disarmed, only reported. A lockstep plant's silence
+  (``LinkStatus.plant_lockstep``) is only reported ("paused, waiting"): simulated time is paused
+  with it; after ``plant_lockstep_timeout_s`` it is taken as gone (motors cut, disarm).
 * Estimator unhealthy for ``estimator_timeout_s`` while flying -> LAND (only reported when the
   reference is already descending onto the ground).
 * Fence breach (``fence_alt_max_m`` above home, ``fence_radius_m`` from home) -> RTL.
@@ -186,6 +188,7 @@ class FailsafeLatch:
     fence_triggered: bool = False
     gcs_triggered: bool = False
     plant_triggered: bool = False
+    plant_paused: bool = False  # a lockstep plant is silent: reported as a pause, waited for
     overrun_reported_s: float | None = None  # last overrun STATUSTEXT
     overrun_triggered: bool = False
     overrun_hold_since_s: float | None = None  # the failsafe's BRAKE hold started
@@ -265,7 +268,7 @@ class Failsafes:
 
     def rearm(self) -> None:
         """A new flight: every latch cleared but the plant link's (still lost or not)."""
-        self.latch = FailsafeLatch(plant_triggered=self.latch.plant_triggered)
+        self.latch = FailsafeLatch(plant_triggered=self.latch.plant_triggered, plant_paused=self.latch.plant_paused)
         self.sat = SaturationState()
 
     @property
@@ -288,7 +291,17 @@ class Failsafes:
     def plant(self, v: FailsafeView) -> list[FailsafeAction]:
         latch = self.latch
         silence = v.link.plant_silence_s
-        if silence > v.fs.plant_timeout_s:
+        if v.link.plant_lockstep and v.fs.plant_timeout_s < silence <= v.fs.plant_lockstep_timeout_s:
+            # lockstep (as ArduPilot and PX4 SITL): simulated time stops with the plant's
+            # frames, so the vehicle is where it was when they resume; cutting the motors now
+            # would drop it out of the sky at the next frame (a busy machine, a fleet)
+            if latch.plant_paused or latch.plant_triggered:
+                return []
+            latch.plant_paused = True
+            return [Say(f"Plant link silent {silence:.1f} s: lockstep paused",
+                        Severity.WARNING)]
+        timeout = v.fs.plant_lockstep_timeout_s if v.link.plant_lockstep else v.fs.plant_timeout_s
+        if silence > timeout:
             if latch.plant_triggered:
                 return []
             latch.plant_triggered = True
@@ -299,10 +312,12 @@ class Failsafes:
             if math.isfinite(silence):
                 return [Say(f"Plant link lost (no sensor data for {silence:.1f} s)", Severity.WARNING)]
             return [Say("Plant link: no sensor data yet (is the plant running?)", Severity.WARNING)]
-        if latch.plant_triggered and v.nav is not None:
-            latch.plant_triggered = False
+        if (latch.plant_triggered or latch.plant_paused) and v.nav is not None:
+            paused_only = not latch.plant_triggered
+            latch.plant_triggered = latch.plant_paused = False
             self.emergency = False
-            return [Say("Plant link restored", Severity.NOTICE)]
+            return [Say("Plant link back: lockstep simulation resumed" if paused_only else "Plant link restored",
+                        Severity.NOTICE)]
         return []
 
     def estimator(self, v: FailsafeView, nav: NavState, sensors: SensorHealth | None = None) -> list[FailsafeAction]:

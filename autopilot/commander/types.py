@@ -150,6 +150,9 @@ class LinkStatus:
 
     plant_silence_s: float = 0.0  # time since the last sensor frame
     gcs_silence_s: float | None = None  # time since the last GCS heartbeat (None: never seen)
+    #: the plant runs in lockstep and has not announced a stop: its silence pauses simulated
+    #: time for the vehicle too (nothing falls), so it is waited for, not failsafed
+    plant_lockstep: bool = False
 
 
 @dataclass(frozen=True, slots=True)

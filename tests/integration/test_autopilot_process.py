@@ -84,7 +84,10 @@ def test_takeoff_guided_goto_gcs_failsafe_rtl_land_disarm(processes) -> None:
 
 
 def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
-    sitl, ap, m, port, zenoh_ep = _start(processes, "--estimator", FLIGHT_ESTIMATOR)
+    # a killed lockstep plant is waited for (simulated time paused) for FS_PLANT_LSTEP, then
+    # taken as gone: 2 s here instead of 20 s
+    sitl, ap, m, port, zenoh_ep = _start(processes, "--estimator", FLIGHT_ESTIMATOR,
+                                         "--set", "failsafe.plant_lockstep_timeout_s=2")
     lat0, lon0 = 473977420, 85455940
     wp = lambda seq, dlat, dlon, alt: (seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,  # noqa: E731
                                        0, 1, 0.0, 0.0, 0.0, float("nan"), lat0 + dlat, lon0 + dlon, alt)
@@ -116,8 +119,10 @@ def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
     mc = wait_msg(m, "MISSION_CURRENT", lambda c: c.mission_state == mavlink.MISSION_STATE_COMPLETE, 10, texts)
     assert mc.total == 3 and mc.seq == 2
     assert last_current is not None
-    # kill the plant mid-flight: the autopilot reports it and cuts the motors (disarms)
+    # kill the plant mid-flight: the autopilot reports a pause, then (FS_PLANT_LSTEP) the loss,
+    # and cuts the motors (disarms)
     sitl.kill()
+    wait_msg(m, "STATUSTEXT", lambda st: "lockstep paused" in st.text, 10, texts)
     wait_msg(m, "STATUSTEXT", lambda st: "Plant link lost" in st.text, 10, texts)
     hb = wait_msg(m, "HEARTBEAT", lambda h: True, 5)
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED

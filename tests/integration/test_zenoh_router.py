@@ -42,7 +42,8 @@ def test_stack_flies_through_the_router_only_and_loses_the_link_without_it(proce
     router = start_router(processes, ep)
     sitl.wait_for_log(r"plant epoch", timeout=90)
     assert "zenoh client: listen [], connect ['" + ep + "']" in sitl.stderr(), sitl.stderr()
-    ap, m = start_autopilot(processes, "--router", ep)
+    # a silent lockstep plant is waited for FS_PLANT_LSTEP (2 s here) before it counts as lost
+    ap, m = start_autopilot(processes, "--router", ep, "--set", "failsafe.plant_lockstep_timeout_s=2")
 
     w, hover = take_off_and_hold(m, hold_s=4.0)
     dist = check_truth_hover(tmp_path / "truth.csv", hover)
@@ -53,6 +54,7 @@ def test_stack_flies_through_the_router_only_and_loses_the_link_without_it(proce
 
     # no router, no link: the armed autopilot reports the loss and cuts the motors
     router.kill()
+    w.wait("STATUSTEXT", lambda s: "lockstep paused" in s.text, 30)
     w.wait("STATUSTEXT", lambda s: "Plant link lost" in s.text, 30)
     w.wait("HEARTBEAT", lambda h: h.type != mavlink.MAV_TYPE_GCS
            and not h.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 30)

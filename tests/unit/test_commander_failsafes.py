@@ -107,3 +107,23 @@ def test_overrun_land_action_and_recovery_report() -> None:
     assert not f.loop_ok and f.critical
     assert f.overrun(v, _loop(OverrunLevel.OK)) == [Say("Control loop keeps up again", Severity.NOTICE)]
     assert f.loop_ok and not f.critical
+
+
+def test_lockstep_plant_silence_is_a_pause_then_gone_after_its_own_timeout() -> None:
+    """A lockstep plant's silence stops simulated time for the vehicle too: reported and waited
+    for (no motor cut, which would drop the vehicle at the next frame), until
+    ``plant_lockstep_timeout_s`` of silence says the plant is gone."""
+    fs = FailsafeConfig(plant_timeout_s=0.5, plant_lockstep_timeout_s=20.0)
+    f, v = Failsafes(), View(fs=fs, armed=True, flying=True, nav=_nav(True))
+    v.link = LinkStatus(2.0, None, True)
+    assert f.plant(v) == [Say("Plant link silent 2.0 s: lockstep paused", Severity.WARNING)]
+    v.link = LinkStatus(10.0, None, True)
+    assert f.plant(v) == [] and not f.emergency
+    v.link = LinkStatus(0.0, None, True)
+    assert f.plant(v) == [Say("Plant link back: lockstep simulation resumed", Severity.NOTICE)]
+    v.link = LinkStatus(21.0, None, True)
+    acts = f.plant(v)
+    assert _kinds(acts) == [Say, Disarm] and "motors cut" in acts[0].text and f.emergency
+    v.link = LinkStatus(0.6, None, False)  # a free-running plant: the short timeout cuts at once
+    f2 = Failsafes()
+    assert _kinds(f2.plant(v)) == [Say, Disarm]
