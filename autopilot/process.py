@@ -643,7 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I")
     p.add_argument("--mavlink", action="append", default=None, metavar="ENDPOINT",
                    help="MAVLink endpoint (repeatable): udpout:H:P, udpin:H:P, tcpin:H:P, tcp:H:P; default "
-                        "udpout:127.0.0.1:14550, udpout:127.0.0.1:14540, tcpin:127.0.0.1:5760 (+10*I)")
+                        "udpout:127.0.0.1:14550, udpout:127.0.0.1:14540, tcpin:127.0.0.1:5760 (+10*I; the 14540 API port +I)")
     p.add_argument("--estimator", choices=["ekf", "truth"], default=None,
                    help="state source (default: config estimator.kind)")
     p.add_argument("--connect", action="append", default=None, metavar="ZENOH_ENDPOINT",

@@ -36,6 +36,11 @@ flood while hovering at 1x (loop p50/p99 of that window, truth deviation from SI
 helix main job, and ``sitl.evaluate`` on truth and on the EKF::
 
     python -m benchmarks --all --json bench.json
+
+``--fleet-and-links`` runs the fleet and secured-link benchmarks (``benchmarks.signing``,
+``benchmarks.router``, ``benchmarks.fleet``; each can also run alone) and prints their JSON::
+
+    python -m benchmarks --fleet-and-links --json links.json
 """
 
 from __future__ import annotations
@@ -121,6 +126,29 @@ def _write_json(result: dict, dest: str) -> None:
         Path(dest).write_text(text + "\n")
 
 
+def bench_fleet_and_links() -> dict:
+    """The figures of fleets and secured links, each module in a child process: MAVLink signing
+    per frame (``benchmarks.signing``), the zenoh router and TLS (``benchmarks.router``) and the
+    stack's speed with 1, 2 and 4 vehicles (``benchmarks.fleet``)."""
+    import tempfile
+
+    res: dict = {"machine_load_1min": os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = {
+            "signing": ([sys.executable, "-m", "benchmarks.signing"], None),
+            "router": ([sys.executable, "-m", "benchmarks.router", "--json", f"{tmp}/router.json"], f"{tmp}/router.json"),
+            "fleet": ([sys.executable, "-m", "benchmarks.fleet", "--counts", "1", "2", "4", "--json", f"{tmp}/fleet.json"],
+                      f"{tmp}/fleet.json"),
+        }
+        for name, (argv, out_file) in runs.items():
+            r = subprocess.run(argv, cwd=REPO_ROOT, capture_output=True, text=True, timeout=3600)
+            if r.returncode != 0:
+                res[name] = {"exit_code": r.returncode, "stderr_tail": r.stderr[-1500:]}
+                continue
+            res[name] = json.loads(Path(out_file).read_text() if out_file else r.stdout)
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("--seconds", type=float, default=3.0, help="measurement time per figure (default 3 s)")
@@ -136,7 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--all", action="store_true",
                    help="every speed figure in one run (plant, link, JIT, stack hover, 200k-frame flood at 1x, "
                         "helix main job, in-process loop, the autopilot frame path), printed as JSON (about 5 minutes)")
+    p.add_argument("--fleet-and-links", action="store_true",
+                   help="the fleet and secured-link figures (signing per frame, zenoh router and TLS round trips "
+                        "and stack speed, 1/2/4 vehicles), printed as JSON (about 15 minutes)")
     args = p.parse_args(argv)
+    if args.fleet_and_links:
+        _write_json(bench_fleet_and_links(), args.json or "-")
+        return 0
     if args.all:
         r = bench_all(args.seconds if args.seconds != 3.0 else 2.0)
         _write_json(r, args.json or "-")

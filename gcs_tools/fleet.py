@@ -53,6 +53,7 @@ from gcs_tools.api import GcsError, Home, NoHeartbeat, Vehicle, connect  # noqa:
 from gcs_tools.geodesy import latlon_to_enu  # noqa: E402
 from gcs_tools.helix import DEFAULT_SPACING_S, ExitError, FlightOptions, fly_helix, instance_connect  # noqa: E402
 from gcs_tools.helix_path import Helix  # noqa: E402
+from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
 
 
 def phases_deg(count: int, step_deg: float | None = None, offset_deg: float = 0.0) -> list[float]:
@@ -250,6 +251,7 @@ def parser() -> argparse.ArgumentParser:
                                         "status (1 other, 2 no vehicle, 3 arming refused, 4 mission rejected, "
                                         "5 command failed).")
     ap.add_argument("--count", type=int, required=True, metavar="N", help="number of vehicles")
+    add_signing_arguments(ap)
     ap.add_argument("--base-instance", type=int, default=0, metavar="B",
                     help="instance of vehicle 0 (sim-vehicle --instance; default 0)")
     ap.add_argument("--connect", action="append", default=None, metavar="URL",
@@ -312,7 +314,8 @@ def run(a: argparse.Namespace) -> int:
     try:
         for m in members:
             try:
-                m.vehicle = connect(m.connect, timeout_s=a.connect_timeout_s, link_timeout_s=a.link_timeout_s)
+                m.vehicle = connect(m.connect, timeout_s=a.connect_timeout_s, link_timeout_s=a.link_timeout_s,
+                                    signing_key=signing_key(a))
             except NoHeartbeat as e:
                 print(f"gcs-fleet: error: {m.label}: {e}", file=sys.stderr)
                 return 2

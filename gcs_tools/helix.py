@@ -78,6 +78,7 @@ from gcs_tools.helix_path import (  # noqa: E402
     sample_times,
 )
 from gcs_tools.geodesy import enu_to_latlon, latlon_to_enu  # noqa: E402
+from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
 
 FRAMES = {
     "global-rel": mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -533,6 +534,7 @@ def parser() -> argparse.ArgumentParser:
                                         "3 arming refused; 4 mission rejected; 5 command failed.")
     ap.add_argument("--connect", default=None,
                     help="pymavlink connection string (default tcp:127.0.0.1:5760 + 10 * --instance)")
+    add_signing_arguments(ap)
     ap.add_argument("--instance", type=int, default=0, metavar="I",
                     help="the sim-vehicle instance to fly (its TCP port 5760 + 10*I; default 0)")
     ap.add_argument("--phase-deg", type=float, default=0.0, metavar="DEG",
@@ -597,7 +599,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{k}: {p}")
             return 0
         try:
-            vehicle = connect(a.connect, timeout_s=a.connect_timeout_s)
+            vehicle = connect(a.connect, timeout_s=a.connect_timeout_s, signing_key=signing_key(a))
         except NoHeartbeat as e:
             raise ExitError(2, str(e)) from None
         log(f"vehicle system {vehicle.target_system} ({mavlink.enums['MAV_AUTOPILOT'][vehicle.autopilot].name}) "

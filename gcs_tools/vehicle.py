@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -31,6 +32,9 @@ from gcs_tools.link import Link, apply_signing
 from gcs_tools.mission_client import MissionClient
 from gcs_tools.param_client import ParamClient
 from pymavlink import mavutil
+
+#: Serialises the stdout redirection around pymavlink's connect (sys.stdout is process-wide).
+_STDOUT_LOCK = threading.Lock()
 
 FORCE_ARM_MAGIC = 21196.0
 
@@ -342,7 +346,9 @@ def connect(conn_str: str = "tcp:127.0.0.1:5760", source_system: int = 255,
     conn = None
     while conn is None:
         try:
-            with contextlib.redirect_stdout(io.StringIO()):  # mavtcp prints "... sleeping"
+            # mavtcp prints "... sleeping"; redirect_stdout swaps the process-wide sys.stdout,
+            # so concurrent connects (gcs-fleet) take turns or one leaves it on a StringIO
+            with _STDOUT_LOCK, contextlib.redirect_stdout(io.StringIO()):
                 conn = mavutil.mavlink_connection(
                     conn_str, source_system=source_system, source_component=source_component,
                     retries=0, reconnect_delay=0.2, autoreconnect=False,

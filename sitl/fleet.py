@@ -5,7 +5,7 @@ Pure logic for ``sim-vehicle --count N`` (docs/fleet.md); no I/O, no processes. 
 
 =================  ============================================================================
 system id          ``1 + I``
-MAVLink            the autopilot's default endpoints of instance ``I`` (ports ``+10 I``), or the
+MAVLink            the autopilot's default endpoints of instance ``I`` (GCS and TCP ports ``+10 I``, API port ``+I``), or the
                    ``--mavlink`` endpoints given for the fleet with their ports shifted ``+10 k``
 zenoh              the plant listens on ``tcp/<link.listen_host>:<link.base_port + I>``, keys
                    ``<link.key_prefix>/<I>/...``
@@ -35,11 +35,12 @@ import math
 from dataclasses import dataclass
 
 from autopilot.configuration import ConfigError
-from autopilot.mavlink.endpoint import parse_endpoint
+from autopilot.mavlink.endpoint import default_endpoints, parse_endpoint
 from autopilot.navigation.geodesy import GeoPoint, LocalFrame
 from autopilot.plant_link.schema import link_keys
 
-#: MAVLink ports of instance 0; instance I adds 10 * I (as ArduPilot SITL does per instance).
+#: Explicit ``--mavlink`` endpoints of a fleet: vehicle k adds 10 * k to each port (ArduPilot's
+#: per-instance step; the defaults follow ``autopilot.mavlink.endpoint.default_endpoints``).
 MAVLINK_PORT_STEP = 10
 #: Instances the processes accept (``sitl --instance`` range).
 MAX_INSTANCE = 1000
@@ -179,9 +180,9 @@ def shift_endpoint(url: str, k: int) -> str:
 
 
 def default_mavlink_endpoints(instance: int) -> list[str]:
-    """The autopilot's default MAVLink endpoints for ``instance`` (docs/mavlink.md "Connecting")."""
-    k = MAVLINK_PORT_STEP * instance
-    return [f"udpout:127.0.0.1:{14550 + k}", f"udpout:127.0.0.1:{14540 + k}", f"tcpin:127.0.0.1:{5760 + k}"]
+    """The autopilot's default MAVLink endpoints for ``instance`` (the autopilot owns the rule:
+    :func:`autopilot.mavlink.endpoint.default_endpoints`; docs/mavlink.md "Connecting")."""
+    return default_endpoints(instance)
 
 
 def gcs_hint(endpoint: str) -> str:

@@ -20,7 +20,7 @@ dies the other is stopped and ``sim-vehicle`` exits non-zero.
 
 Fleets (docs/fleet.md, layout in :mod:`sitl.fleet`): ``--count N`` starts instances
 ``--instance`` .. ``--instance + N - 1``, each its own ``sitl`` and ``autopilot`` with system id
-``1 + I``, MAVLink ports ``+10 I`` (``--mavlink`` endpoints: ``+10 k`` for the k-th vehicle),
+``1 + I``, MAVLink ports ``+10 I`` (the API port ``+I``) (``--mavlink`` endpoints: ``+10 k`` for the k-th vehicle),
 plant port ``link.base_port + I``, keys ``<prefix>/I/...``, seed ``--seed + k``, logs in
 ``--log DIR/vehicle-<I>/`` and a home ``k * DIST`` m along ``--auto-offset-line BEARING,DIST``
 (default 90,5: a line to the east, 5 m apart), or the homes and per-vehicle ``--set`` items of a
@@ -122,6 +122,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="directory for the truth log and both processes' logs (a fleet: DIR/vehicle-<I>/)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after S seconds of simulated time")
+    p.add_argument("--router", default=None, metavar="ZENOH_ENDPOINT",
+                   help="plant and autopilot reach each other through this zenoh router (sitl-router; "
+                        "docs/plant-link.md \"Across hosts\") instead of the direct peer link")
+    p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
+                   help="the autopilots' persistent state (MAVLink signing key store; default their working "
+                        "directory, as ArduPilot SITL's eeprom)")
     return p
 
 
@@ -169,6 +175,8 @@ def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None
     if vehicle is not None:  # after the user's --set, so a fleet home wins over a home.* override
         for item in [*vehicle.home_overrides(), *vehicle.overrides]:
             common += ["--set", item]
+    if getattr(args, "router", None):
+        common += ["--router", args.router]
     sitl = [sys.executable, "-m", "sitl", *common, "--seed", str(seed)]
     if args.free_running:
         sitl += ["--free-running"]
@@ -178,6 +186,8 @@ def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None
     autopilot = [sys.executable, "-m", "autopilot", *common]
     if args.estimator:
         autopilot += ["--estimator", args.estimator]
+    if getattr(args, "state_dir", None) is not None:
+        autopilot += ["--state-dir", str(args.state_dir)]
     endpoints = (args.mavlink or []) if vehicle is None or args.mavlink is None else list(vehicle.mavlink)
     for endpoint in endpoints:
         autopilot += ["--mavlink", endpoint]

@@ -10,7 +10,7 @@ Endpoint strings (pymavlink style):
   ``tcpin`` takes one); each client is a channel. Port 0 picks a free port (``bound_address``).
 * ``tcp:HOST:PORT`` a TCP client, reconnecting every second while the server is away.
 
-Defaults (``default_endpoints``): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
+Defaults (``default_endpoints``, instance 0; GCS and TCP + 10 I, API + I): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
 ``tcpin:127.0.0.1:5760``; instance I adds ``10 * I`` to every default port (14560, 14550, 5770
 for instance 1), the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are used as given.
 
@@ -71,7 +71,13 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from autopilot.mavlink.signing import VehicleSigning, Verdict  # noqa: E402
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
-PORT_STEP_PER_INSTANCE = 10
+#: Port step per instance of each default endpoint: ArduPilot's + 10 for the ground-station port
+#: and the TCP port, PX4's + 1 for the API port (14540 + I, MAVSDK's ``udp://:14540+I``). A
+#: uniform + 10 made instance I's API port 14540 + 10 I the GCS port of instance I - 1, so two
+#: vehicles streamed into one UDP port (a client assuming one vehicle per port answered the wrong
+#: one). 14540 + I stays clear of every GCS port 14550 + 10 J up to instance 9.
+DEFAULT_PORT_STEPS = (10, 1, 10)
+PORT_STEP_PER_INSTANCE = 10  # the ground-station and TCP ports' step (ArduPilot's)
 MAX_UDP_PEERS = 16
 MAX_TCP_CLIENTS = 32
 #: Received messages waiting per channel (the oldest is dropped when full): 12 service calls of
@@ -90,11 +96,12 @@ TCP_RECONNECT_S = 1.0
 
 
 def default_endpoints(instance: int = 0) -> list[str]:
-    """The default endpoints of vehicle ``instance`` (ports shifted by 10 per instance)."""
+    """The default endpoints of vehicle ``instance``: GCS ``udpout`` 14550 + 10 I, API ``udpout``
+    14540 + I, ``tcpin`` 5760 + 10 I (:data:`DEFAULT_PORT_STEPS`)."""
     out = []
-    for url in DEFAULT_ENDPOINTS:
+    for url, step in zip(DEFAULT_ENDPOINTS, DEFAULT_PORT_STEPS):
         kind, host, port = parse_endpoint(url)
-        out.append(f"{kind}:{host}:{port + PORT_STEP_PER_INSTANCE * instance}")
+        out.append(f"{kind}:{host}:{port + step * instance}")
     return out
 
 

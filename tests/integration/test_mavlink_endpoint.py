@@ -110,7 +110,7 @@ def _ack(m, command, timeout=3.0):
 
 def test_default_endpoints_shift_per_instance() -> None:
     assert default_endpoints(0) == ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760"]
-    assert default_endpoints(2) == ["udpout:127.0.0.1:14570", "udpout:127.0.0.1:14560", "tcpin:127.0.0.1:5780"]
+    assert default_endpoints(2) == ["udpout:127.0.0.1:14570", "udpout:127.0.0.1:14542", "tcpin:127.0.0.1:5780"]
 
 
 def test_udp_heartbeat_mode_names_and_telemetry(vehicle) -> None:

@@ -101,7 +101,7 @@ def test_plan_numbers_every_vehicle_from_the_base_instance():
     assert [v.zenoh_endpoint for v in vs] == ["tcp/127.0.0.1:7449", "tcp/127.0.0.1:7450", "tcp/127.0.0.1:7451"]
     assert [v.key_base for v in vs] == ["quad/2", "quad/3", "quad/4"]
     assert [v.log_subdir for v in vs] == ["vehicle-2", "vehicle-3", "vehicle-4"]
-    assert vs[1].mavlink == ("udpout:127.0.0.1:14580", "udpout:127.0.0.1:14570", "tcpin:127.0.0.1:5790")
+    assert vs[1].mavlink == ("udpout:127.0.0.1:14580", "udpout:127.0.0.1:14543", "tcpin:127.0.0.1:5790")
     assert vs[0].home_overrides() == []
     over = dict(item.split("=") for item in vs[2].home_overrides())
     assert set(over) == {"home.lat_deg", "home.lon_deg", "home.alt_m"}
