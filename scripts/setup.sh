@@ -42,6 +42,17 @@ if [ ! -f "$mp_stamp" ]; then
   rm -f .venv/.installed-mavproxy-*
   touch "$mp_stamp"
 fi
+# The openssl command line tool makes the certificates of the zenoh TLS tests and of `python -m
+# sitl.certs` (docs/plant-link.md "Security"); Debian images nearly always have it.
+if ! command -v openssl >/dev/null 2>&1; then
+  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    echo "setup: installing openssl (apt)" >&2
+    (apt-get install -y -qq openssl >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq openssl >/dev/null 2>&1; }) \
+      || echo "setup: could not install openssl; the zenoh TLS tests will fail" >&2
+  else
+    echo "setup: openssl not found (install it for the zenoh TLS tests and sitl.certs)" >&2
+  fi
+fi
 # Compiled kernels (numba, cache=True): compile them once here, so that no stack process or test
 # pays the first compile (tens of seconds on this kind of machine) and concurrent first starts do
 # not all compile at once. A no-op load (~1 s) when the cache is current.
