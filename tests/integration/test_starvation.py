@@ -60,6 +60,16 @@ def _flood_bytes() -> bytes:
 
 
 def _push_flood(port: int, data: bytes, done: threading.Event) -> None:
+    """Send the flood (``done`` once all of it is out), then drain the replies. The stack may
+    stop first (the run is over, the flood still back-pressured): a reset connection ends the
+    thread quietly, and the report says whether the flood was fully sent."""
+    try:
+        _push_flood_on(port, data, done)
+    except (ConnectionError, OSError):
+        pass
+
+
+def _push_flood_on(port: int, data: bytes, done: threading.Event) -> None:
     with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
         for i in range(0, len(data), 16384):
             s.sendall(data[i:i + 16384])
