@@ -149,6 +149,15 @@ def _hover_once(tmp_path: Path, repro: str, free_running: bool) -> str:
                 while time.monotonic() < end:
                     v.recv(0.05)
                 texts = [t.text for t in v.statustexts]
+                if any("Failsafe: control loop overrun" in t for t in texts) and v.armed:
+                    # a failsafe late in the window (BRAKE for FS_OVR_HOLD, then LAND) is still
+                    # bringing the vehicle down: let it finish (bounded) before the truth is
+                    # judged, as the climb-time failsafe above does; the checks stay the same
+                    try:
+                        v.wait_for(lambda: not v.armed, 60.0, "the overrun failsafe to land and disarm")
+                    except WaitTimeout:
+                        pass  # judged as it is: the landing check below fails
+                    texts = [t.text for t in v.statustexts]
             finally:
                 v.close()
         finally:
