@@ -1,0 +1,140 @@
+"""End-to-end smoke of the everyday ground-station paths on ONE shared stack (the default tier):
+``sim-vehicle`` (ground-start, lockstep, ``--speedup max``) started once for the module and put
+back between tests by ``helpers.shared_stack`` (disarm, mission clear, parameters back, plant
+RESET). Each path is flown once and short; the full-length versions (long hovers, full helices,
+both scenarios, repeats) are in the soak tier.
+
+- arm, take off, hover, LAND, disarm over MAVLink, checked on the plant's truth;
+- a short mission (three waypoints) uploaded, verified by download, flown in AUTO, landed;
+- parameters: set, get, list, a refused out-of-range value, and undone after the test;
+- one failure injection (MAV_CMD_INJECT_FAILURE, compass off): ACCEPTED, reported, hover held;
+- the shared stack itself: a test's PARAM_SET and mission are gone for the next test.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+import pytest
+
+from gcs_tools.api import MissionItem, ParamError, mavlink
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
+
+HOVER_ALT_M = 1.5
+HOVER_TOL_M = 0.3
+
+
+def _sim_t_s(v) -> float:
+    """The vehicle's time since boot (s, simulated) from its latest LOCAL_POSITION_NED."""
+    return v.wait_message("LOCAL_POSITION_NED", 5.0).time_boot_ms * 1e-3
+
+
+def _hover_for(v, sim_s: float) -> tuple[float, float]:
+    """Pump until ``sim_s`` of simulated time passed; returns (start, end) simulated s."""
+    t0 = _sim_t_s(v)
+    v.wait_for(lambda: (lp := v.last("LOCAL_POSITION_NED")) is not None and lp.time_boot_ms * 1e-3 >= t0 + sim_s,
+               60, f"{sim_s} s of simulated hover")
+    return t0, t0 + sim_s
+
+
+def _land_and_disarm(v) -> None:
+    v.land()
+    v.wait_for(lambda: not v.armed, 60, "the vehicle to land and disarm")
+
+
+def test_arm_takeoff_hover_land(shared_vehicle, shared_stack) -> None:
+    v = shared_vehicle
+    v.set_mode("GUIDED")
+    v.arm()
+    v.takeoff(HOVER_ALT_M, wait_s=60, tol_m=0.1)
+    t0, t1 = _hover_for(v, 3.0)
+    _land_and_disarm(v)
+    texts = [t.text for t in v.statustexts]
+    assert any("Disarmed" in t for t in texts), texts
+    truth = shared_stack.truth(until_s=t1)
+    hold = (truth.t_s >= t0 + 1.0) & (truth.t_s <= t1)
+    dist = np.linalg.norm(truth.pos_m[hold] - [0.0, 0.0, HOVER_ALT_M], axis=1)
+    assert hold.sum() > 400 and dist.max() < HOVER_TOL_M, f"hover {dist.max():.3f} m from the hover point"
+    end = shared_stack.truth()
+    assert end.pos_m[-1, 2] <= 0.0 and np.hypot(*end.pos_m[-1, :2]) < HOVER_TOL_M, end.pos_m[-1]
+    print(f"smoke hover: max {dist.max():.3f} m from (0, 0, {HOVER_ALT_M}); landed at {end.pos_m[-1].round(3)}")
+
+
+def test_short_mission_upload_verify_fly(shared_vehicle, shared_stack) -> None:
+    v = shared_vehicle
+    home = v.home()
+    north_m = [(2.0, 0.0), (2.0, 2.0), (0.0, 2.0)]
+    m_per_deg = 111_320.0
+    items = [MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL,
+                         x=home.lat_deg, y=home.lon_deg, z=home.alt_amsl_m)]
+    items.append(MissionItem(command=mavlink.MAV_CMD_NAV_TAKEOFF, z=2.0))
+    for n, e in north_m:
+        items.append(MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, z=2.0,
+                                 x=home.lat_deg + n / m_per_deg,
+                                 y=home.lon_deg + e / (m_per_deg * math.cos(math.radians(home.lat_deg)))))
+    items.append(MissionItem(command=mavlink.MAV_CMD_NAV_LAND))
+    v.mission.upload(items)
+    v.mission.verify(items, skip_seq0=True)
+    v.set_mode("GUIDED")
+    v.arm()
+    v.mission_start()
+    v.wait_for(lambda: not v.armed, 120, "the mission to fly, land and disarm")
+    reached = v.reached_seqs()
+    assert {2, 3, 4} <= reached, f"waypoints reached: {sorted(reached)}"
+    end = shared_stack.truth()
+    # the last waypoint is 2 m east of home: landed there
+    assert end.pos_m[-1, 2] <= 0.0 and math.dist(end.pos_m[-1, :2], (2.0, 0.0)) < 0.5, end.pos_m[-1]
+    assert end.pos_m[:, 2].max() < 2.0 + HOVER_TOL_M
+
+
+def test_parameters_set_get_list_and_range(shared_vehicle) -> None:
+    v = shared_vehicle
+    names = v.params.list()
+    assert len(names) > 50 and "SIM_WIND_SPD" in names
+    assert v.params.set("SIM_WIND_SPD", 3.0) == pytest.approx(3.0)
+    assert v.params.get("SIM_WIND_SPD")[0] == pytest.approx(3.0)
+    with pytest.raises(ParamError):
+        v.params.set("SIM_WIND_SPD", 1e6)  # out of range: refused, the old value stays
+    assert v.params.get("SIM_WIND_SPD")[0] == pytest.approx(3.0)
+    home = v.home()
+    v.mission.upload([MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL,
+                                  x=home.lat_deg, y=home.lon_deg, z=home.alt_amsl_m),
+                      MissionItem(command=mavlink.MAV_CMD_NAV_TAKEOFF, z=3.0)])
+    assert len(v.mission.download()) == 2  # left for the next test to find gone
+
+
+def test_the_previous_tests_changes_are_undone(shared_vehicle, shared_stack) -> None:
+    """Runs after the parameter test: the shared stack put the parameter and the mission back."""
+    v = shared_vehicle
+    assert v.params.get("SIM_WIND_SPD")[0] == pytest.approx(shared_stack.params0["SIM_WIND_SPD"][0])
+    assert len(v.mission.download()) <= 1  # at most the home row
+    assert shared_stack.resets >= 1 and shared_stack.tests_run >= 1
+
+
+def test_failure_injection_compass_off_reported_hover_held(shared_vehicle, shared_stack) -> None:
+    v = shared_vehicle
+    ack = v.command_long(mavlink.MAV_CMD_INJECT_FAILURE, [mavlink.FAILURE_UNIT_SENSOR_MAG,
+                                                          mavlink.FAILURE_TYPE_OFF, 0], check=False)
+    assert ack.result == mavlink.MAV_RESULT_DENIED, "injection must be refused while SYS_FAILURE_EN = 0"
+    v.params.set("SYS_FAILURE_EN", 1)
+    v.set_mode("GUIDED")
+    v.arm()
+    v.takeoff(2.0, wait_s=60, tol_m=0.1)
+    _hover_for(v, 1.0)
+    ack = v.command_long(mavlink.MAV_CMD_INJECT_FAILURE, [mavlink.FAILURE_UNIT_SENSOR_MAG,
+                                                          mavlink.FAILURE_TYPE_OFF, 0], check=False)
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+    t0, t1 = _hover_for(v, 4.0)
+    texts = [t.text for t in v.statustexts]
+    assert any(t.startswith("EKF: heading lost") for t in texts), texts
+    assert v.mode == "GUIDED" and v.armed, "a compass loss is flown through (no failsafe)"
+    truth = shared_stack.truth(until_s=t1)
+    hold = (truth.t_s >= t0) & (truth.t_s <= t1)
+    dist = np.linalg.norm(truth.pos_m[hold] - [0.0, 0.0, 2.0], axis=1)
+    assert dist.max() < HOVER_TOL_M, f"hover lost after the compass failure: {dist.max():.3f} m"
+    _land_and_disarm(v)
