@@ -13,6 +13,9 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$here"
 scripts/setup.sh
 export OPENBLAS_NUM_THREADS=1 MAVLINK20=1 PYTHONUNBUFFERED=1
+# Bytecode caches on: with PYTHONDONTWRITEBYTECODE (set on some CI images) pytest re-rewrites
+# every test module's asserts and every stack process re-compiles the project at each start.
+unset PYTHONDONTWRITEBYTECODE
 tier=default
 args=()
 paths=()
@@ -25,4 +28,9 @@ for a in "$@"; do
   esac
 done
 [ ${#paths[@]} -gt 0 ] || paths=(tests)
-exec .venv/bin/python -m pytest -q -p no:cacheprovider --tier "$tier" ${args[@]+"${args[@]}"} "${paths[@]}"
+# The default tier on two pytest-xdist workers (the tests that share a stack stay on one, see
+# tests/conftest.py); the soak tier one test at a time (its free-running runs need the cores).
+workers=()
+[ "$tier" = default ] && workers=(-n "${TEST_WORKERS:-2}" --dist loadgroup)
+exec .venv/bin/python -m pytest -q -p no:cacheprovider --tier "$tier" ${workers[@]+"${workers[@]}"} \
+  ${args[@]+"${args[@]}"} "${paths[@]}"

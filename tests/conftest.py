@@ -29,6 +29,61 @@ from helpers.processes import ProcessManager, free_tcp_port  # noqa: E402
 
 TIERS = ("default", "soak", "all")
 
+#: The soak tier beyond the tests marked ``@pytest.mark.soak`` in their modules: node id (a
+#: file, or a file::test) -> why it is not in the default tier. Everything here runs in CI's
+#: second job (``./scripts/run-tests.sh --soak``); nothing is dropped.
+SOAK_TESTS: dict[str, str] = {
+    # in-process, long flights or statistics
+    "tests/unit/test_campaign.py::test_campaign_writes_rows_resumes_and_reports": "a 2-arm campaign in process",
+    "tests/unit/test_ekf.py::test_nees_of_position_velocity_attitude_inside_chi2_bounds": "Monte Carlo NEES",
+    "tests/unit/test_ekf.py::test_disturbance_follows_true_aerodynamic_force": "60 s flights on the EKF",
+    "tests/closed_loop/test_closed_loop_truth.py::test_hover_recovers_yaw_offset_the_short_way": "closed loop",
+    "tests/closed_loop/test_closed_loop_truth.py::test_compensation_on_beats_off_on_paper_disturbed": "two helices",
+    "tests/closed_loop/test_closed_loop_truth.py::test_log_has_the_documented_columns": "closed loop",
+    "tests/closed_loop/test_ekf_closed_loop.py::test_paper_nominal_tracked_on_ekf": "a helix on the EKF",
+    "tests/closed_loop/test_ekf_closed_loop.py::test_compensation_on_beats_off_on_ekf": "two helices on the EKF",
+    "tests/closed_loop/test_ekf_closed_loop.py::test_evaluate_runs_on_the_ekf": "a helix on the EKF",
+    "tests/closed_loop/test_failure_detection.py::test_position_loss_alt_hold_then_restored": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_position_loss_dead_reckons_then_lands_level_in_place": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_heading_loss_is_reported_and_flown_through": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_baro_loss_is_reported": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_imu_failure_lands_without_wild_commands[off]": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_imu_failure_lands_without_wild_commands[stuck]": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_degraded_motor_is_absorbed": "closed loop",
+    "tests/closed_loop/test_failure_detection.py::test_wind_beyond_limits_is_reported_and_lands_drifting_not_climbing": "closed loop",
+    "tests/closed_loop/test_no_jit_in_flight.py::test_flying_compiles_nothing[paper-uncertain-truth]": "closed loop",
+    "tests/closed_loop/test_starved_loop.py::test_newest_frame_loop_holds_the_hover_under_stalls[2]": "repeat",
+    "tests/closed_loop/test_starved_loop.py::test_a_loop_that_cannot_keep_up_is_declared_sustained": "closed loop",
+    # real processes: full helices, determinism pairs, campaigns, router, TLS, namespaces, repeats,
+    # 1x-paced runs and every case of a family the smoke flies once
+    "tests/integration/test_e2e_helix.py": "full helices and the determinism pairs",
+    "tests/integration/test_campaign_through_stack.py": "a campaign through the stack",
+    "tests/integration/test_campaign_backends.py": "campaigns, local and Dask",
+    "tests/integration/test_zenoh_router.py": "the router, network namespaces",
+    "tests/integration/test_zenoh_tls_acl.py": "zenoh TLS and access control",
+    "tests/integration/test_e2e_telemetry.py": "telemetry rates at 1x real time",
+    "tests/integration/test_failures_e2e.py": "every scripted failure, each on its own stack (the smoke injects one)",
+    "tests/integration/test_landing.py": "touchdown in two scenarios (the smoke lands once)",
+    "tests/integration/test_lockstep_pause.py": "a plant frozen mid-hover",
+    "tests/integration/test_sim_params_e2e.py": "every SIM parameter, the MAVLink signal-loss failsafe",
+    "tests/integration/test_conformance_plant.py::test_autopilot_flies_the_conformance_plant": "a flight on the conformance plant",
+    "tests/integration/test_fleet.py::test_a_dead_child_stops_the_whole_fleet": "fleet",
+    "tests/integration/test_fleet.py::test_fleet_ground_station_flies_phase_shifted_helices": "fleet helices",
+    "tests/integration/test_signing_e2e.py::test_mavproxy_signing_module_against_the_vehicle": "MAVProxy signing",
+    "tests/integration/test_autopilot_process.py::test_takeoff_guided_goto_gcs_failsafe_rtl_land_disarm": "long flight",
+    "tests/integration/test_sitl_process.py::test_lockstep_speedup_5_paced_no_frame_skipped": "paced run",
+    "tests/integration/test_sitl_process.py::test_lockstep_slow_peer_at_speedup_10_no_skip_no_cut_achieved_below_requested": "paced run",
+    "tests/integration/test_sitl_process.py::test_free_running_motors_cut_after_command_timeout": "free-running at 1x",
+    "tests/integration/test_sitl_process.py::test_non_finite_plant_state_stops_sitl_loudly_instead_of_stalling[paced-x1]": "paced run",
+}
+
+
+def _in_soak_table(nodeid: str) -> bool:
+    for key in SOAK_TESTS:
+        if nodeid == key or nodeid.startswith(key + "::") or nodeid.startswith(key + "["):
+            return True
+    return False
+
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--tier", choices=TIERS, default="default",
@@ -39,10 +94,17 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     tier = config.getoption("--tier")
     if tier == "all":
+        for item in items:
+            if _in_soak_table(item.nodeid):
+                item.add_marker(pytest.mark.soak)
         return
     want_soak = tier == "soak"
     keep, drop = [], []
     for item in items:
+        if _in_soak_table(item.nodeid):
+            item.add_marker(pytest.mark.soak)
+        if "shared_vehicle" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.xdist_group("shared_stack"))  # one stack, one worker
         (keep if (item.get_closest_marker("soak") is not None) == want_soak else drop).append(item)
     if drop:
         config.hook.pytest_deselected(items=drop)
@@ -62,14 +124,13 @@ def free_port() -> int:
     return free_tcp_port()
 
 
-@pytest.fixture(scope="module")
-def shared_stack(tmp_path_factory, request):
-    """One ``sim-vehicle`` (lockstep, ``--speedup max``) for the whole module, put back between
-    tests (``helpers.shared_stack``). A module picks its scenario with ``SHARED_STACK_SCENARIO``."""
+@pytest.fixture(scope="session")
+def shared_stack(tmp_path_factory):
+    """One ``sim-vehicle`` (ground-start, lockstep, ``--speedup max``) for the whole session (one
+    per pytest-xdist worker), put back between tests (``helpers.shared_stack``)."""
     from helpers.shared_stack import SharedStack
 
-    scenario = getattr(request.module, "SHARED_STACK_SCENARIO", "ground-start")
-    stack = SharedStack(tmp_path_factory.mktemp("shared-stack"), scenario=scenario)
+    stack = SharedStack(tmp_path_factory.mktemp("shared-stack"))
     yield stack
     stack.close()
 

@@ -1,9 +1,9 @@
-"""One ``sim-vehicle`` for a whole test module, put back between tests (ArduPilot autotest's
+"""One ``sim-vehicle`` for a whole test session, put back between tests (ArduPilot autotest's
 ``context_push`` / ``context_pop`` and reboot, instead of a new vehicle per test).
 
 A test that only needs a vehicle in a known state (disarmed, on the ground at home, default
 parameters, no mission) takes the ``shared_vehicle`` fixture of ``tests/conftest.py``: the stack
-is started once per module, and around every test :class:`SharedStack`
+is started once per session (per pytest-xdist worker), and around every test :class:`SharedStack`
 
 1. before it: checks the vehicle is disarmed, on the ground at home, with its pre-arm checks
    passing, and hands out a fresh ``gcs_tools`` :class:`~gcs_tools.vehicle.Vehicle`
@@ -48,7 +48,7 @@ class VehicleNotReady(AssertionError):
 
 
 class SharedStack:
-    """A module's stack: ``sim-vehicle`` (lockstep, ``--speedup max``) and the state to restore."""
+    """The shared stack: ``sim-vehicle`` (lockstep, ``--speedup max``) and the state to restore."""
 
     def __init__(self, log_dir: Path, scenario: str = "ground-start", seed: int = 0,
                  overrides: tuple[str, ...] = ()) -> None:

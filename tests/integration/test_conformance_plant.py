@@ -176,21 +176,31 @@ def test_sitl_speaks_the_page(processes) -> None:
         assert epoch != 0 and frame == 0 and t_us == 0 and s0[11] == 0
         assert present == pc.HAS_POSITION | pc.HAS_HEADING and s0[18] == 0 and s0[22] == 0
         assert abs(s0[17] - 9.81) < 0.5, "at rest the accelerometer reads (0, 0, +g)"
-        # HELLO: the same frame again at once, and a CLOCK
+        # HELLO: the same frame again at once (the plant says so in its log: not the periodic
+        # re-send), and a CLOCK
         while not got.empty():
             got.get_nowait()
         command(0, 0, flags=pc.HELLO)
-        assert next_msg("sensors", 0.15, skip=("clock",)) == first
-        c = pc.CLOCK.unpack(next_msg("clock", 2, skip=("sensors",)))
+        sitl.wait_for_log(r"hello from autopilot epoch 1234abcd: re-publishing frame 0", timeout=10)
+        assert next_msg("sensors", 5, skip=("clock",)) == first
+        c = pc.CLOCK.unpack(next_msg("clock", 5, skip=("sensors",)))
         assert c[6] == epoch and c[7] == 0 and c[9] == 4000 and c[10] == pc.MODE_LOCKSTEP
         assert c[11] == pc.STATE_STARTING and c[13] == 0.0 and c[14] == my_epoch
         # answer frame 0: exactly frame 1, then its TRUTH
         while not got.empty():
             got.get_nowait()
         command(epoch, 0)
-        s1 = sensors(next_msg("sensors", 2, skip=("clock",)))
+        # the plant publishes SENSORS then TRUTH, but each key's subscriber gets its samples on
+        # its own thread here, so the two may be read in either order
+        both: dict[str, bytes] = {}
+        while len(both) < 2:
+            k, data = got.get(timeout=5)
+            assert k in ("sensors", "truth", "clock"), k
+            if k != "clock":
+                assert both.setdefault(k, data) == data, f"a different {k} before the other of frame 1"
+        s1 = sensors(both["sensors"])
         assert (s1[6], s1[7], s1[8], s1[11], s1[9]) == (epoch, 1, 4000, 4000, 0)
-        t1 = pc.TRUTH.unpack(next_msg("truth", 2, skip=("clock",)))
+        t1 = pc.TRUTH.unpack(both["truth"])
         assert (t1[6], t1[7], t1[8], t1[9] & 1) == (epoch, 1, 4000, 1)  # resting on the ground
         # duplicate, future, wrong epoch and a malformed (version 1) answer: nothing advances
         command(epoch, 0)
@@ -216,8 +226,22 @@ def test_sitl_speaks_the_page(processes) -> None:
         while not got.empty():
             got.get_nowait()
         command(epoch, 0, flags=pc.RESET)
-        r0 = sensors(next_msg("sensors", 2, skip=("clock", "truth")))
+        # a periodic re-send of frame 5 may have left before the RESET was handled (a race on
+        # the wire, not a fault): skip the old epoch's frame 5 until the new session's first
+        # frame, and after that nothing of the old session may come
+        r0 = sensors(next_msg("sensors", 5, skip=("clock", "truth")))
+        while r0[6] == epoch:
+            assert r0[7] == 5, f"old session frame {r0[7]} after the RESET"
+            r0 = sensors(next_msg("sensors", 5, skip=("clock", "truth")))
         assert r0[7] == 0 and r0[8] == 0 and r0[6] not in (0, epoch)
+        command(r0[6], 0, flags=pc.HELLO)  # one more round trip: still the new session only
+        wait_until(lambda: sitl.stderr().count("re-publishing frame 0") >= 2, 10,
+                   message="the plant to answer the second HELLO")
+        next_msg("sensors", 5, skip=("clock", "truth"))
+        while not got.empty():
+            k, data = got.get_nowait()
+            if k == "sensors":
+                assert sensors(data)[6] == r0[6], "an old-session frame after the new session's first"
     finally:
         session.close()
     assert sitl.stop(timeout=10) == 0, sitl.output()

@@ -1,5 +1,5 @@
 """End-to-end smoke of the everyday ground-station paths on ONE shared stack (the default tier):
-``sim-vehicle`` (ground-start, lockstep, ``--speedup max``) started once for the module and put
+``sim-vehicle`` (ground-start, lockstep, ``--speedup max``) started once for the session and put
 back between tests by ``helpers.shared_stack`` (disarm, mission clear, parameters back, plant
 RESET). Each path is flown once and short; the full-length versions (long hovers, full helices,
 both scenarios, repeats) are in the soak tier.

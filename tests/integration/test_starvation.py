@@ -59,24 +59,27 @@ def _flood_bytes() -> bytes:
     return _FLOOD
 
 
-def _push_flood(port: int, data: bytes, done: threading.Event) -> None:
-    """Send the flood (``done`` once all of it is out), then drain the replies. The stack may
-    stop first (the run is over, the flood still back-pressured): a reset connection ends the
-    thread quietly, and the report says whether the flood was fully sent."""
+def _push_flood(port: int, data: bytes, done: threading.Event, stop: threading.Event | None = None) -> None:
+    """Send the flood (``done`` once all of it is out), then drain the replies (for ``REPRO_S``
+    or until ``stop``). The stack may stop first (the run is over, the flood still
+    back-pressured): a reset connection ends the thread quietly, and the report says whether
+    the flood was fully sent."""
     try:
-        _push_flood_on(port, data, done)
+        _push_flood_on(port, data, done, stop or threading.Event())
     except (ConnectionError, OSError):
         pass
 
 
-def _push_flood_on(port: int, data: bytes, done: threading.Event) -> None:
+def _push_flood_on(port: int, data: bytes, done: threading.Event, stop: threading.Event) -> None:
     with socket.create_connection(("127.0.0.1", port), timeout=30) as s:
         for i in range(0, len(data), 16384):
+            if stop.is_set():
+                return
             s.sendall(data[i:i + 16384])
         done.set()
         s.settimeout(0.2)
         end = time.monotonic() + REPRO_S
-        while time.monotonic() < end:  # read (and drop) the replies so the vehicle's sends never block
+        while time.monotonic() < end and not stop.is_set():  # read (and drop) the replies so the vehicle's sends never block
             try:
                 if not s.recv(65536):
                     break
@@ -185,6 +188,54 @@ def _hover_once(tmp_path: Path, repro: str, free_running: bool) -> str:
     return report + " -> reported failsafe, landed"
 
 
+@pytest.mark.parametrize("repro", ["stream", pytest.param("flood", marks=pytest.mark.soak)])
+def test_hover_holds_under_gcs_traffic_lockstep_max_speed(shared_vehicle, shared_stack, repro) -> None:
+    """The reproduction on the shared stack (lockstep, ``--speedup max``), once each: the stream
+    in the default tier, the flood in the soak tier (the autopilot parses its 200,000 frames in
+    about 90 s of wall time while simulated time waits for it). The traffic starts against an armed vehicle hovering at 2 m and runs for ``REPRO_S``
+    of simulated time (the flood until all of it was sent, too). In lockstep a late loop only
+    slows simulated time, so the promise is the whole one: the hover holds within
+    ``TOLERANCE_M`` on the plant's truth, and no failsafe."""
+    v = shared_vehicle
+    v.set_mode("GUIDED")
+    v.arm()
+    v.takeoff(HOVER_ALT_M, wait_s=60, tol_m=0.05)
+    t_start_s = v.wait_message("LOCAL_POSITION_NED", 5.0).time_boot_ms * 1e-3 + 2.0  # settle 2 s
+    v.wait_for(lambda: v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3 >= t_start_s, 60, "the hover to settle")
+    assert v.armed and v.mode == "GUIDED"
+    done, stop = threading.Event(), threading.Event()
+    if repro == "stream":
+        v.conn.mav.request_data_stream_send(v.target_system, v.target_component, mavlink.MAV_DATA_STREAM_ALL, 20000, 1)
+        done.set()
+    else:
+        threading.Thread(target=_push_flood, args=(shared_stack.sim.mavlink_port, _flood_bytes(), done, stop),
+                         daemon=True).start()
+    try:
+        # pumped by hand, not with v.wait_for: under the flood simulated time (and with it the
+        # vehicle's 1 Hz HEARTBEAT) slows far below wall time, which wait_for takes for a lost link
+        wall_end = time.monotonic() + 240
+        while not (done.is_set() and v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3 >= t_start_s + REPRO_S):
+            assert time.monotonic() < wall_end, f"{REPRO_S} s of simulated time under the {repro} not reached"
+            v.recv(0.05)
+        t_end_s = v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3
+        wall_s = time.monotonic() - (wall_end - 240)
+        texts = [t.text for t in v.statustexts]
+        assert v.armed and v.mode == "GUIDED", texts[-10:]
+    finally:
+        stop.set()
+        if repro == "stream":
+            v.conn.mav.request_data_stream_send(v.target_system, v.target_component, mavlink.MAV_DATA_STREAM_ALL, 0, 0)
+    assert not [t for t in texts if "Failsafe" in t], texts
+    truth = shared_stack.truth(until_s=t_end_s)
+    window = (truth.t_s >= t_start_s) & (truth.t_s <= t_end_s)
+    hover = truth.pos_m[np.argmax(window)]
+    dev = np.linalg.norm(truth.pos_m[window] - hover, axis=1)
+    print(f"[starvation] {repro} lockstep max: max deviation {dev.max():.3f} m over {t_end_s - t_start_s:.1f} s "
+          f"simulated in {wall_s:.1f} s wall; {sum('overrun' in t.lower() for t in texts)} overrun texts")
+    assert dev.max() <= TOLERANCE_M
+
+
+@pytest.mark.soak
 @pytest.mark.parametrize("repro", ["stream", "flood"])
 def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro) -> None:
     """``REPEAT`` independent runs, ``CONCURRENCY`` at a time; every one must pass."""
@@ -206,6 +257,7 @@ def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro) -> None:
     assert not failed, f"{len(failed)} of {REPEAT} runs failed:\n" + "\n".join(failed)
 
 
+@pytest.mark.soak
 @pytest.mark.parametrize("repro", ["stream", "flood"])
 def test_hover_holds_under_gcs_traffic_lockstep(tmp_path, repro) -> None:
     print("\n" + _hover_under(tmp_path, repro, free_running=False))
