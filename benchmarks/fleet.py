@@ -45,6 +45,7 @@ from pathlib import Path  # noqa: E402
 
 from benchmarks.common import REPO_ROOT, free_port  # noqa: E402
 from benchmarks.stack import _loop_stats, _proc_cpu_s, _sitl_stats  # noqa: E402
+from sitl.process_group import kill_pids, start_group, stop_group  # noqa: E402
 
 #: Simulated settling time after the takeoff before the window opens (s): the takeoff counts as
 #: done 0.3 m below the target; let the climb finish.
@@ -146,8 +147,7 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
                  "load_avg_1min_before": os.getloadavg()[0], "cpu_count": os.cpu_count()}
     out_path = log_dir / "sim-vehicle.out"
     with open(out_path, "w") as out:
-        sim = subprocess.Popen(cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL, stdout=out,
-                               stderr=subprocess.STDOUT, start_new_session=True)
+        sim = start_group(cmd, cwd=REPO_ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
     pilots: list[_Pilot] = []
     links: list = []
     stop = threading.Event()
@@ -217,19 +217,9 @@ def bench_fleet(count: int, window_s: float = 30.0, alt_m: float = 5.0, scenario
             p.join(timeout=10.0)
         for v in links:
             v.close()
-        if sim.poll() is None:
-            os.killpg(sim.pid, signal.SIGINT)
-        try:
-            sim.wait(timeout=30.0)
-        except subprocess.TimeoutExpired:
-            os.killpg(sim.pid, signal.SIGKILL)
-            sim.wait()
-        for pair in pids.values():
-            for pid in pair:
-                try:
-                    os.kill(pid, signal.SIGKILL)  # only if sim-vehicle left it (normally gone by now)
-                except ProcessLookupError:
-                    pass
+        stop_group(sim, signal_first=signal.SIGINT, timeout_s=30.0, whole_group=True, kill_wait_s=None)
+        # only the children sim-vehicle left (normally gone by now)
+        kill_pids([pid for pair in pids.values() for pid in pair], wait_s=0.0)
     for k, p in enumerate(pilots):
         if p.error and "vehicles" in res:
             res["vehicles"][k]["error"] = p.error

@@ -27,6 +27,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import signal  # noqa: E402
 import statistics  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
@@ -41,6 +42,7 @@ from autopilot.plant_link.security import session_config  # noqa: E402
 from benchmarks.common import REPO_ROOT, free_port, stats_us  # noqa: E402
 from benchmarks.link import _Answerer  # noqa: E402
 from benchmarks.stack import _loop_stats, _proc_cpu_s, _sitl_stats  # noqa: E402
+from sitl.process_group import start_group, stop_group  # noqa: E402
 
 KEYS = pl.link_keys("quad", 0)
 
@@ -50,18 +52,13 @@ KEYS = pl.link_keys("quad", 0)
 def _spawn(args: list[str], log) -> subprocess.Popen:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", MAVLINK20="1", PYTHONUNBUFFERED="1",
                PYTHONPATH=os.pathsep.join(filter(None, [str(REPO_ROOT), os.environ.get("PYTHONPATH")])))
-    return subprocess.Popen([sys.executable, *args], cwd=str(REPO_ROOT), env=env, stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=log, text=True, start_new_session=True)
+    return start_group([sys.executable, *args], cwd=REPO_ROOT, env=env, stdin=subprocess.PIPE,
+                       stdout=subprocess.PIPE, stderr=log, text=True)
 
 
 def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.terminate()
-    try:
-        p.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait()
+    """SIGTERM ``p``, SIGKILL its group after 10 s."""
+    stop_group(p, signal_first=signal.SIGTERM, timeout_s=10.0, whole_group=False, kill_wait_s=None)
 
 
 class _Router:

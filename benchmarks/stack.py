@@ -19,6 +19,7 @@ from pathlib import Path  # noqa: E402
 
 
 from benchmarks.common import REPO_ROOT, free_port, stats_us  # noqa: E402
+from sitl.process_group import signal_group, start_group, stop_group  # noqa: E402
 
 
 def _loop_stats(text: str, marker: str = "autopilot stopped:") -> dict:
@@ -95,10 +96,8 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
     if estimator:
         ap_cmd += ["--estimator", estimator]
     logs = [tempfile.TemporaryFile(mode="w+"), tempfile.TemporaryFile(mode="w+")]
-    procs = [subprocess.Popen(sitl_cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL,
-                              stdout=subprocess.DEVNULL, stderr=logs[0], start_new_session=True)]
-    procs.append(subprocess.Popen(ap_cmd, cwd=str(REPO_ROOT), env=env, stdin=subprocess.DEVNULL,
-                                  stdout=subprocess.DEVNULL, stderr=logs[1], start_new_session=True))
+    procs = [start_group(sitl_cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=logs[0])]
+    procs.append(start_group(ap_cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=logs[1]))
     res: dict = {"scenario": scenario, "estimator": estimator or "config default", "hover_s": hover_s,
                  "alt_m": alt_m, "speedup": speedup, "flood_frames": flood_frames}
     flood_done = threading.Event()
@@ -192,15 +191,10 @@ def bench_stack(hover_s: float = 40.0, alt_m: float = 5.0, estimator: str | None
             v.close()
         res["sitl_cpu_s"] = _proc_cpu_s(procs[0].pid)
         res["autopilot_cpu_s"] = _proc_cpu_s(procs[1].pid)
+        for p in reversed(procs):  # SIGTERM both first, then wait for each (10 s) before killing its group
+            signal_group(p, signal.SIGTERM, whole_group=False)
         for p in reversed(procs):
-            if p.poll() is None:
-                p.terminate()
-        for p in reversed(procs):
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, 9)
-                p.wait()
+            stop_group(p, signal_first=None, timeout_s=10.0, kill_wait_s=None)
         logs[1].seek(0)
         ap_log = logs[1].read()
         logs[0].seek(0)

@@ -26,6 +26,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+from sitl.process_group import start_group, stop_group
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,19 +39,9 @@ def child_env() -> dict[str, str]:
     return {**defaults, **os.environ}
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    """SIGINT the process group (sim-vehicle forwards it), then SIGKILL if it hangs."""
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGINT)
-        except ProcessLookupError:
-            pass
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    return proc.returncode
+def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int | None:
+    """SIGINT the process group (sim-vehicle forwards it), then SIGKILL if it hangs (after ``timeout_s`` s)."""
+    return stop_group(proc, signal_first=signal.SIGINT, timeout_s=timeout_s, whole_group=True, kill_wait_s=None)
 
 
 def _sim_time_s(truth_csv: Path) -> float | None:
@@ -99,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"demo: starting the stack ({scenario}, speedup {args.speedup}, seed {args.seed})", flush=True)
     t_wall0 = time.monotonic()
     with open(stack_dir / "sim-vehicle.log", "w") as sim_log:
-        sim = subprocess.Popen(sim_cmd, env=env, stdout=sim_log, stderr=subprocess.STDOUT, start_new_session=True)
+        sim = start_group(sim_cmd, env=env, stdout=sim_log, stderr=subprocess.STDOUT, stdin=None)
         try:
             t_fly0 = time.monotonic()
             helix = subprocess.run(helix_cmd, env=env, check=False)

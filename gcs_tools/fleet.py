@@ -285,6 +285,7 @@ def parser() -> argparse.ArgumentParser:
 
 def _launch(a: argparse.Namespace) -> subprocess.Popen:
     from gcs_tools.demo import child_env
+    from sitl.process_group import start_group
 
     stack = a.out / "stack"
     stack.mkdir(parents=True, exist_ok=True)
@@ -292,7 +293,7 @@ def _launch(a: argparse.Namespace) -> subprocess.Popen:
            "--speedup", a.speedup, "--scenario", a.scenario, "--seed", str(a.seed), "--log", str(stack)]
     log = open(stack / "sim-vehicle.log", "w")
     try:
-        return subprocess.Popen(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        return start_group(cmd, env=child_env(), stdout=log, stderr=subprocess.STDOUT, stdin=None)
     finally:
         log.close()  # the child has its own descriptor
 

@@ -28,6 +28,7 @@ from typing import Any
 
 from autopilot.configuration import load_config
 from sitl.campaign_config import Campaign, make_draw, run_overrides
+from sitl.process_group import kill_group, start_group, stop_group
 
 #: Wall-clock bound of one stack flight (s): the helix mission is ~100 s simulated; K stacks
 #: share the CPU.
@@ -48,14 +49,8 @@ def stack_overrides(overrides: list[str]) -> list[str]:
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 20.0) -> int | None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)  # sim-vehicle forwards the stop to its children
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
-    return proc.returncode
+    """SIGINT sim-vehicle (it forwards the stop to its children), SIGKILL its group after ``timeout_s`` s."""
+    return stop_group(proc, signal_first=signal.SIGINT, timeout_s=timeout_s, whole_group=False)
 
 
 def fly_through_stack(campaign: Campaign, rows: list[dict], k: int, out: Path) -> list[dict]:
@@ -78,7 +73,7 @@ def fly_through_stack(campaign: Campaign, rows: list[dict], k: int, out: Path) -
         for s in sets:
             sim_cmd += ["--set", s]
         log = open(fdir / "stack" / "sim-vehicle.log", "w")
-        sim = subprocess.Popen(sim_cmd, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        sim = start_group(sim_cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=None)
         helix_cmd = [sys.executable, "-m", "gcs_tools.helix", "--connect", f"tcp:127.0.0.1:{mav_port}",
                      "--out", str(fdir), "--connect-timeout-s", "120", "--timeout-s", str(FLIGHT_TIMEOUT_S)]
         flights.append({"draw": i, "arm": arm.name, "sim": sim, "log": log, "helix_cmd": helix_cmd, "dir": fdir,
@@ -86,15 +81,15 @@ def fly_through_stack(campaign: Campaign, rows: list[dict], k: int, out: Path) -
     t0 = time.monotonic()
     for f in flights:  # the ground stations, all at once
         f["helix_log"] = open(f["dir"] / "gcs-helix.log", "w")
-        f["helix"] = subprocess.Popen(f["helix_cmd"], env=env, stdout=f["helix_log"], stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+        f["helix"] = start_group(f["helix_cmd"], env=env, stdout=f["helix_log"], stderr=subprocess.STDOUT,
+                                 stdin=None)
     results = []
     try:
         for f in flights:
             try:
                 code = f["helix"].wait(max(1.0, FLIGHT_TIMEOUT_S + 60 - (time.monotonic() - t0)))
             except subprocess.TimeoutExpired:
-                os.killpg(f["helix"].pid, signal.SIGKILL)
+                kill_group(f["helix"])
                 code = None
             row: dict[str, Any] = {"draw": f["draw"], "arm": f["arm"], "gcs_helix_exit_code": code,
                                    "wall_s": round(time.monotonic() - t0, 1)}
@@ -111,8 +106,8 @@ def fly_through_stack(campaign: Campaign, rows: list[dict], k: int, out: Path) -
             results.append(row)
     finally:
         for f in flights:
-            if f.get("helix") is not None and f["helix"].poll() is None:
-                os.killpg(f["helix"].pid, signal.SIGKILL)
+            if f.get("helix") is not None:
+                kill_group(f["helix"])
             code = _stop(f["sim"])
             for r in results:
                 if r["draw"] == f["draw"]:

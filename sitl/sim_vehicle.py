@@ -57,6 +57,7 @@ from sitl.fleet import (  # noqa: F401  (MAVLINK_PORT_STEP, default_mavlink_endp
     parse_offset_line,
     plan_fleet,
 )
+from sitl.process_group import signal_group, start_group, stop_group
 
 
 def parse_speedup(text: str) -> float | None:
@@ -129,20 +130,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the autopilots' persistent state (MAVLink signing key store; default their working "
                         "directory, as ArduPilot SITL's eeprom)")
     return p
-
-
-def _die_with_parent() -> None:
-    """In the child before exec: get SIGTERM if sim-vehicle dies (Linux prctl PR_SET_PDEATHSIG).
-
-    The children run in their own sessions (so a terminal's Ctrl-C reaches them once, through
-    sim-vehicle), which also means a SIGKILLed sim-vehicle would otherwise leave them running.
-    """
-    try:
-        import ctypes
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
 
 
 def child_env() -> dict[str, str]:
@@ -245,25 +232,20 @@ class _Child:
 
 
 def _terminate(children: list[_Child]) -> None:
+    """SIGTERM the process group of each child still running (marked as stopped by sim-vehicle)."""
     for c in children:
         if c.proc.poll() is None:
             c.stopped = True
-            try:
-                os.killpg(c.proc.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
+            signal_group(c.proc, signal.SIGTERM, whole_group=True)
 
 
 def _reap(children: list[_Child], fleet: bool, timeout_s: float = 5.0) -> None:
     """Wait for ``children`` (already signalled) for ``timeout_s`` in all; SIGKILL the rest."""
     deadline = time.monotonic() + timeout_s
     for c in children:
-        try:
-            c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            print(f"sim-vehicle: {c.describe(fleet)} did not stop, killing it", file=sys.stderr, flush=True)
-            os.killpg(c.proc.pid, signal.SIGKILL)
-            c.proc.wait()
+        stop_group(c.proc, signal_first=None, timeout_s=max(0.1, deadline - time.monotonic()), kill_wait_s=None,
+                   on_kill=lambda c=c: print(f"sim-vehicle: {c.describe(fleet)} did not stop, killing it",
+                                             file=sys.stderr, flush=True))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -304,8 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, cmd in (("sitl", sitl_cmd), ("autopilot", autopilot_cmd)):
                 fh = open(log_dir / f"{name}.log", "w") if log_dir is not None else None
                 try:
-                    proc = subprocess.Popen(cmd, env=env, stderr=fh, stdout=fh, start_new_session=True,
-                                            preexec_fn=_die_with_parent)
+                    proc = start_group(cmd, env=env, stderr=fh, stdout=fh, stdin=None, die_with_parent=True)
                 except BaseException:
                     if fh is not None:
                         fh.close()

@@ -25,6 +25,8 @@ import sys
 import time
 from pathlib import Path
 
+from sitl.process_group import kill_group, start_group, stop_group
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PYTHON = sys.executable
 
@@ -83,8 +85,7 @@ class ManagedProcess:
         self._out = open(self.stdout_path, "wb")
         self._err = open(self.stderr_path, "wb")
         self.started_at = time.monotonic()
-        self.proc = subprocess.Popen(self.argv, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     env=full_env, cwd=str(cwd or REPO_ROOT), start_new_session=True)
+        self.proc = start_group(self.argv, stdout=self._out, stderr=self._err, env=full_env, cwd=cwd or REPO_ROOT)
 
     @property
     def pid(self) -> int:
@@ -136,27 +137,19 @@ class ManagedProcess:
             self.proc.send_signal(sig)
 
     def stop(self, timeout: float = 5.0, sig: int = _signal.SIGTERM) -> int:
-        """Send ``sig`` and wait for exit; kill the process group if it does not exit in time."""
-        if self.running():
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            self.kill()
+        """Send ``sig`` and wait for exit (``timeout`` s); if it does not exit in time, kill the
+        process group and raise TimeoutError."""
+        killed = []
+        code = stop_group(self.proc, signal_first=sig, timeout_s=timeout, whole_group=False,
+                          on_kill=lambda: killed.append(True))
+        if killed:
             raise TimeoutError(f"{self.name} did not exit within {timeout:.1f} s of {sig!r}; killed\n"
-                               f"{self.output()}") from None
+                               f"{self.output()}")
+        return code
 
     def kill(self) -> None:
-        """Kill the process's whole group (children included), then reap it."""
-        if self.proc.poll() is None:
-            try:
-                os.killpg(self.proc.pid, _signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                self.proc.kill()
-        try:
-            self.proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:  # pragma: no cover
-            pass
+        """Kill the process's whole group (children included), then reap it (at most 5 s)."""
+        kill_group(self.proc)
 
     def close(self) -> None:
         self.kill()

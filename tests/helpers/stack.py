@@ -8,21 +8,25 @@ which run in their own sessions) and checked on the way out: clean exit, no chil
 from __future__ import annotations
 
 import csv
-import os
 import signal
 import socket
-import time
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from helpers.processes import ProcessManager, free_tcp_port, port_open, wait_until
+from sitl.process_group import kill_pids, stop_group
 
 #: Wall-clock bounds (s) of a stack's start (the numba kernels are compiled by setup, so a start
 #: is a few seconds; two shared cores and a busy machine can make it much slower) and stop.
 STACK_START_LIMIT_S = 60.0
 STACK_STOP_LIMIT_S = 15.0
+#: Wall-clock bounds (s) for sim-vehicle's children to be gone after it stopped, and for the
+#: stack's TCP ports to be free (the kernel may need a moment after the last close).
+CHILDREN_GONE_LIMIT_S = 5.0
+PORTS_FREE_LIMIT_S = 5.0
 
 
 def _tcp_port_in_use(port: int) -> bool:
@@ -37,18 +41,26 @@ def _tcp_port_in_use(port: int) -> bool:
         return False
 
 
-def _pid_alive(pid: int) -> bool:
+def busy_ports_after_stop(ports: list[int], timeout_s: float = PORTS_FREE_LIMIT_S) -> list[int]:
+    """Wait at most ``timeout_s`` s for every port in ``ports`` to be free; return those still bound."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # pragma: no cover - not ours
-        return True
-    try:  # a zombie (exited, not reaped by its parent yet) counts as gone
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
+        wait_until(lambda: not any(_tcp_port_in_use(p) for p in ports), timeout_s, interval=0.05,
+                   message=f"ports {ports} to be free")
+    except TimeoutError:
+        return [p for p in ports if _tcp_port_in_use(p)]
+    return []
+
+
+def stop_sim_vehicle(proc: subprocess.Popen, child_pids: list[int]) -> tuple[int | None, list[int]]:
+    """SIGINT sim-vehicle (it forwards the stop to its children, which run in their own sessions),
+    SIGKILL its group after :data:`STACK_STOP_LIMIT_S`; then give its children
+    :data:`CHILDREN_GONE_LIMIT_S` to be gone and SIGKILL the rest. Returns sim-vehicle's exit code
+    (None if it had to be killed) and the children that had to be killed."""
+    killed = []
+    code = stop_group(proc, signal_first=signal.SIGINT, timeout_s=STACK_STOP_LIMIT_S, whole_group=False,
+                      on_kill=lambda: killed.append(True))
+    leftovers = kill_pids(child_pids, CHILDREN_GONE_LIMIT_S)
+    return (None if killed else code), leftovers
 
 
 class SimVehicle:
@@ -109,31 +121,11 @@ class SimVehicle:
         if self.stopped:
             return self.proc.poll()
         self.stopped = True
-        code = None
-        if self.proc.running():
-            self.proc.send_signal(signal.SIGINT)
-        try:
-            code = self.proc.wait(STACK_STOP_LIMIT_S)
-        except TimeoutError:
-            self.proc.kill()
-        leftovers = []
-        deadline = time.monotonic() + 5.0
-        for pid in self.child_pids:
-            while _pid_alive(pid) and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if _pid_alive(pid):
-                leftovers.append(pid)
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+        code, leftovers = stop_sim_vehicle(self.proc.proc, self.child_pids)
         if check:
             assert not leftovers, f"sim-vehicle left children {leftovers} running\n{self.logs()}"
             assert code == 0, f"sim-vehicle exited with {code}\n{self.logs()}"
-            busy = [p for p in (self.mavlink_port, self.zenoh_port) if _tcp_port_in_use(p)]
-            if busy:  # the kernel may need a moment after the last close
-                time.sleep(1.0)
-                busy = [p for p in busy if _tcp_port_in_use(p)]
+            busy = busy_ports_after_stop([self.mavlink_port, self.zenoh_port])
             assert not busy, f"ports {busy} still bound after the stack stopped"
         return code
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import shlex
-from pathlib import Path
 import subprocess
 import sys
 
@@ -14,6 +13,7 @@ import pytest
 
 from helpers.processes import REPO_ROOT, free_tcp_port, port_open, wait_until
 from sitl import campaign as camp
+from sitl.process_group import pid_alive
 
 pytest.importorskip("distributed")
 
@@ -86,8 +86,7 @@ def test_a_terminated_campaign_keeps_its_rows_leaves_no_worker_and_resumes(tmp_p
     kept = camp.read_results(out / "results.csv")
     assert 2 <= len(kept) < 12
     for pid in children:  # every worker gone
-        wait_until(lambda pid=pid: not Path(f"/proc/{pid}").exists() or
-                   Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0] == "Z", 30, interval=0.2,
+        wait_until(lambda pid=int(pid): not pid_alive(pid), 30, interval=0.2,  # a zombie counts as gone
                    message=f"worker {pid} to exit")
     assert camp.main(["quick", "--set", "campaign.draws=6", "--set", "campaign.duration_s=7.0", "--workers", "2",
                       "--no-progress", "--out", str(out)]) == 0

@@ -26,7 +26,6 @@ import os
 import re
 import signal
 import threading
-import time
 from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -39,7 +38,9 @@ from gcs_tools.geodesy import latlon_to_enu
 from gcs_tools.helix_path import Helix, distance_to_helix
 from gcs_tools.plot import helix_window, Track
 from helpers.processes import ProcessManager, free_tcp_port, port_open, wait_until
-from helpers.stack import STACK_START_LIMIT_S, STACK_STOP_LIMIT_S, Truth, _pid_alive, _tcp_port_in_use
+from helpers.stack import (CHILDREN_GONE_LIMIT_S, STACK_START_LIMIT_S, STACK_STOP_LIMIT_S, Truth, _tcp_port_in_use,
+                           busy_ports_after_stop, stop_sim_vehicle)
+from sitl.process_group import wait_pids_gone
 
 pytestmark = [pytest.mark.integration]
 
@@ -106,39 +107,20 @@ class Fleet:
                     parts.append(f"--- vehicle-{i}/{name} (tail) ---\n{tail}")
         return "\n".join(parts)
 
-    def wait_children_gone(self, timeout_s: float = 5.0) -> list[int]:
-        deadline = time.monotonic() + timeout_s
-        left = self.all_pids()
-        while left and time.monotonic() < deadline:
-            left = [p for p in left if _pid_alive(p)]
-            time.sleep(0.05)
-        return [p for p in left if _pid_alive(p)]
+    def wait_children_gone(self, timeout_s: float = CHILDREN_GONE_LIMIT_S) -> list[int]:
+        """Wait at most ``timeout_s`` s for every vehicle's children to be gone; return those still alive."""
+        return wait_pids_gone(self.all_pids(), timeout_s)
 
     def stop(self, check: bool = True) -> int | None:
         if self.stopped:
             return self.proc.poll()
         self.stopped = True
-        if self.proc.running():
-            self.proc.send_signal(signal.SIGINT)
-        code = None
-        try:
-            code = self.proc.wait(STACK_STOP_LIMIT_S)
-        except TimeoutError:
-            self.proc.kill()
-        leftovers = self.wait_children_gone()
-        for pid in leftovers:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        code, leftovers = stop_sim_vehicle(self.proc.proc, self.all_pids())
         if check:
             assert not leftovers, f"sim-vehicle left children {leftovers} running\n{self.logs()}"
             assert code == 0, f"sim-vehicle exited with {code}\n{self.logs()}"
             ports = [self.port(i) for i in range(self.count)] + [self.zenoh_port + i for i in range(self.count)]
-            busy = [p for p in ports if _tcp_port_in_use(p)]
-            if busy:  # the kernel may need a moment after the last close
-                time.sleep(1.0)
-                busy = [p for p in busy if _tcp_port_in_use(p)]
+            busy = busy_ports_after_stop(ports)
             assert not busy, f"ports {busy} still bound after the fleet stopped"
         return code
 

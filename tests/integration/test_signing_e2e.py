@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -32,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.link import apply_signing, passphrase_to_key, signing_timestamp
 from helpers.processes import PYTHON, ProcessManager, free_tcp_port, port_open, wait_until
+from sitl.process_group import kill_group, start_group, stop_group
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -311,8 +311,8 @@ class _MavProxy:
         self._out = open(self.out_path, "wb")
         env = dict(os.environ, HOME=str(work_dir), MAVLINK20="1", PYTHONUNBUFFERED="1")
         env.pop("DISPLAY", None)
-        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=self._out, stderr=subprocess.STDOUT,
-                                     cwd=str(work_dir), env=env, start_new_session=True)
+        self.proc = start_group(argv, stdin=subprocess.PIPE, stdout=self._out, stderr=subprocess.STDOUT,
+                                cwd=work_dir, env=env)
 
     def send(self, line: str) -> int:
         assert self.proc.poll() is None, f"MAVProxy exited\n{self.output()}"
@@ -337,13 +337,10 @@ class _MavProxy:
             try:
                 self.proc.stdin.write(b"exit\n")
                 self.proc.stdin.close()
-                self.proc.wait(timeout=10.0)
-            except (OSError, subprocess.TimeoutExpired, ValueError):
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    self.proc.kill()
-                self.proc.wait(timeout=5.0)
+            except (OSError, ValueError):
+                kill_group(self.proc)  # it cannot be told to exit
+            else:
+                stop_group(self.proc, signal_first=None, timeout_s=10.0)
         self._out.close()
 
 

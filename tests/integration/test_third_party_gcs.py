@@ -37,7 +37,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -52,6 +51,7 @@ from pymavlink import mavutil
 
 from helpers.processes import ProcessManager
 from helpers.stack import SimVehicle, Truth
+from sitl.process_group import start_group, stop_group
 
 pytestmark = [pytest.mark.integration]
 
@@ -384,8 +384,8 @@ class MavProxy:
         env = dict(os.environ, HOME=str(work_dir), MAVLINK20="1", PYTHONUNBUFFERED="1",
                    OPENBLAS_NUM_THREADS="1")
         env.pop("DISPLAY", None)
-        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=self._out, stderr=subprocess.STDOUT,
-                                     cwd=str(work_dir), env=env, start_new_session=True)
+        self.proc = start_group(argv, stdin=subprocess.PIPE, stdout=self._out, stderr=subprocess.STDOUT,
+                                cwd=work_dir, env=env)
 
     def send(self, line: str) -> None:
         assert self.proc.poll() is None, f"MAVProxy exited with {self.proc.returncode}\n{self.output()}"
@@ -417,15 +417,7 @@ class MavProxy:
                 self.proc.stdin.close()
             except (OSError, AssertionError, ValueError):
                 pass
-            try:
-                self.proc.wait(timeout=10.0)
-            except subprocess.TimeoutExpired:
-                self.killed = True
-                try:
-                    os.killpg(self.proc.pid, signal.SIGKILL)
-                except (ProcessLookupError, PermissionError):
-                    self.proc.kill()
-                self.proc.wait(timeout=5.0)
+            stop_group(self.proc, signal_first=None, timeout_s=10.0, on_kill=lambda: setattr(self, "killed", True))
         self._out.close()
         return self.proc.returncode
 
