@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -15,9 +16,12 @@ from sitl import campaign as camp
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(1500)]
 
 
-def _our_processes() -> str:
+def _our_processes(out_dir: Path) -> str:
+    """This test's sim-vehicles and gcs-helixes still running (their command lines name ``out_dir``;
+    other test runs on the same machine have their own)."""
     out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
-    return "\n".join(line for line in out.splitlines() if "sitl.sim_vehicle" in line or "gcs_tools.helix" in line)
+    return "\n".join(line for line in out.splitlines()
+                     if ("sitl.sim_vehicle" in line or "gcs_tools.helix" in line) and str(out_dir) in line)
 
 
 def test_two_draws_through_the_stack_side_by_side(tmp_path) -> None:
@@ -40,4 +44,4 @@ def test_two_draws_through_the_stack_side_by_side(tmp_path) -> None:
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["through_stack"]) == 2 and summary["arms"]["ours"]["ok"] == 2
     assert "Through the stack" in (out / "report.html").read_text()
-    assert _our_processes() == ""
+    assert _our_processes(out) == ""
