@@ -148,8 +148,13 @@ class Link:
     """
 
     def __init__(self, conn: Any, conn_str: str = "", link_timeout_s: float = 5.0,
-                 gcs_heartbeat_hz: float = 1.0) -> None:
+                 gcs_heartbeat_hz: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
         self.conn = conn
+        #: Seconds, monotonic: the time source of every timeout, retransmission, quiet period and
+        #: heartbeat period of this link and its clients (mission, parameters). Tests inject a
+        #: fake one to check timeouts without wall-clock thresholds; message timestamps
+        #: (:attr:`statustexts`, :meth:`last_age_s`) stay wall time (``time.time``).
+        self.clock: Callable[[], float] = clock
         self.conn_str = conn_str
         self.link_timeout_s = float(link_timeout_s)
         self.target_system: int = 0
@@ -202,7 +207,7 @@ class Link:
     def _maybe_send_heartbeat(self) -> None:
         if not self.gcs_heartbeat_enabled:
             return
-        now = time.monotonic()
+        now = self.clock()
         if now >= self._next_hb_s:
             self._next_hb_s = now + self._hb_period_s
             try:
@@ -235,7 +240,7 @@ class Link:
             self._last[mtype] = msg
             self._last_t[mtype] = now
             if mtype == "HEARTBEAT":
-                self._last_vehicle_hb_s = time.monotonic()
+                self._last_vehicle_hb_s = self.clock()
             elif mtype == "STATUSTEXT":
                 self._add_statustext(msg, now)
             elif mtype == "MISSION_ITEM_REACHED":
@@ -258,14 +263,14 @@ class Link:
 
     def pump(self, duration_s: float) -> None:
         """Receive and dispatch messages for ``duration_s`` seconds."""
-        end = time.monotonic() + duration_s
-        while (left := end - time.monotonic()) > 0:
+        end = self.clock() + duration_s
+        while (left := end - self.clock()) > 0:
             self.recv(min(left, 0.1))
 
     def check_link(self) -> None:
         """Raise :class:`LinkLost` if no vehicle HEARTBEAT came for ``link_timeout_s``."""
         if self._last_vehicle_hb_s is not None and (
-            time.monotonic() - self._last_vehicle_hb_s > self.link_timeout_s
+            self.clock() - self._last_vehicle_hb_s > self.link_timeout_s
         ):
             raise LinkLost(
                 f"no HEARTBEAT from system {self.target_system} for more than "
@@ -288,12 +293,12 @@ class Link:
         Raises :class:`WaitTimeout` ("timed out after N s waiting for <what>") or
         :class:`LinkLost` when the vehicle's heartbeats stop meanwhile.
         """
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         while True:
             if predicate():
                 return
             self.check_link()
-            left = end - time.monotonic()
+            left = end - self.clock()
             if left <= 0:
                 raise WaitTimeout(f"timed out after {timeout_s:g} s waiting for {what}")
             self.recv(min(left, poll_s))
@@ -302,9 +307,9 @@ class Link:
                      condition: Callable[[Any], bool] | None = None, what: str | None = None) -> Any:
         """Wait for the next message of a type (from the target) satisfying ``condition``."""
         types = {mtype} if isinstance(mtype, str) else set(mtype)
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         while True:
-            left = end - time.monotonic()
+            left = end - self.clock()
             if left <= 0:
                 raise WaitTimeout(
                     f"timed out after {timeout_s:g} s waiting for {what or '/'.join(sorted(types))}"
@@ -315,7 +320,7 @@ class Link:
                     return m
 
     def _recv_until(self, deadline: float) -> Any | None:
-        left = deadline - time.monotonic()
+        left = deadline - self.clock()
         if left <= 0:
             return None
         return self.recv(min(left, 0.1))
@@ -328,9 +333,9 @@ class Link:
         ignored. Prefers component 1 (MAV_COMP_ID_AUTOPILOT1) when several answer.
         Raises :class:`NoHeartbeat`.
         """
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         while True:
-            left = end - time.monotonic()
+            left = end - self.clock()
             if left <= 0:
                 raise NoHeartbeat(
                     f"no vehicle HEARTBEAT on {self.conn_str or 'the link'} within {timeout_s:g} s "
@@ -352,7 +357,7 @@ class Link:
                 self.conn.target_component = self.target_component
                 self._last["HEARTBEAT"] = m
                 self._last_t["HEARTBEAT"] = time.time()
-                self._last_vehicle_hb_s = time.monotonic()
+                self._last_vehicle_hb_s = self.clock()
                 return m
 
     # -- commands --
@@ -373,11 +378,11 @@ class Link:
             t_sent = time.time()
             self.conn.mav.command_long_send(self.target_system, self.target_component, command,
                                             confirmation, *p)
-            deadline = time.monotonic() + timeout_s
+            deadline = self.clock() + timeout_s
             while True:
                 m = self._recv_until(deadline)
                 if m is None:
-                    if time.monotonic() >= deadline:
+                    if self.clock() >= deadline:
                         break
                     continue
                 if (m.get_type() != "COMMAND_ACK" or not self._from_target(m)
@@ -386,7 +391,7 @@ class Link:
                 if getattr(m, "target_system", 0) not in (0, own):
                     continue  # an ACK for another ground station
                 if m.result == mavlink.MAV_RESULT_IN_PROGRESS:
-                    deadline = time.monotonic() + in_progress_timeout_s
+                    deadline = self.clock() + in_progress_timeout_s
                     continue
                 if check and m.result != mavlink.MAV_RESULT_ACCEPTED:
                     raise CommandFailed(command, m.result, self.failure_reason(t_sent))

@@ -167,11 +167,11 @@ class MissionClient:
         send_count()
         last_sent: int | None = None
         misses = 0
-        deadline = time.monotonic() + timeout_s
+        deadline = self.link.clock() + timeout_s
         while True:
             m = self.link._recv_until(deadline)
             if m is None:
-                if time.monotonic() < deadline:
+                if self.link.clock() < deadline:
                     continue
                 misses += 1
                 if misses > retries:
@@ -184,7 +184,7 @@ class MissionClient:
                     send_count()
                 else:
                     send_item(last_sent)
-                deadline = time.monotonic() + timeout_s
+                deadline = self.link.clock() + timeout_s
                 continue
             if not self.link._from_target(m):
                 continue
@@ -201,7 +201,7 @@ class MissionClient:
                 send_item(seq)
                 last_sent = seq
                 misses = 0
-                deadline = time.monotonic() + timeout_s
+                deadline = self.link.clock() + timeout_s
             elif mt == "MISSION_ACK":
                 if m.type == mavlink.MAV_MISSION_ACCEPTED:
                     if n == 0 or last_sent == n - 1:

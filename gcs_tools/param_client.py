@@ -8,7 +8,6 @@ ArduPilot and REAL32 parameters do).
 from __future__ import annotations
 
 import struct
-import time
 from typing import TYPE_CHECKING
 
 from gcs_tools.errors import ParamError, WaitTimeout
@@ -36,26 +35,26 @@ class ParamClient:
         seen: set[int] = set()
         total: int | None = None
         self.link.conn.mav.param_request_list_send(self.link.target_system, self.link.target_component)
-        end = time.monotonic() + timeout_s
-        last_rx = time.monotonic()
-        while time.monotonic() < end:
+        end = self.link.clock() + timeout_s
+        last_rx = self.link.clock()
+        while self.link.clock() < end:
             m = self.link.recv(0.1)
             if m is not None and m.get_type() == "PARAM_VALUE" and self.link._from_target(m):
                 params[m.param_id] = (float(m.param_value), int(m.param_type))
                 total = int(m.param_count)
                 if 0 <= m.param_index < 65535:
                     seen.add(int(m.param_index))
-                last_rx = time.monotonic()
+                last_rx = self.link.clock()
                 if total is not None and len(seen) >= total:
                     return params
-            elif time.monotonic() - last_rx > quiet_s:
+            elif self.link.clock() - last_rx > quiet_s:
                 if total is None:
                     self.link.conn.mav.param_request_list_send(self.link.target_system, self.link.target_component)
                 else:
                     for i in sorted(set(range(total)) - seen)[:10]:
                         self.link.conn.mav.param_request_read_send(self.link.target_system,
                                                               self.link.target_component, b"", i)
-                last_rx = time.monotonic()
+                last_rx = self.link.clock()
         got = len(seen)
         raise ParamError(f"parameter list incomplete after {timeout_s:g} s: {got} of "
                          f"{total if total is not None else '?'} received")

@@ -15,7 +15,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from gcs_tools.errors import (
     MAV_RESULT,
@@ -125,8 +125,8 @@ class Vehicle(Link):
     """A MAVLink vehicle reached through one pymavlink connection (see :func:`connect`)."""
 
     def __init__(self, conn: Any, conn_str: str = "", link_timeout_s: float = 5.0,
-                 gcs_heartbeat_hz: float = 1.0) -> None:
-        super().__init__(conn, conn_str, link_timeout_s, gcs_heartbeat_hz)
+                 gcs_heartbeat_hz: float = 1.0, clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__(conn, conn_str, link_timeout_s, gcs_heartbeat_hz, clock=clock)
         self.mission = MissionClient(self)
         self.params = ParamClient(self)
 
@@ -175,13 +175,13 @@ class Vehicle(Link):
         """Arm as soon as the vehicle's pre-arm checks pass (what QGroundControl's "Ready to fly"
         waits for): retry :meth:`arm` every ``retry_s`` while it is refused, for up to
         ``timeout_s``; then raise the last :class:`ArmingRefused` (its reason names the check)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self.clock() + timeout_s
         while True:
             try:
                 self.arm()
                 return
             except ArmingRefused:
-                if time.monotonic() + retry_s > deadline:
+                if self.clock() + retry_s > deadline:
                     raise
                 self.pump(retry_s)
 
@@ -333,12 +333,17 @@ class Vehicle(Link):
 def connect(conn_str: str = "tcp:127.0.0.1:5760", source_system: int = 255,
             source_component: int = mavlink.MAV_COMP_ID_MISSIONPLANNER, timeout_s: float = 10.0,
             wait_heartbeat: bool = True, target_system: int | None = None,
-            link_timeout_s: float = 5.0, signing_key: bytes | None = None) -> Vehicle:
+            link_timeout_s: float = 5.0, signing_key: bytes | None = None,
+            clock: Callable[[], float] = time.monotonic) -> Vehicle:
     """Open a pymavlink connection (``tcp:host:port``, ``udpin:0.0.0.0:14550``, ``udpout:...``,
     serial device, ...) and, by default, wait up to ``timeout_s`` s for a vehicle HEARTBEAT.
 
     ``signing_key`` (32 bytes, :func:`gcs_tools.link.signing_key`): MAVLink 2 signing from the
     first frame on; only frames signed with that key are accepted.
+
+    ``clock`` (:attr:`gcs_tools.link.Link.clock`): the time source of the vehicle's timeouts,
+    the HEARTBEAT wait included (given what is left of ``timeout_s``); opening the connection
+    is timed on the real monotonic clock (it sleeps between attempts).
 
     Raises :class:`NoHeartbeat` if the connection cannot be opened or no vehicle answers.
     """
@@ -359,7 +364,7 @@ def connect(conn_str: str = "tcp:127.0.0.1:5760", source_system: int = 255,
             time.sleep(0.5)
     if signing_key is not None:
         apply_signing(conn, signing_key)
-    v = Vehicle(conn, conn_str, link_timeout_s=link_timeout_s)
+    v = Vehicle(conn, conn_str, link_timeout_s=link_timeout_s, clock=clock)
     if wait_heartbeat:
         try:
             v.wait_heartbeat(max(0.1, end - time.monotonic()), target_system=target_system)

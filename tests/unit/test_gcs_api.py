@@ -3,6 +3,12 @@ against a small scripted MAVLink peer over a real UDP socket on localhost.
 
 The peer is a script, not a vehicle model: it drops chosen messages once, so the client's
 timeouts and retransmissions are exercised exactly where the mission protocol says.
+
+Timeouts are measured on an injected clock (:class:`PeerIdleClock`, through the client's
+``clock`` seam, :attr:`gcs_tools.link.Link.clock`): its time passes only while the client waits
+on a peer that has handled everything sent to it. So a loaded machine (a peer thread scheduled
+late) can neither cause a spurious retransmission nor break a duration check, and the durations
+are asserted exactly: "gave up after 3 timeouts of 0.2 s" is ``clock == 0.6``.
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class Peer(threading.Thread):
         self.handler = handler
         self.stop = threading.Event()
         self.seen: list = []
+        self.handled = 0  # messages of self.seen whose handler has returned (answers sent)
         self.state: dict = {}
 
     def run(self) -> None:
@@ -47,11 +54,50 @@ class Peer(threading.Thread):
                 continue
             self.seen.append(msg)
             self.handler(self, msg)
+            self.handled += 1
 
     def close(self) -> None:
         self.stop.set()
         self.join(2.0)
         self.conn.close()
+
+
+class PeerIdleClock:
+    """The client's clock in these tests: time passes only while the client waits on an idle peer.
+
+    Installed on a :class:`gcs_tools.vehicle.Vehicle` talking to a :class:`Peer`: when a receive
+    of the client returns nothing after ``timeout`` s and the peer has handled every non-HEARTBEAT
+    message the client sent (so its answers, if any, were sent already), and a non-blocking
+    receive finds nothing either, the clock advances by that ``timeout``. Otherwise (the peer is
+    still working, however late the machine schedules it) it stands still. ``now`` starts at 0;
+    :attr:`sent` lists ``(now, message type)`` of what the client sent.
+    """
+
+    def __init__(self) -> None:
+        self.now = 0.0
+        self.sent: list[tuple[float, str]] = []
+
+    def __call__(self) -> float:
+        return self.now
+
+    def install(self, v, peer: Peer) -> None:
+        v.add_listener(lambda msg: msg.get_type() == "HEARTBEAT" or self.sent.append((self.now, msg.get_type())),
+                       sent=True)
+        recv_match = v.conn.recv_match
+
+        def recv_waiting_on_peer(*args, blocking: bool = False, timeout: float | None = None, **kw):
+            msg = recv_match(*args, blocking=blocking, timeout=timeout, **kw)
+            if msg is None and blocking and timeout and peer.handled == len(self.sent):
+                msg = recv_match(*args, blocking=False, **kw)  # an answer sent as the peer went idle
+                if msg is None:
+                    self.now += timeout
+            return msg
+
+        v.conn.recv_match = recv_waiting_on_peer
+
+    def times(self, mtype: str) -> list[float]:
+        """Clock readings at which the client sent ``mtype``."""
+        return [t for t, name in self.sent if name == mtype]
 
 
 @pytest.fixture
@@ -62,8 +108,10 @@ def link():
         port = free_udp_port()
         peer = Peer(port, handler)
         peer.start()
-        v = connect(f"udpout:127.0.0.1:{port}", wait_heartbeat=False)
+        clock = PeerIdleClock()
+        v = connect(f"udpout:127.0.0.1:{port}", wait_heartbeat=False, clock=clock)
         v.target_system, v.target_component = 1, 1
+        clock.install(v, peer)
         made.append((peer, v))
         return peer, v
 
@@ -110,12 +158,14 @@ def lossy_vehicle(peer: Peer, msg) -> None:
 
 def test_upload_retries_count_and_items(link):
     peer, v = link(lossy_vehicle)
-    t0 = time.monotonic()
     v.mission.upload(ITEMS, timeout_s=0.3, retries=5)
-    assert time.monotonic() - t0 < 3.0
     st = peer.state
     assert st["counts"] == 2  # MISSION_COUNT resent once after the timeout
     assert st["copies1"] == 2 and st["copies2"] == 2  # lost items resent, final one re-acknowledged
+    # Each loss cost exactly one timeout and the resend went out when it expired; nothing else waited.
+    assert v.clock.times("MISSION_COUNT") == [0.0, pytest.approx(0.3)]
+    assert v.clock.times("MISSION_ITEM_INT")[-1] == pytest.approx(0.9)
+    assert v.clock() == pytest.approx(0.9)
     got = [MissionItem.from_mavlink(x) for x in st["got"]]
     assert [g.command for g in got] == [i.command for i in ITEMS]
     assert got[1].int_xy() == (473977420, 85456072) and got[1].frame == m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -147,10 +197,11 @@ def test_upload_rejection_names_item_and_result(link):
 
 def test_upload_gives_up_after_retries(link):
     peer, v = link(lambda p, msg: None)
-    t0 = time.monotonic()
     with pytest.raises(MissionTransferTimeout, match="MISSION_COUNT"):
         v.mission.upload(ITEMS, timeout_s=0.2, retries=2)
-    assert 0.55 < time.monotonic() - t0 < 1.5
+    # retries + 1 tries of timeout_s each, a resend as each one expired, the error at the third
+    assert v.clock.times("MISSION_COUNT") == [0.0, pytest.approx(0.2), pytest.approx(0.4)]
+    assert v.clock() == pytest.approx(0.6)
     assert sum(1 for x in peer.seen if x.get_type() == "MISSION_COUNT") == 3
 
 
@@ -164,6 +215,7 @@ def test_command_retransmits_with_rising_confirmation(link):
     assert ack.result == m.MAV_RESULT_ACCEPTED
     confs = [x.confirmation for x in peer.seen if x.get_type() == "COMMAND_LONG"]
     assert confs == [0, 1]
+    assert v.clock.times("COMMAND_LONG") == [0.0, pytest.approx(0.25)]  # retransmitted at the timeout
 
 
 def test_arming_refused_names_the_check(link):
@@ -189,7 +241,8 @@ def test_no_heartbeat_is_a_clear_error():
     t0 = time.monotonic()
     with pytest.raises(NoHeartbeat, match="no vehicle HEARTBEAT"):
         connect(f"udpin:127.0.0.1:{port}", timeout_s=0.5)
-    assert time.monotonic() - t0 < 2.0
+    # The event is the error; of its timing only what load cannot break: it did wait the timeout.
+    assert time.monotonic() - t0 >= 0.5
 
 
 def param_vehicle(peer: Peer, msg) -> None:
