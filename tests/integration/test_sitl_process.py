@@ -4,6 +4,11 @@ SIGTERM, free-running cut-off, a plant fault (non-finite state) stopping loudly.
 Each test starts a real ``python -m sitl`` on a free localhost port and talks to it with
 :class:`autopilot.plant_link.PlantLinkClient` (a real zenoh peer). Everything is time-bounded and
 the processes are killed by the ``processes`` fixture whatever happens.
+
+No wall-clock thresholds (they break on a loaded CI machine): what happens is judged in simulated
+time (frames, ``t_us``, the truth log) and counters, and the one wall-clock property, the paced
+speed-up, only through a bound that late scheduling cannot break (see
+:func:`_assert_paced_at_most`). Waits are on events, with generous bounds.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from autopilot import plant_link as pl
 from autopilot.configuration import load_config
 from autopilot.samples import RotorCommand
 from helpers.processes import wait_until
+from sitl.server import PlantServer
 from sitl.truth_log import TRUTH_COLUMNS, read_truth_log
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(60)]
@@ -105,16 +111,22 @@ def test_lockstep_hover_exact_timestamps_altitude_hold_and_sigterm(processes, tm
         assert last.truth.euler_rad[2] == pytest.approx(0.5)
         np.testing.assert_allclose(last.truth.omega_rad_s, OMEGA_HOVER, rtol=1e-9)
 
+        _drain(client.clock)
         t0 = time.monotonic()
         sitl.send_signal()
-        rc = sitl.wait(timeout=3.0)
-        elapsed = time.monotonic() - t0
+        rc = sitl.wait(timeout=15.0)   # the event (a clean exit); docs promise ~1 s, not asserted on a busy CI
+        print(f"SIGTERM to exit: {time.monotonic() - t0:.3f} s (wall)")
+        stopping = _clock_where(client, lambda s: s.state == pl.PlantState.STOPPING, timeout=5.0)
     finally:
         client.close()
     assert rc == 0, sitl.output()
-    assert elapsed < 1.0, f"SIGTERM took {elapsed:.2f} s"
+    assert stopping.frame == n, "the last CLOCK (state stopping) names the last frame published"
     err = sitl.stderr()
-    assert "stop requested (SIGTERM)" in err and "zenoh session closed" in err
+    # In order: the request, the plant stopping where it waited (nothing advanced meanwhile), the
+    # truth log closed complete, the session closed.
+    marks = [err.find(s) for s in ("stop requested (SIGTERM)", f"truth log {truth_csv}: {n + 1} rows",
+                                   f"stopped at frame {n} ", "zenoh session closed")]
+    assert -1 not in marks and marks == sorted(marks), (marks, err[-3000:])
 
     header, rows = read_truth_log(truth_csv)
     assert header == list(TRUTH_COLUMNS)
@@ -156,18 +168,18 @@ def test_lockstep_ignores_duplicate_stale_future_wrong_epoch_and_malformed(proce
         client.publish_raw(bytes(bad_nan))
         client.publish_raw(b"\x00" * 72)                  # wrong magic
 
-        # Nothing advanced: only (re-sends of) frame k may arrive.
-        time.sleep(0.5)
-        assert all(m.frame.frame == k for m in _drain(client.sensors))
-
-        # HELLO makes the plant re-publish frame k and its clock at once.
+        # HELLO (sent after them, on the same key: handled after all of them) makes the plant
+        # re-publish frame k and its clock at once: that CLOCK counts every bad command handled and
+        # shows the plant still at frame k, none accepted. No settle time: the proof is the event.
         _drain(client.clock)
         client.send_hello()
-        again = client.sensors.get(timeout=2)
-        assert (again.frame.frame, again.frame.t_us, again.epoch) == (k, k * PERIOD_US, cur.epoch)
-        st = _clock_where(client, lambda s: s.malformed >= 4)
+        st = _clock_where(client, lambda s: s.malformed >= 4, timeout=5.0)
         assert st.malformed == 4 and st.commands_ignored == 4
         assert st.frame == k and st.commands_accepted == 10 and st.mode == pl.Mode.LOCKSTEP
+        again = client.sensors.get(timeout=5)
+        # Nothing advanced: only (re-sends of) frame k arrived since the last proper answer.
+        assert all((m.frame.frame, m.frame.t_us, m.epoch) == (k, k * PERIOD_US, cur.epoch)
+                   for m in [again, *_drain(client.sensors)])
 
         # The plant kept going: the proper answer advances exactly one frame.
         client.send_command(cur, [OMEGA_HOVER] * 4)
@@ -214,10 +226,17 @@ def test_lockstep_autopilot_restart_and_reset(processes):
     assert sitl.stop(timeout=3.0) == 0
 
 
-def test_free_running_motors_cut_after_command_timeout(processes):
+def test_free_running_motors_cut_after_command_timeout(processes, tmp_path):
+    """Free-running at x1: the last accepted command is held for ``link.command_timeout_s`` of
+    simulated time, then the motors are cut. Judged in simulated time on the truth log (every
+    frame): the last command (a little above hover) shows in the rotor speeds from the frame
+    after the plant accepted it, the cut exactly ``command_timeout_s`` (rounded up to a frame)
+    later, however long the command took to arrive (wall-clock delivery delay under load)."""
     timeout_s = 0.25
+    last_omega = 1.02 * OMEGA_HOVER
+    truth_csv = tmp_path / "truth.csv"
     sitl, ep = processes.start_sitl("--free-running", "--speedup", "1", "--scenario", "paper-nominal",
-                                    "--set", f"link.command_timeout_s={timeout_s}")
+                                    "--set", f"link.command_timeout_s={timeout_s}", "--truth-log", str(truth_csv))
     client = _client(ep)
     try:
         # Command hover until the rotors run at hover speed, then a little longer.
@@ -236,27 +255,48 @@ def test_free_running_motors_cut_after_command_timeout(processes):
             if spun_up_at is not None and msg.frame.t_us - spun_up_at >= 300_000:
                 break
         assert spun_up_at is not None, "rotors never reached hover speed under command"
-        t_last_us = last_answered.frame.t_us
-        # Commands stop. Watch the truth for a further 0.7 s of simulated time.
+        # The last command: the newest frame, answered a little above hover.
+        msg = client.sensors.get(timeout=2)
+        backlog = _drain(client.sensors)
+        last = backlog[-1] if backlog else msg
+        assert last.frame.frame > last_answered.frame.frame
+        client.send_command(last, [last_omega] * 4)
+        t_last_us = last.frame.t_us
+        # Commands stop. Wait for a further 0.7 s of simulated time of truth.
         history = []
         wait_until(lambda: (history.extend(_drain(client.truth)) or
                             (history and history[-1].truth.t_us > t_last_us + 700_000)),
-                   timeout=5.0, message="0.7 s of truth after the last command")
+                   timeout=10.0, message="0.7 s of truth after the last command")
     finally:
         client.close()
-    after = [(h.truth.t_us - t_last_us, min(h.truth.omega_rad_s), max(h.truth.omega_rad_s))
-             for h in history if h.truth.t_us > t_last_us]
-    held = [hi for dt, lo, hi in after if dt < timeout_s * 1e6 - 10_000]
-    assert held and min(held) > 0.99 * OMEGA_HOVER, f"the last command is held until the timeout: {after[:70]}"
-    cut = next(dt for dt, lo, hi in after if hi < 0.5 * OMEGA_HOVER)
-    # Lower bound exact (the plant received the answer at or after t_last); the upper bound allows
-    # for delivery delay under load plus the 20 ms motor lag (50 % after ~14 ms).
-    assert timeout_s * 1e6 <= cut <= timeout_s * 1e6 + 100_000, (
-        f"motors dropped {cut} us after the last answer\n{sitl.stderr()[-2000:]}")
+    err = sitl.stderr()
+    assert sitl.stop(timeout=15.0) == 0, sitl.output()   # closes the truth log: every frame in it
+    header, rows = read_truth_log(truth_csv)
+    col = {c: i for i, c in enumerate(header)}
+    om = [col[f"omega{i}_rad_s"] for i in (1, 2, 3, 4)]
+    after = [(round(r[col["t_s"]] * 1e6) - t_last_us, min(r[i] for i in om), max(r[i] for i in om))
+             for r in rows if round(r[col["t_s"]] * 1e6) > t_last_us]
+    assert [dt for dt, _, _ in after] == [PERIOD_US * (i + 1) for i in range(len(after))], "one row per frame"
+    assert after[-1][0] > 700_000
+    # Accepted at plant time t_acc: the frame after it is the first spun above hover.
+    i_acc = next(i for i, (_, lo, _) in enumerate(after) if lo > OMEGA_HOVER * (1 + 1e-6))
+    # Cut at the first frame computed with t_us - t_acc >= command_timeout_s: the speeds fall.
+    i_cut = next(i for i in range(i_acc + 1, len(after)) if after[i][2] < after[i - 1][1])
+    rise_us, cut_us = after[i_acc][0], after[i_cut][0]
+    timeout_frames_us = -(-round(timeout_s * 1e6) // PERIOD_US) * PERIOD_US
+    print(f"last command took effect {rise_us} us (sim) after the frame it answered; cut {cut_us} us after")
+    assert cut_us - rise_us == timeout_frames_us, (
+        f"the last command (taking effect {rise_us} us after the frame it answered) held "
+        f"{cut_us - rise_us} us, not {timeout_frames_us}\n{err[-2000:]}")
+    held = after[i_acc:i_cut]
+    assert all(lo > OMEGA_HOVER and hi < last_omega for _, lo, hi in held), "the last command held until the cut"
+    assert all(b[1] >= a[1] for a, b in zip(held, held[1:])), "spinning up towards the last command"
+    assert cut_us >= round(timeout_s * 1e6), "never cut before the timeout after the last answer"
+    half = next(dt for dt, _, hi in after if hi < 0.5 * OMEGA_HOVER)
+    assert half - cut_us <= 20_000, "the 20 ms motor lag: below half speed within ~14 ms"
     assert after[-1][2] < 1.0, "rotors stopped"
-    assert "motors cut" in sitl.stderr()
-    assert "mode free-running x1" in sitl.stderr()
-    assert sitl.stop(timeout=3.0) == 0
+    assert "motors cut" in err
+    assert "mode free-running x1" in err
 
 
 def _answer_for(client, first: pl.SensorMessage, wall_s: float, omega, delay_s: float = 0.0):
@@ -282,9 +322,37 @@ def _answer_for(client, first: pl.SensorMessage, wall_s: float, omega, delay_s: 
     return seen
 
 
+def _assert_paced_at_most(seen, speedup: float) -> float:
+    """Check "simulated time runs at most ``speedup`` x wall clock" over every pair of frames
+    of ``seen`` ([(frame, t_us, receive time)] from :func:`_answer_for`), in a form that late
+    scheduling (of the plant, the client or the link) cannot break; returns the achieved ratio
+    over the whole run (for information).
+
+    The plant publishes frame f (at its wall time P_f) no earlier than its due time
+    A + t_f / speedup, and at most ``PlantServer.PACED_MAX_LAG_S`` after it (a larger lag
+    re-anchors A, which only ever moves later). In lockstep frame j+1 is computed only after our
+    answer to frame j, which we send after recording the receive time r_j: so r_j < P_{j+1},
+    and P_k <= r_k. Hence for all j < k, whatever the delays:
+    ``t_k - t_{j+1} <= speedup * (r_k - r_j + PACED_MAX_LAG_S)``. (Over the ~2.5 s window the
+    test used before this is stricter than its ``sim / wall <= 1.1 x speedup``.)
+    """
+    lag_s = PlantServer.PACED_MAX_LAG_S
+    t_s = np.array([t for _, t, _ in seen], dtype=float) / 1e6
+    r_s = np.array([r for _, _, r in seen], dtype=float) - seen[0][2]
+    a = t_s - speedup * r_s                          # a_k, k >= 1
+    b = t_s[1:] - speedup * r_s[:-1]                 # b_j = t_{j+1} - N r_j, j < last
+    a_max_after = np.maximum.accumulate(a[::-1])[::-1][1:]   # max over k > j of a_k
+    excess = a_max_after - b                         # max_k (t_k - t_{j+1} - N (r_k - r_j))
+    worst = int(np.argmax(excess))
+    assert excess[worst] <= speedup * lag_s + 1e-6, (
+        f"frames {seen[worst][0]}+1..: {excess[worst]:.3f} s of simulated time ahead of x{speedup:g} pacing "
+        f"(allowed {speedup * lag_s:.3f} s, the lag bound)")
+    return (t_s[-1] - t_s[0]) / (r_s[-1] - r_s[0])
+
+
 def test_lockstep_speedup_5_paced_no_frame_skipped(processes):
-    """``--speedup 5`` is lockstep paced: simulated time advances at most 5x wall clock (a
-    semantic upper bound, checked with 10 % slack), one frame per answer, none skipped."""
+    """``--speedup 5`` is lockstep paced: simulated time advances at most 5x wall clock (checked
+    with the plant's lag bound in a form load cannot break), one frame per answer, none skipped."""
     sitl, ep = processes.start_sitl("--speedup", "5", "--scenario", "paper-nominal",
                                     "--set", "link.publish_truth=false")
     client = _client(ep)
@@ -295,16 +363,15 @@ def test_lockstep_speedup_5_paced_no_frame_skipped(processes):
         frames = [f for f, _, _ in seen]
         assert frames == list(range(len(seen))), "one new frame per answer, none skipped"
         assert all(t == f * PERIOD_US for f, t, _ in seen)
-        # After a 0.5 s warm-up (the start may catch up by at most the bounded lag):
-        t_start = seen[0][2] + 0.5
-        window = [s for s in seen if s[2] >= t_start]
-        assert len(window) > 10
-        sim_s = (window[-1][1] - window[0][1]) / 1e6
-        wall_s = window[-1][2] - window[0][2]
-        assert sim_s / wall_s <= 5 * 1.1, f"simulated x{sim_s / wall_s:.2f} wall clock at --speedup 5"
+        assert len(seen) > 10
+        achieved = _assert_paced_at_most(seen, 5.0)
+        print(f"achieved x{achieved:.2f} over {len(seen)} frames at --speedup 5")
         st = _clock_where(client, lambda s: s.achieved_speedup > 0 and s.state == pl.PlantState.RUNNING)
         assert st.mode == pl.Mode.LOCKSTEP and st.requested_speedup == 5.0 and st.speedup == 5.0
-        assert 0 < st.achieved_speedup <= 5 * 1.1
+        # The plant's own figure, over intervals >= CLOCK_INTERVAL_S of its wall clock: the same lag
+        # bound allows a catch-up of PACED_MAX_LAG_S (plus two frames) within one interval.
+        bound = 5.0 * (1 + (PlantServer.PACED_MAX_LAG_S + 2 * PERIOD_US / 1e6 / 5.0) / PlantServer.CLOCK_INTERVAL_S)
+        assert 0 < st.achieved_speedup <= bound, (st.achieved_speedup, bound)
     finally:
         client.close()
     assert "mode lockstep paced x5" in sitl.stderr()
