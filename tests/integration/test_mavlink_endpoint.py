@@ -21,8 +21,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.commander import Commander, NavigationPlanner, LinkStatus
 from autopilot.configuration import load_config
+from autopilot.mavlink import endpoint as endpoint_mod
 from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints
-from autopilot.mavlink.server import MavlinkServer, make_snapshot
+from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
 from autopilot.mavlink.telemetry import TargetSnapshot
 from autopilot.nav_state import NavState
 from autopilot.navigation.geodesy import LocalFrame
@@ -48,7 +49,17 @@ class KinematicVehicle:
         self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.frame)
         self.t_us = 0
         self.pos = np.zeros(3)
-        self.max_step_s = 0.0
+        self.max_step_s = 0.0   # wall clock, for information only (a loaded machine stretches it)
+        self.steps = 0
+        self.max_polled = 0     # most messages one service call (one loop step) took from the endpoint
+        poll = self.endpoint.poll
+
+        def counted_poll(max_messages: int = 500):
+            got = poll(max_messages)
+            self.max_polled = max(self.max_polled, len(got))
+            return got
+
+        self.endpoint.poll = counted_poll
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -81,6 +92,7 @@ class KinematicVehicle:
             target = TargetSnapshot(pos_m=c.reference.preview(t, 0.0, 1)[0], euler_rad=np.zeros(3), thrust_n=6.4)
             self.server.service(make_snapshot(c, self.t_us, target=target, comm_errors=self.endpoint.stats.bad_frames))
             self.max_step_s = max(self.max_step_s, time.perf_counter() - t0)
+            self.steps += 1
             time.sleep(0.01)
 
 
@@ -268,19 +280,35 @@ def test_flood_of_garbage_is_counted_and_survived(vehicle) -> None:
         flooders = [socket.create_connection(("127.0.0.1", vehicle.tcp_port)) for _ in range(2)]
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         vehicle_udp = vehicle.endpoint.bound_address(f"udpout:127.0.0.1:{vehicle.udp_port}")
-        t_end = time.time() + 2.0
-        sent = 0
-        while time.time() < t_end:
-            blob = bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300)))
+        st = vehicle.endpoint.stats
+
+        def garbage() -> tuple[bytes, bytes]:
+            """(TCP chunk, UDP datagram): random bytes, corrupt, truncated, foreign and unknown frames."""
+            blob = rng.randbytes(rng.randint(1, 300))
             frame = bytearray(junk_mav.heartbeat_encode(6, 8, 0, 0, 0, 3).pack(junk_mav))
             corrupt = bytearray(frame)
             corrupt[rng.randrange(len(corrupt))] ^= 0xFF
             truncated = bytes(frame[: rng.randint(1, len(frame) - 1)])
             other = junk_mav.command_long_encode(42, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(junk_mav)  # another system
             unknown = bytes(frame[:7]) + bytes([0xAB, 0xCD, 0x00]) + bytes(frame[10:])  # unknown msgid, bad crc
+            return blob + bytes(corrupt) + truncated + bytes(other) + unknown, blob + bytes(corrupt)
+
+        t_a = time.monotonic()
+        rx_a, steps_a = st.rx_bytes, vehicle.steps
+        # First a burst of 3 receive budgets per flooder at once (over budget however slowly this
+        # loop runs on a loaded machine), then 2 s of steady garbage.
+        opening = b""
+        while len(opening) < 3 * endpoint_mod.RX_BURST_BYTES:
+            opening += garbage()[0]
+        for s in flooders:
+            s.sendall(opening)
+        t_end = time.time() + 2.0
+        sent = 0
+        while time.time() < t_end:
+            chunk, datagram = garbage()
             for s in flooders:
-                s.sendall(blob + bytes(corrupt) + truncated + bytes(other) + unknown)
-            udp.sendto(blob + bytes(corrupt), ("127.0.0.1", vehicle_udp[1]))
+                s.sendall(chunk)
+            udp.sendto(datagram, ("127.0.0.1", vehicle_udp[1]))
             sent += 1
             time.sleep(0.002)
         # the good client is still served
@@ -288,15 +316,28 @@ def test_flood_of_garbage_is_counted_and_survived(vehicle) -> None:
                                    0, 0, 0, 0, 0, 0)
         assert good.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5) is not None
         assert good.recv_match(type="HEARTBEAT", blocking=True, timeout=3) is not None
+        rx_b, steps_b = st.rx_bytes, vehicle.steps
+        t_b = time.monotonic()
         for s in flooders:
             s.close()
         udp.close()
     finally:
         good.close()
-    st = vehicle.endpoint.stats
     assert st.bad_frames > sent and st.other_target > 0 and st.unknown_messages > 0
     assert not vehicle.commander.armed  # the other system's ARM never reached the commander
-    assert vehicle.max_step_s < 0.25  # the loop never stalled
+    # The loop is not stalled by the flood because of what the endpoint promises, asserted on its
+    # counters (not on a wall-clock step time, which a busy CI machine stretches whatever the code):
+    # the receive budget engaged, and the I/O thread read (so parsed, holding the GIL) no more than
+    # the total budget allows over the window (one-sided: a slower machine only reads less), and
+    # no loop step handled more than MAX_MESSAGES_PER_SERVICE messages.
+    assert st.rx_paused > 0, "the flood never exceeded the receive budget"
+    total_burst = max(endpoint_mod.RX_BURST_BYTES, endpoint_mod.RX_BYTES_PER_S_TOTAL // 4)
+    allowed = total_burst + endpoint_mod.RX_BYTES_PER_S_TOTAL * (t_b - t_a) + 4 * endpoint_mod.RX_CHUNK
+    assert rx_b - rx_a <= allowed, (rx_b - rx_a, allowed)
+    assert 0 < vehicle.max_polled <= MAX_MESSAGES_PER_SERVICE
+    assert steps_b > steps_a, "the loop kept stepping through the flood"
+    print(f"flood: {sent} rounds, {rx_b - rx_a} B read in {t_b - t_a:.2f} s (budget {allowed:.0f} B), "
+          f"{st.rx_paused} pauses, {steps_b - steps_a} loop steps, longest step {vehicle.max_step_s * 1e3:.1f} ms (wall)")
 
 
 def test_well_formed_messages_with_hostile_values_never_break_a_handler(vehicle) -> None:
