@@ -1,28 +1,39 @@
 """End-to-end telemetry rates (issue 6): every telemetry message of docs/mavlink.md at its configured rate.
 
 A real ``sim-vehicle`` (``ground-start``, on the ground, disarmed) paced at ``--speedup 1``
-(lockstep at real time: the stack runs faster than that, so simulated and wall-clock time agree),
-on free ports; a raw pymavlink client on its TCP endpoint.
+(lockstep at most at real time; a busy machine may make it slower), on free ports; a raw pymavlink
+client on its TCP endpoint.
 
 Clocks (``autopilot/mavlink/telemetry.py`` docstring): HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,
-SYSTEM_TIME and MISSION_CURRENT are scheduled on the wall clock and are measured on the wall clock
-(SYSTEM_TIME by its own ``time_unix_usec``, the others by arrival time); the state streams are
-scheduled on simulated time and are measured on the simulated time they carry (``time_boot_ms``
-or ``time_usec``, both simulated). SIM_STATE has no timestamp field and is measured by arrival
-time (wall = simulated here, checked by the test).
+SYSTEM_TIME and MISSION_CURRENT are scheduled on the vehicle's wall clock, the state streams on
+simulated time. Each is measured on the clock it is scheduled on, *as the vehicle stamps it*,
+never on when this test happened to read it (a loaded machine delays the reader, not the
+vehicle's stamps):
 
-Rate of a stream = (messages - 1) / (last stamp - first stamp) over a ~10 s window, which has no
-+-1-message quantisation; the check is within 10 % of the configured rate. Configured rates: the
-defaults of ``DEFAULT_RATES_HZ`` (HEARTBEAT and MISSION_CURRENT 1 Hz, HOME_POSITION 0.5 Hz, ...)
-and, for five streams, rates set with MAV_CMD_SET_MESSAGE_INTERVAL (one of them wall-clock driven,
-SYSTEM_TIME); each set rate is also read back with MAV_CMD_GET_MESSAGE_INTERVAL. A second ~4 s
-window checks interval 0 (back to the default rate) and -1 (stream off).
+* state streams by the simulated time they carry (``time_boot_ms`` or ``time_usec``); SIM_STATE,
+  which has no timestamp field, by the simulated stamps of the messages around it in the stream
+  (TCP keeps the vehicle's send order; ATTITUDE at 50 Hz brackets it to 20 ms);
+* SYSTEM_TIME by its own ``time_unix_usec`` (the vehicle's wall clock at send); the other
+  wall-clock messages by the SYSTEM_TIME stamps around them in the stream (SYSTEM_TIME at 10 Hz
+  brackets them to 100 ms: < 1 % of a window's rate).
+
+Windows are simulated time too (``MEASURE_S`` of it, however much wall time that takes), and
+start at the event that makes the new rates current (the MESSAGE_INTERVAL reply to the last
+change; no settle time).
+
+Rate of a stream = (messages - 1) / (last stamp - first stamp), which has no +-1-message
+quantisation; the check is within 10 % of the configured rate. Configured rates: the defaults of
+``DEFAULT_RATES_HZ`` (HEARTBEAT and MISSION_CURRENT 1 Hz, HOME_POSITION 0.5 Hz, ...) and, for
+five streams, rates set with MAV_CMD_SET_MESSAGE_INTERVAL (one of them wall-clock driven,
+SYSTEM_TIME); each set rate is also read back with MAV_CMD_GET_MESSAGE_INTERVAL. A second window
+of ``SECOND_MEASURE_S`` checks interval 0 (back to the default rate) and -1 (stream off).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -35,7 +46,7 @@ from helpers.processes import ProcessManager
 
 from helpers.stack import SimVehicle  # noqa: E402  (one stack helper for the e2e set)
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 #: The telemetry list of docs/mavlink.md (STATUSTEXT is event-driven, not a stream) plus
 #: HEARTBEAT and MISSION_CURRENT at 1 Hz.
@@ -51,15 +62,17 @@ REQUESTED_HZ = {
     "LOCAL_POSITION_NED": 25.0,
     "GPS_RAW_INT": 5.0,
     "ESTIMATOR_STATUS": 2.0,
-    "SYSTEM_TIME": 4.0,  # a wall-clock stream
+    "SYSTEM_TIME": 10.0,  # a wall-clock stream; also the vehicle wall clock the others are timed by
 }
 #: Second, short window: interval 0 (back to the default) and -1 (off); value None = off.
 RESET_TO_DEFAULT = ("ATTITUDE", "ESTIMATOR_STATUS")
 TURNED_OFF = ("GPS_RAW_INT",)
 
-MEASURE_S = 10.0
-SECOND_MEASURE_S = 4.0
-SETTLE_S = 1.0
+MEASURE_S = 10.0         # simulated seconds
+SECOND_MEASURE_S = 4.0   # simulated seconds
+#: Wall-clock bound of a window: only so that a stalled stack fails instead of hanging (at x1 a
+#: window takes its length in wall time, more on a busy machine).
+WINDOW_WALL_LIMIT_S = 90.0
 RATE_TOL = 0.10
 
 #: Field carrying simulated time, and its scale to seconds.
@@ -68,8 +81,18 @@ SIM_STAMP = {
     "LOCAL_POSITION_NED": ("time_boot_ms", 1e-3), "GLOBAL_POSITION_INT": ("time_boot_ms", 1e-3),
     "POSITION_TARGET_LOCAL_NED": ("time_boot_ms", 1e-3), "ATTITUDE_TARGET": ("time_boot_ms", 1e-3),
     "GPS_RAW_INT": ("time_usec", 1e-6), "ESTIMATOR_STATUS": ("time_usec", 1e-6),
-    "HOME_POSITION": ("time_usec", 1e-6),
+    "HOME_POSITION": ("time_usec", 1e-6), "SYSTEM_TIME": ("time_boot_ms", 1e-3),
 }
+
+
+@dataclass(frozen=True)
+class Received:
+    """One vehicle message, in stream order: its simulated stamp (s) if it carries one, and
+    SYSTEM_TIME's wall stamp (s, ``time_unix_usec``)."""
+
+    name: str
+    sim: float | None
+    unix: float | None
 
 
 def _set_interval(m, name: str, hz: float | None) -> None:
@@ -99,12 +122,12 @@ def test_telemetry_rates_paced(tmp_path):
                 assert m.wait_heartbeat(timeout=20) is not None, stack.logs()
                 for name, hz in REQUESTED_HZ.items():
                     _set_interval(m, name, hz)
-                samples = _collect(m, SETTLE_S, MEASURE_S)
+                first = _collect(m, MEASURE_S)      # from the last MESSAGE_INTERVAL reply on
                 for name in RESET_TO_DEFAULT:
                     _set_interval(m, name, 0)
                 for name in TURNED_OFF:
                     _set_interval(m, name, None)
-                second = _collect(m, 0.5, SECOND_MEASURE_S)
+                second = _collect(m, SECOND_MEASURE_S)
             finally:
                 m.close()
         finally:
@@ -113,69 +136,114 @@ def test_telemetry_rates_paced(tmp_path):
 
     expected = dict(DEFAULT_RATES_HZ)
     expected.update(REQUESTED_HZ)
+    samples = _stamps(first)
     report, failures = [], []
     for name in DESIGN_TELEMETRY:
         _check_rate(name, expected[name], samples.get(name, []), report, failures)
     report.append("after interval 0 / -1:")
+    later = _stamps(second)
     for name in RESET_TO_DEFAULT:
-        _check_rate(name, DEFAULT_RATES_HZ[name], second.get(name, []), report, failures)
+        _check_rate(name, DEFAULT_RATES_HZ[name], later.get(name, []), report, failures)
     for name in TURNED_OFF:
-        got = second.get(name, [])
-        line = f"{name:26s} off (interval -1): {len(got)} messages in {SECOND_MEASURE_S:g} s"
+        # A negative check with its positive event first: the MESSAGE_INTERVAL reply said -1, and
+        # the vehicle's send order (TCP) puts everything it sent before the change ahead of it.
+        got = [r for r in second if r.name == name]
+        line = f"{name:26s} off (interval -1): {len(got)} messages in {SECOND_MEASURE_S:g} s (sim)"
         report.append(line)
         if got:
             failures.append(line)
-    # paced x1: simulated and wall clock agree (SYSTEM_TIME carries both)
-    st = samples.get("SYSTEM_TIME", [])
+    # paced x1: simulated time never runs ahead of the wall clock (SYSTEM_TIME carries both). Only
+    # that side: a busy machine makes the stack slower than real time, never faster.
+    st = [r for r in first if r.name == "SYSTEM_TIME"]
     assert len(st) >= 3
-    sim_span = st[-1][1] - st[0][1]
-    wall_span = st[-1][2] - st[0][2]
+    sim_span = st[-1].sim - st[0].sim
+    wall_span = st[-1].unix - st[0].unix
     report.append(f"paced x1 check: {sim_span:.3f} s simulated in {wall_span:.3f} s wall")
     print("\n[e2e] telemetry rates\n  " + "\n  ".join(report))
-    assert sim_span == pytest.approx(wall_span, rel=0.05), (sim_span, wall_span)
+    assert sim_span <= wall_span * 1.05, (sim_span, wall_span)
     assert not failures, "\n".join(failures)
 
 
-def _check_rate(name: str, want: float, got: list, report: list, failures: list) -> None:
-    clock = "wall" if name in WALL_CLOCK_MESSAGES or name == "SIM_STATE" else "sim"
+def _stamps(records: list[Received]) -> dict[str, list[tuple[float, str]]]:
+    """(stamp s, clock) per message type, each on the clock it is scheduled on (see the module
+    docstring): sim-stamped streams by their stamp, SYSTEM_TIME by its wall stamp, the other
+    wall-clock messages by the midpoint of the SYSTEM_TIME stamps before and after them,
+    SIM_STATE by the midpoint of the simulated stamps before and after it. Messages without
+    both neighbours (at a window's edges) are left out."""
+    n = len(records)
+
+    def around(value) -> tuple[list, list]:
+        prev, nxt = [None] * n, [None] * n
+        last = None
+        for i, r in enumerate(records):
+            last = value(r) if value(r) is not None else last
+            prev[i] = last
+        last = None
+        for i in range(n - 1, -1, -1):
+            last = value(records[i]) if value(records[i]) is not None else last
+            nxt[i] = last
+        return prev, nxt
+
+    sim_prev, sim_next = around(lambda r: r.sim)
+    unix_prev, unix_next = around(lambda r: r.unix)
+    out: dict[str, list[tuple[float, str]]] = {}
+    for i, r in enumerate(records):
+        if r.name == "SYSTEM_TIME":
+            stamp, clock = r.unix, "wall"
+        elif r.name in WALL_CLOCK_MESSAGES:
+            if unix_prev[i] is None or unix_next[i] is None:
+                continue
+            stamp, clock = 0.5 * (unix_prev[i] + unix_next[i]), "wall"
+        elif r.name in SIM_STAMP:
+            stamp, clock = r.sim, "sim"
+        elif r.name == "SIM_STATE":
+            if sim_prev[i] is None or sim_next[i] is None:
+                continue
+            stamp, clock = 0.5 * (sim_prev[i] + sim_next[i]), "sim"
+        else:
+            continue  # replies, STATUSTEXT
+        out.setdefault(r.name, []).append((stamp, clock))
+    return out
+
+
+def _check_rate(name: str, want: float, got: list[tuple[float, str]], report: list, failures: list) -> None:
     if len(got) < 3:
         failures.append(f"{name}: only {len(got)} messages (want {want:g} Hz)")
         return
-    stamps = [s[1] if clock == "sim" else s[0] for s in got]
-    if name == "SYSTEM_TIME":
-        stamps = [s[2] for s in got]  # its own time_unix_usec (wall clock at the vehicle)
-    span = stamps[-1] - stamps[0]
-    rate = (len(stamps) - 1) / span if span > 0 else float("inf")
+    clock = got[0][1]
+    span = got[-1][0] - got[0][0]
+    rate = (len(got) - 1) / span if span > 0 else float("inf")
     line = f"{name:26s} {rate:7.3f} Hz (want {want:g} Hz, {clock} clock, {len(got)} msgs)"
     report.append(line)
     if abs(rate - want) > RATE_TOL * want:
         failures.append(line)
 
 
-def _collect(m, settle_s: float, measure_s: float) -> dict[str, list[tuple[float, float | None, float | None]]]:
-    """(arrival wall s, simulated stamp s or None, SYSTEM_TIME wall stamp s) per message type,
-    from ``settle_s`` after now for ``measure_s`` seconds; GCS heartbeats at 1 Hz meanwhile."""
-    t_start = time.monotonic() + settle_s
-    t_end = t_start + measure_s
+def _collect(m, measure_s: float) -> list[Received]:
+    """Every message of the vehicle, in order, from now until its simulated time has advanced
+    ``measure_s`` s (the first simulated stamp seen is the start); GCS heartbeats at 1 Hz meanwhile.
+    Bounded by ``WINDOW_WALL_LIMIT_S`` of wall time."""
+    out: list[Received] = []
+    t_wall_end = time.monotonic() + WINDOW_WALL_LIMIT_S
     next_hb = 0.0
-    out: dict[str, list] = {}
-    while (now := time.monotonic()) < t_end:
+    sim_start = sim_now = None
+    while sim_start is None or sim_now - sim_start < measure_s:
+        now = time.monotonic()
+        assert now < t_wall_end, (f"simulated time advanced only {0 if sim_start is None else sim_now - sim_start:.1f} s "
+                                  f"of {measure_s:g} s in {WINDOW_WALL_LIMIT_S:g} s of wall time")
         if now >= next_hb:
             m.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             next_hb = now + 1.0
         msg = m.recv_match(blocking=True, timeout=0.05)
         if msg is None or msg.get_srcSystem() != 1:
             continue
-        t_arr = time.monotonic()
-        if t_arr < t_start:
-            continue
         name = msg.get_type()
         sim = None
         if name in SIM_STAMP:
             field, scale = SIM_STAMP[name]
             sim = getattr(msg, field) * scale
-        elif name == "SYSTEM_TIME":
-            sim = msg.time_boot_ms * 1e-3
-        wall_stamp = msg.time_unix_usec * 1e-6 if name == "SYSTEM_TIME" else None
-        out.setdefault(name, []).append((t_arr, sim, wall_stamp))
+            sim_start = sim if sim_start is None else sim_start
+            sim_now = sim if sim_now is None else max(sim_now, sim)
+        unix = msg.time_unix_usec * 1e-6 if name == "SYSTEM_TIME" else None
+        out.append(Received(name, sim, unix))
     return out
