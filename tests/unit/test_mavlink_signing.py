@@ -21,6 +21,7 @@ from autopilot.configuration import ConfigError, load_config
 from autopilot.mavlink import signing as sg
 from autopilot.mavlink.endpoint import MavlinkEndpoint
 from gcs_tools import link as gcs_link
+from helpers.processes import wait_until
 
 KEY = hashlib.sha256(b"unit-test key").digest()
 OTHER = hashlib.sha256(b"another key").digest()
@@ -389,14 +390,13 @@ def test_endpoint_signs_checks_and_counts() -> None:
         port = ep.bound_address("tcpin:127.0.0.1:0")[1]
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
         try:
-            deadline = time.monotonic() + 5
-            while not ep.channels() and time.monotonic() < deadline:
-                time.sleep(0.01)
-            # unsigned: dropped before anything sees it (no GCS heartbeat tracking either)
+            wait_until(ep.channels, 5, message="the TCP client's channel")
+            # unsigned: dropped before anything sees it (no GCS heartbeat tracking either). The
+            # event that both were received and judged is the drop counter; nothing waits to settle.
             conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-            time.sleep(0.3)
-            assert _recv_all(ep, 1, 0.3) == []
+            wait_until(lambda: ep.stats.rx_signing_dropped >= 2, 10, message="both unsigned frames dropped")
+            assert ep.poll(100) == []
             assert ep.gcs_seen() is None
             assert vs.state.counters.unsigned == 2 and ep.stats.rx_signing_dropped == 2
             # signed: queued, flagged signed
