@@ -11,6 +11,11 @@ SETUP_SIGNING is refused while armed and, with a key active, when unsigned. The 
 timestamp survive an autopilot restart: frames signed before it are refused after it. An endpoint
 configured allow-unsigned accepts unsigned traffic. The autopilot logs its signing counters when
 it stops; the tests check them exactly (they are the figures docs/mavlink.md reports).
+
+"None is answered" is decided on an event, not a waiting time: after the frames that must be
+dropped, a properly signed marker request goes out on the same connection, and everything the
+vehicle answered before the marker's reply is what it made of those frames (a link's frames are
+handled in order and replies go out as they are produced).
 """
 
 from __future__ import annotations
@@ -45,7 +50,9 @@ PARAM = "NAV_CRUISE_SPEED"
 GUIDED, LOITER = 4, 5
 #: Wall-clock bounds (s).
 READY_LIMIT_S = 90.0
-NO_ANSWER_S = 1.5  # how long a dropped command is given to (not) be answered
+MARKER_LIMIT_S = 20.0  # bound of the wait for the marker's reply (an event, normally milliseconds)
+#: The marker request after frames that must be dropped: another parameter than PARAM.
+MARKER_PARAM = "FS_FENCE_ALT"
 
 
 # ---- processes ----------------------------------------------------------------------------------
@@ -127,15 +134,23 @@ def _attempts(p: mavlink.MAVLink, speed: float = 2.5) -> dict[str, bytes]:
     }
 
 
-def _answers(m, seconds: float) -> list:
-    """COMMAND_ACKs and NAV_CRUISE_SPEED PARAM_VALUEs arriving on ``m`` within ``seconds``."""
+def _answers_before_marker(u, s) -> list:
+    """Write a marker (PARAM_REQUEST_READ of MARKER_PARAM, signed by the legitimate ground
+    station ``s``'s stream: the stream is inside the frame, not the socket) on ``u``; return the
+    COMMAND_ACKs and PARAM PARAM_VALUEs ``u`` received before the marker's reply. The vehicle
+    handles a link's frames in order, so those are all its answers to what ``u`` sent before."""
+    u.write(s.mav.param_request_read_encode(1, 1, MARKER_PARAM.encode(), -1).pack(s.mav))
     out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        msg = m.recv_match(type=["COMMAND_ACK", "PARAM_VALUE"], blocking=True, timeout=0.1)
-        if msg is not None and (msg.get_type() == "COMMAND_ACK" or msg.param_id == PARAM):
+    deadline = time.monotonic() + MARKER_LIMIT_S
+    while True:
+        assert time.monotonic() < deadline, f"no reply to the marker within {MARKER_LIMIT_S} s (texts {TEXTS[-10:]})"
+        msg = u.recv_match(type=["COMMAND_ACK", "PARAM_VALUE"], blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        if msg.get_type() == "PARAM_VALUE" and msg.param_id == MARKER_PARAM:
+            return out
+        if msg.get_type() == "COMMAND_ACK" or msg.param_id == PARAM:
             out.append(msg)
-    return out
 
 
 def _send_dropped(u, frames: list[bytes], s, before: tuple[bool, int, float]) -> None:
@@ -143,7 +158,7 @@ def _send_dropped(u, frames: list[bytes], s, before: tuple[bool, int, float]) ->
     _drain(u)
     for f in frames:
         u.write(f)
-    got = _answers(u, NO_ANSWER_S)
+    got = _answers_before_marker(u, s)
     assert got == [], f"dropped frames were answered: {got}"
     assert _state(s) == before
 
@@ -233,7 +248,7 @@ def test_signing_drops_forged_replayed_unsigned_and_stale_and_survives_a_restart
     # 5. SETUP_SIGNING unsigned with a key active: dropped; the key stays
     pu = _packer(None, 0)
     u.write(pu.setup_signing_encode(1, 1, [0] * 32, 0).pack(pu))  # would remove signing
-    time.sleep(NO_ANSWER_S)
+    assert _answers_before_marker(u, s) == []   # handled (dropped) by now
     assert json.loads(store.read_text())["secret_key"] == KEY.hex()
     assert _state(s) == before  # s still understood: the vehicle still signs with KEY
 
