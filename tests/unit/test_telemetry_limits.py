@@ -37,6 +37,7 @@ from autopilot.nav_state import NavState
 from autopilot.navigation.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 from autopilot.parameters import ParameterRegistry
+from helpers.processes import wait_until
 
 GCS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
 NAME_OF = {v: k for k, v in STREAMABLE.items()}
@@ -329,11 +330,11 @@ def test_inbound_bytes_per_socket_are_budgeted() -> None:
                 time.sleep(0.01)
             if ep.stats.rx_paused:
                 break
-        deadline = time.monotonic() + 10
-        while not ep.stats.rx_paused and time.monotonic() < deadline:
-            time.sleep(0.01)
-        time.sleep(0.2)
-        assert ep.stats.rx_paused > 0
+        wait_until(lambda: ep.stats.rx_paused, 10, message="the socket paused for its budget")
+        # The window in which a refill (there is none) would show: the I/O loop going round a few
+        # more times with the rest of the blob waiting (each round counts the pause), not a sleep.
+        paused = ep.stats.rx_paused
+        wait_until(lambda: ep.stats.rx_paused >= paused + 5, 10, message="five more rounds of the I/O loop")
         assert ep.stats.rx_bytes <= endpoint_mod.RX_BURST_BYTES + endpoint_mod.RX_CHUNK
         s.close()
     finally:
