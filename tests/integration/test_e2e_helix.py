@@ -101,15 +101,17 @@ class Flight:
     wall_s: float
     sim_s: float
     info: dict = field(default_factory=dict)
+    unix_span: tuple[float, float] = (0.0, 0.0)  # wall clock (s since the epoch) at the start and the end
 
 
 def _finish(name: str, out_dir: Path, stack: SimVehicle, t0: float, info: dict | None = None,
             helix: Helix = HELIX) -> Flight:
     stack.stop()
     wall = time.monotonic() - t0
+    unix_end = time.time()
     truth = Truth.read(stack.truth_csv)
     fig = helix_figures(truth, helix)
-    f = Flight(name, out_dir, truth, fig, wall, float(truth.t_s[-1]), info or {})
+    f = Flight(name, out_dir, truth, fig, wall, float(truth.t_s[-1]), info or {}, (unix_end - wall, unix_end))
     print(f"\n[e2e] {name}: {_fmt(fig)}; {f.sim_s:.1f} s simulated in {wall:.1f} s wall "
           f"({f.sim_s / wall:.2f}x real time)")
     return f
@@ -310,12 +312,15 @@ def test_tlog_parses_and_plots_exist(nominal):
     log = mavutil.mavlink_connection(str(tlog))
     counts: dict[str, int] = {}
     stamps = []
+    system_time = []  # (vehicle wall clock at send, tlog stamp)
     while True:
         m = log.recv_msg()
         if m is None:
             break
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
         stamps.append(m._timestamp)
+        if m.get_type() == "SYSTEM_TIME":
+            system_time.append((m.time_unix_usec * 1e-6, m._timestamp))
     log.close()
     total = sum(counts.values())
     assert counts.get("BAD_DATA", 0) == 0, f"{counts.get('BAD_DATA')} unparsable frames of {total}"
@@ -324,10 +329,17 @@ def test_tlog_parses_and_plots_exist(nominal):
         assert counts.get(t, 0) > 0, f"no {t} in the tlog: {counts}"
     # the 25 Hz recording of a ~90 s flight
     assert counts["SIM_STATE"] > 25 * 60, counts
-    # timestamps: wall clock (s since the epoch) of this run, non-decreasing
+    # timestamps: wall clock (s since the epoch) of this run, non-decreasing. Judged by events, not
+    # by a ratio of durations (a busy machine stretches the stack start more than the flight):
+    # every stamp lies within the run, and each SYSTEM_TIME was recorded no earlier than the
+    # vehicle sent it (its time_unix_usec, the same machine's clock)
     st = np.array(stamps)
-    assert abs(st[0] - time.time()) < 3600 and np.all(np.diff(st) >= -1e-3), (st[0], np.diff(st).min())
-    assert st[-1] - st[0] == pytest.approx(nominal.wall_s, rel=0.5), (st[-1] - st[0], nominal.wall_s)
+    t_start, t_end = nominal.unix_span
+    assert t_start - 1.0 <= st[0] and st[-1] <= t_end + 1.0, (st[0], st[-1], nominal.unix_span)
+    assert np.all(np.diff(st) >= -1e-3), np.diff(st).min()
+    assert len(system_time) >= 10, counts.get("SYSTEM_TIME")
+    late = min(rec - sent for sent, rec in system_time)
+    assert late >= -1e-3, f"a SYSTEM_TIME recorded {-late:.3f} s before the vehicle sent it"
     # the CSV
     with open(nominal.out_dir / "helix.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
