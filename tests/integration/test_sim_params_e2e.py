@@ -131,11 +131,17 @@ def test_mavlink_signal_loss_runs_the_gcs_failsafe_and_the_signal_comes_back(pro
         # deaf: the GCS heartbeats (Watch keeps sending them) are dropped, the failsafe lands
         hb = w.wait("HEARTBEAT", lambda h: h.type != mavlink.MAV_TYPE_GCS and h.custom_mode == 9, 20)  # LAND
         assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-        # a mode change cannot get through while deaf: no ACK
-        with pytest.raises(AssertionError, match="no COMMAND_ACK"):
-            _command(w, mavlink.MAV_CMD_DO_SET_MODE, 1, 5, timeout=1.0)
+        # a mode change cannot get through while deaf: no ACK for it up to the moment the vehicle
+        # hears again (the event that ends the deaf window, rather than a window of our own that
+        # a stalled machine could make vacuous)
+        acks = []
+        w.note = lambda msg: acks.append(msg) if (msg.get_type() == "COMMAND_ACK"
+                                                  and msg.command == mavlink.MAV_CMD_DO_SET_MODE) else None
+        w.m.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 5, 0, 0, 0, 0, 0)
         # telemetry kept coming all along; after SYS_FAILURE_SIG the vehicle hears again
         back = w.wait("STATUSTEXT", lambda t: t.text.startswith("Failure cleared: MAVLink signal back"), 20)
+        del w.note
+        assert acks == [], f"a mode change got through while deaf: {acks}"
         lasted = re.fullmatch(r"Failure cleared: MAVLink signal back after (\d+) s", back.text)
         assert lasted and int(lasted.group(1)) >= 8, back.text  # SYS_FAILURE_SIG of wall time
         ack = _command(w, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
