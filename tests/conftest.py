@@ -37,6 +37,8 @@ SOAK_TESTS: dict[str, str] = {
     "tests/unit/test_campaign.py::test_campaign_writes_rows_resumes_and_reports": "a 2-arm campaign in process",
     "tests/unit/test_ekf.py::test_nees_of_position_velocity_attitude_inside_chi2_bounds": "Monte Carlo NEES",
     "tests/unit/test_ekf.py::test_disturbance_follows_true_aerodynamic_force": "60 s flights on the EKF",
+    "tests/unit/test_ekf.py::test_nis_of_each_sensor_inside_chi2_bounds": "statistics over a long flight",
+    "tests/unit/test_ekf.py::test_covariance_stays_symmetric_positive_definite": "a long flight",
     "tests/closed_loop/test_closed_loop_truth.py::test_hover_recovers_yaw_offset_the_short_way": "closed loop",
     "tests/closed_loop/test_closed_loop_truth.py::test_compensation_on_beats_off_on_paper_disturbed": "two helices",
     "tests/closed_loop/test_closed_loop_truth.py::test_log_has_the_documented_columns": "closed loop",

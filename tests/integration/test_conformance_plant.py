@@ -196,6 +196,8 @@ def test_sitl_speaks_the_page(processes) -> None:
         while len(both) < 2:
             k, data = got.get(timeout=5)
             assert k in ("sensors", "truth", "clock"), k
+            if k == "sensors" and data == first:
+                continue  # a re-send of frame 0 still in flight when the answer went out
             if k != "clock":
                 assert both.setdefault(k, data) == data, f"a different {k} before the other of frame 1"
         s1 = sensors(both["sensors"])

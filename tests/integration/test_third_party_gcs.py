@@ -2,7 +2,8 @@
 
 Each test starts its own ``sim-vehicle`` (``ground-start``, lockstep paced ``--speedup 10``) on
 free localhost ports (``helpers.stack.SimVehicle``: one ``tcpin`` MAVLink endpoint, which
-takes several clients at once) and flies a 5 m square at 3 m with a real client:
+takes several clients at once) and flies a square at 3 m (2 m sides in the default tier, 5 m
+in the soak tier) with a real client:
 
 * **MAVSDK** (the ``mavsdk`` 4.x wheel: the native C++ MAVSDK through ctypes, no gRPC and no
   ``mavsdk_server`` process; the 3.x ``System(mavsdk_server_address=..., port=...)`` API is gone).
@@ -64,10 +65,15 @@ HEALTH_LIMIT_S = 60.0
 
 #: config/home.toml
 HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M = 47.397742, 8.545594, 488.0
-SIDE_M = 5.0
+#: The square's side (m): 5 m in the soak tier; the default tier's smoke flies a 2 m square
+#: (the same mission shape and checks, a third of the flight time).
+SIDES_M = [pytest.param(2.0, id="2m"), pytest.param(5.0, id="5m", marks=pytest.mark.soak)]
 ALT_M = 3.0
-#: The square's corners, (north, east) metres from home, in flying order (back to the start).
-SQUARE_NE = [(0.0, 0.0), (SIDE_M, 0.0), (SIDE_M, SIDE_M), (0.0, SIDE_M), (0.0, 0.0)]
+
+
+def square_ne(side_m: float) -> list[tuple[float, float]]:
+    """The square's corners, (north, east) metres from home, in flying order (back to the start)."""
+    return [(0.0, 0.0), (side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]
 #: How close the truth track must come to every corner (m).
 CORNER_TOL_M = 0.5
 
@@ -202,20 +208,20 @@ def plant_frames(stack: SimVehicle) -> dict:
     return {"frames": int(m.group(1)), "plant_sim_s": float(m.group(2)), "accepted": int(m.group(3))}
 
 
-def check_corners(stack: SimVehicle) -> list[float]:
+def check_corners(stack: SimVehicle, side_m: float) -> list[float]:
     """Closest approach (m) of the truth track to every corner of the square at ALT_M."""
     truth = Truth.read(stack.truth_csv)
     out = []
-    for north, east in SQUARE_NE:
+    for north, east in square_ne(side_m):
         d = np.linalg.norm(truth.pos_m - np.array([east, north, ALT_M]), axis=1)  # ENU
         out.append(float(d.min()))
     return out
 
 
 def report(name: str, stack: SimVehicle, watcher_info: dict, wall_s: float, sim_s: float,
-           stack_wall_s: float) -> dict:
+           stack_wall_s: float, side_m: float) -> dict:
     frames = plant_frames(stack)
-    corners = check_corners(stack)
+    corners = check_corners(stack, side_m)
     fig = {"client": name, "mission_complete": watcher_info["complete"], "flight_sim_s": sim_s,
            "flight_wall_s": wall_s, "achieved_factor": sim_s / wall_s if wall_s > 0 else float("nan"),
            "stack_wall_s": stack_wall_s, **frames,
@@ -253,7 +259,8 @@ def _import_mavsdk():
 
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)
-def test_mavsdk_mission_square(tmp_path):
+@pytest.mark.parametrize("side_m", SIDES_M)
+def test_mavsdk_mission_square(tmp_path, side_m):
     (Mavsdk, Configuration, ComponentType, ConnectionResult, Action, Mission, MissionItem, MissionPlan,
      Telemetry) = _import_mavsdk()
     with ProcessManager(tmp_path / "proc-logs") as manager:
@@ -280,7 +287,7 @@ def test_mavsdk_mission_square(tmp_path):
             assert abs(home.latitude_deg - HOME_LAT_DEG) < 1e-6 and abs(home.longitude_deg - HOME_LON_DEG) < 1e-6, home
 
             items = []
-            for north, east in SQUARE_NE:
+            for north, east in square_ne(side_m):
                 lat, lon = ne_to_latlon(north, east)
                 items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT_M,
                                          speed_m_s=1.0, is_fly_through=True, acceptance_radius_m=0.3,
@@ -330,7 +337,7 @@ def test_mavsdk_mission_square(tmp_path):
             if watcher is not None:
                 watcher.close()
             stack.stop(check=False)
-        fig = report("MAVSDK", stack, info, wall_s, sim_s, time.monotonic() - t_stack)
+        fig = report("MAVSDK", stack, info, wall_s, sim_s, time.monotonic() - t_stack, side_m)
         assert fig["mission_complete"]
         assert max(fig["corner_miss_m"]) < CORNER_TOL_M, fig
         assert fig.get("frames", 0) > 0, f"no 'stopped at frame' line in sitl.log\n{stack.logs()}"
@@ -341,11 +348,11 @@ def test_mavsdk_mission_square(tmp_path):
 # ---------------------------------------------------------------------------------------------
 
 
-def write_wpl(path: Path) -> int:
+def write_wpl(path: Path, side_m: float) -> int:
     """A Mission Planner style QGC WPL 110 file: home row 0 (frame 0, absolute altitude, current
     1), the square at ALT_M relative (frame 3), NAV_LAND at home. Returns the row count."""
     rows = [(0, 1, 0, 16, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_M)]
-    for north, east in SQUARE_NE[1:]:
+    for north, east in square_ne(side_m)[1:]:
         lat, lon = ne_to_latlon(north, east)
         rows.append((len(rows), 0, 3, 16, lat, lon, ALT_M))
     rows.append((len(rows), 0, 3, 21, HOME_LAT_DEG, HOME_LON_DEG, 0.0))
@@ -423,10 +430,11 @@ class MavProxy:
 
 
 @pytest.mark.timeout(TEST_TIMEOUT_S)
-def test_mavproxy_wp_load_mission(tmp_path):
+@pytest.mark.parametrize("side_m", SIDES_M)
+def test_mavproxy_wp_load_mission(tmp_path, side_m):
     cmd = _mavproxy_command()
     wpl = tmp_path / "square.waypoints"
-    n_rows = write_wpl(wpl)
+    n_rows = write_wpl(wpl, side_m)
     with ProcessManager(tmp_path / "proc-logs") as manager:
         t_stack = time.monotonic()
         stack = SimVehicle(manager, tmp_path / "stack", "ground-start", speedup=SPEEDUP, name="sim-vehicle-mavproxy")
@@ -474,7 +482,7 @@ def test_mavproxy_wp_load_mission(tmp_path):
         # left on its own (not killed) and unloaded its modules
         assert not mp.killed and code in (0, 1), f"MAVProxy exited with {code}\n{mp.output()[-3000:]}"
         assert "Unloading module wp" in mp.output(), mp.output()[-3000:]
-        fig = report("MAVProxy", stack, info, wall_s, sim_s, time.monotonic() - t_stack)
+        fig = report("MAVProxy", stack, info, wall_s, sim_s, time.monotonic() - t_stack, side_m)
         assert fig["mission_complete"]
         # the last row (NAV_LAND at home) and corner 0 are the same place
         assert max(fig["corner_miss_m"]) < CORNER_TOL_M, fig
