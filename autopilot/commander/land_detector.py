@@ -3,7 +3,8 @@
 Landed when, armed and flying (IN_AIR or LANDING): within ``landed_alt_m`` of the ground,
 vertical speed below ``landed_speed_m_s`` and horizontal speed below ``land_xy_speed_m_s``
 (PX4's LNDMC_Z_VEL_MAX / LNDMC_XY_VEL_MAX), not commanded upward (the reference is not above
-the vehicle: a landing or idle reference), and the commanded thrust at most ``land_thr_frac`` of
+the vehicle: a landing or idle reference; a thrust-only descent after an IMU failure follows no
+reference and counts as descending), and the commanded thrust at most ``land_thr_frac`` of
 the hover thrust learnt in flight (``thrust_ratio``; the check is skipped when not given), all
 for ``land_detect_s``. While the conditions hold but not yet long enough the vehicle is
 "suspected" landed (PX4's ground-contact stage; the flight core levels its attitude
@@ -51,6 +52,11 @@ class LandInputs:
     mission_continues: bool  # flying an unfinished mission in AUTO (it may land and go on)
     took_off: bool  # took off since arming
     armed_at_s: float  # simulated time of arming (s)
+    #: The flight core descends on thrust alone (the IMU failed: no attitude control, at most a
+    #: fraction of hover thrust), so the reference does not say where the vehicle goes: it sinks
+    #: faster than a LAND reference and would wait on the ground for it (measured: on the ground
+    #: 1.5 s after the failure at 2 m, "Landed" 7.5 s after it).
+    thrust_only_descent: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,7 +91,7 @@ class LandDetector:
         v = inp.vel_m_s
         low_and_slow = (inp.alt_m <= cfg.landed_alt_m and abs(float(v[2])) <= cfg.landed_speed_m_s
                         and math.hypot(float(v[0]), float(v[1])) <= cfg.land_xy_speed_m_s)
-        descending_intent = inp.ref_z_m <= inp.alt_m + DESCENT_INTENT_MARGIN_M
+        descending_intent = inp.thrust_only_descent or inp.ref_z_m <= inp.alt_m + DESCENT_INTENT_MARGIN_M
         low_thrust = inp.thrust_ratio is None or inp.thrust_ratio <= cfg.land_thr_frac
         return low_and_slow and descending_intent and low_thrust
 

@@ -599,6 +599,7 @@ class Commander:
             landing_mode=self.mode in LANDING_MODES, guided=self.mode == FlightMode.GUIDED,
             mission_continues=self.run.continues and self.mode == FlightMode.AUTO,
             took_off=self._took_off, armed_at_s=self._armed_at_s,
+            thrust_only_descent=self.failsafes.sensor_latch.imu_failed,
         )
         verdict = self.land_detector.update(self.fs, self.landed_state, inp)
         self.landed_state = verdict.state

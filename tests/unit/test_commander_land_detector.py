@@ -92,3 +92,17 @@ def test_a_continuing_mission_waits_on_the_ground_then_takes_off_again() -> None
     assert all(v.state == LandedState.ON_GROUND and v.disarm is None for _, v in verdicts)
     v = det.update(CFG, LandedState.ON_GROUND, _inputs(3.1, mission_continues=True, ref_z_m=0.25))
     assert v.state == LandedState.TAKEOFF and det.since_s is None
+
+
+def test_a_thrust_only_descent_lands_without_waiting_for_the_reference() -> None:
+    """IMU failed: the vehicle sinks on thrust alone, below a LAND reference still high above it;
+    the other conditions still apply (a reference above alone keeps it flying otherwise)."""
+    above = dict(ref_z_m=1.5)
+    assert not any(v.touchdown for _, v in _run(LandDetector(), LandedState.LANDING, 0.0, 3.0, **above))
+    verdicts = _run(LandDetector(), LandedState.LANDING, 0.0, 3.0, thrust_only_descent=True, **above)
+    touch = [t for t, v in verdicts if v.touchdown]
+    assert touch == [pytest.approx(CFG.land_detect_s)]
+    for kw in (dict(alt_m=CFG.landed_alt_m + 0.01), dict(vel_m_s=np.array([0.0, 0.0, -CFG.landed_speed_m_s - 0.01])),
+               dict(thrust_ratio=CFG.land_thr_frac + 0.01)):
+        assert not any(v.touchdown for _, v in _run(LandDetector(), LandedState.LANDING, 0.0, 3.0,
+                                                    thrust_only_descent=True, **above, **kw)), kw
