@@ -71,7 +71,7 @@ SOAK_TESTS: dict[str, str] = {
     "tests/integration/test_conformance_plant.py::test_autopilot_flies_the_conformance_plant": "a flight on the conformance plant",
     "tests/integration/test_fleet.py::test_a_dead_child_stops_the_whole_fleet": "fleet",
     "tests/integration/test_fleet.py::test_fleet_ground_station_flies_phase_shifted_helices": "fleet helices",
-    "tests/integration/test_signing_e2e.py::test_mavproxy_signing_module_against_the_vehicle": "MAVProxy signing",
+    "tests/integration/test_signing_e2e.py": "every attack, the restart, MAVProxy's signing (the smoke signs once)",
     "tests/integration/test_autopilot_process.py::test_takeoff_guided_goto_gcs_failsafe_rtl_land_disarm": "long flight",
     "tests/integration/test_sitl_process.py::test_lockstep_speedup_5_paced_no_frame_skipped": "paced run",
     "tests/integration/test_sitl_process.py::test_lockstep_slow_peer_at_speedup_10_no_skip_no_cut_achieved_below_requested": "paced run",

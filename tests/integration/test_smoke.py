@@ -8,6 +8,8 @@ both scenarios, repeats) are in the soak tier.
 - a short mission (three waypoints) uploaded, verified by download, flown in AUTO, landed;
 - parameters: set, get, list, a refused out-of-range value, and undone after the test;
 - one failure injection (MAV_CMD_INJECT_FAILURE, compass off): ACCEPTED, reported, hover held;
+- signing: provisioned with SETUP_SIGNING, an unsigned PARAM_SET dropped, the same one signed
+  accepted, signing removed again (the full attack list and the restart are in the soak tier);
 - the shared stack itself: a test's PARAM_SET and mission are gone for the next test.
 """
 
@@ -21,7 +23,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 
-from gcs_tools.api import MissionItem, ParamError, mavlink
+from gcs_tools.api import MissionItem, ParamError, connect, mavlink
+from gcs_tools.link import apply_signing, passphrase_to_key
+from gcs_tools.signing import provision
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -138,3 +142,28 @@ def test_failure_injection_compass_off_reported_hover_held(shared_vehicle, share
     dist = np.linalg.norm(truth.pos_m[hold] - [0.0, 0.0, 2.0], axis=1)
     assert dist.max() < HOVER_TOL_M, f"hover lost after the compass failure: {dist.max():.3f} m"
     _land_and_disarm(v)
+
+
+def test_signing_drops_an_unsigned_frame_and_accepts_a_signed_one(shared_vehicle, shared_stack) -> None:
+    v = shared_vehicle
+    key = passphrase_to_key("smoke-test signing key")
+    name = "NAV_CRUISE_SPEED"
+    before = v.params.get(name)[0]
+    provision(v, key)  # SETUP_SIGNING (unsigned: no key yet); this link signs from now on
+    try:
+        u = connect(shared_stack.sim.connect_string, timeout_s=20)  # unsigned: reads, its sends are dropped
+        try:
+            u.conn.mav.param_set_send(u.target_system, u.target_component, name.encode(), before + 1.0,
+                                      mavlink.MAV_PARAM_TYPE_REAL32)
+            # the same connection now signs: its frames are handled in order, so the answer to
+            # this signed read comes after whatever the vehicle made of the unsigned PARAM_SET
+            apply_signing(u.conn, key, link_id=7)
+            assert u.params.get(name)[0] == pytest.approx(before), "the unsigned PARAM_SET was applied"
+            assert u.params.set(name, before + 1.0) == pytest.approx(before + 1.0)  # signed: accepted
+            u.wait_for(lambda: any(t.text.startswith("Signing: dropped") for t in u.statustexts), 10,
+                       "the vehicle's report of the dropped unsigned frames")
+        finally:
+            u.close()
+    finally:
+        provision(v, None)  # signed with the key: signing off again for the next test
+    assert v.params.get(name)[0] == pytest.approx(before + 1.0)  # unsigned again, and it answers
