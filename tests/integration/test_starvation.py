@@ -279,4 +279,7 @@ def test_hover_holds_under_gcs_traffic_free_running(tmp_path, repro) -> None:
 @pytest.mark.soak
 @pytest.mark.parametrize("repro", ["stream", "flood"])
 def test_hover_holds_under_gcs_traffic_lockstep(tmp_path, repro) -> None:
-    print("\n" + _hover_under(tmp_path, repro, free_running=False))
+    text = _hover_under(tmp_path, repro, free_running=False)
+    print("\n" + text)
+    # in lockstep a late loop only slows simulated time: the reproduction is always reached
+    assert not text.startswith(NOT_REACHED), text
