@@ -94,6 +94,8 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    # the tests on the shared stack first, one after the other (stable: their order is kept)
+    items.sort(key=lambda item: 0 if "shared_vehicle" in getattr(item, "fixturenames", ()) else 1)
     tier = config.getoption("--tier")
     if tier == "all":
         for item in items:
@@ -126,20 +128,57 @@ def free_port() -> int:
     return free_tcp_port()
 
 
-@pytest.fixture(scope="session")
-def shared_stack(tmp_path_factory):
-    """One ``sim-vehicle`` (ground-start, lockstep, ``--speedup max``) for the whole session (one
-    per pytest-xdist worker), put back between tests (``helpers.shared_stack``)."""
-    from helpers.shared_stack import SharedStack
+class _SharedStackHolder:
+    """Owns the session's shared stack: started by the first test that asks for it, stopped as
+    soon as a test that does not use it starts (a lockstep stack at ``--speedup max`` computes
+    as fast as it can even when nobody flies it: idle, it would take the cores from every other
+    test, free-running ones above all). The shared tests are run one after the other (see
+    ``pytest_collection_modifyitems``), so the stack normally starts once per session."""
 
-    stack = SharedStack(tmp_path_factory.mktemp("shared-stack"))
-    yield stack
-    stack.close()
+    def __init__(self, base_dir: Path) -> None:
+        self.base_dir = base_dir
+        self.stack = None
+        self.starts = 0
+
+    def get(self):
+        from helpers.shared_stack import SharedStack
+
+        if self.stack is None:
+            self.starts += 1
+            self.stack = SharedStack(self.base_dir / f"shared-stack-{self.starts}")
+        return self.stack
+
+    def close(self) -> None:
+        if self.stack is not None:
+            stack, self.stack = self.stack, None
+            stack.close()
+
+
+@pytest.fixture(scope="session")
+def _shared_stack_holder(tmp_path_factory):
+    holder = _SharedStackHolder(tmp_path_factory.mktemp("shared"))
+    yield holder
+    holder.close()
+
+
+@pytest.fixture(autouse=True)
+def _no_idle_shared_stack(request, _shared_stack_holder):
+    """Stop the shared stack before a test that does not use it."""
+    if not {"shared_vehicle", "shared_stack"} & set(request.fixturenames):
+        _shared_stack_holder.close()
+    yield
+
+
+@pytest.fixture
+def shared_stack(_shared_stack_holder):
+    """The session's ``sim-vehicle`` (ground-start, lockstep, ``--speedup max``; one per
+    pytest-xdist worker), put back between tests (``helpers.shared_stack``)."""
+    return _shared_stack_holder.get()
 
 
 @pytest.fixture
 def shared_vehicle(shared_stack):
-    """A ground station (``gcs_tools`` Vehicle) on the module's stack: the vehicle is disarmed on
+    """A ground station (``gcs_tools`` Vehicle) on the session's stack: the vehicle is disarmed on
     the ground at home with default parameters when the test starts, and is put back after it."""
     v = shared_stack.begin()
     try:

@@ -3,7 +3,9 @@
 
 A test that only needs a vehicle in a known state (disarmed, on the ground at home, default
 parameters, no mission) takes the ``shared_vehicle`` fixture of ``tests/conftest.py``: the stack
-is started once per session (per pytest-xdist worker), and around every test :class:`SharedStack`
+is started by the first test that asks for it and stopped before a test that does not use it
+(the shared tests run one after the other, so it normally starts once per session and
+pytest-xdist worker), and around every test :class:`SharedStack`
 
 1. before it: checks the vehicle is disarmed, on the ground at home, with its pre-arm checks
    passing, and hands out a fresh ``gcs_tools`` :class:`~gcs_tools.vehicle.Vehicle`
