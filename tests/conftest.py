@@ -94,38 +94,23 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    # the tests on the shared stack first, one after the other (stable: their order is kept)
-    items.sort(key=lambda item: 0 if "shared_vehicle" in getattr(item, "fixturenames", ()) else 1)
-    tier = config.getoption("--tier")
-    if tier == "all":
-        for item in items:
-            if _in_soak_table(item.nodeid):
-                item.add_marker(pytest.mark.soak)
-        return
-    want_soak = tier == "soak"
-    keep, drop = [], []
     for item in items:
         if _in_soak_table(item.nodeid):
             item.add_marker(pytest.mark.soak)
         if "shared_vehicle" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.xdist_group("shared_stack"))  # one stack, one worker
+    # the tests on the shared stack first, one after the other (stable: their order is kept)
+    items.sort(key=lambda item: 0 if "shared_vehicle" in getattr(item, "fixturenames", ()) else 1)
+    tier = config.getoption("--tier")
+    if tier == "all":
+        return
+    want_soak = tier == "soak"
+    keep, drop = [], []
+    for item in items:
         (keep if (item.get_closest_marker("soak") is not None) == want_soak else drop).append(item)
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
-
-
-@pytest.fixture
-def processes(tmp_path):
-    """A :class:`helpers.processes.ProcessManager`; every process it started is killed afterwards."""
-    with ProcessManager(tmp_path / "proc-logs") as manager:
-        yield manager
-
-
-@pytest.fixture
-def free_port() -> int:
-    """A free TCP port on 127.0.0.1."""
-    return free_tcp_port()
 
 
 class _SharedStackHolder:

@@ -131,7 +131,7 @@ class SharedStack:
         """The plant link's RESET (plant restarts its scenario); waits for the autopilot to say it
         re-initialised ("Plant restarted: vehicle reset"); returns the wall time (``time.time()``)
         it said so."""
-        n_texts = len([t for t in v.statustexts if "Plant restarted" in t.text])
+        sent_s = time.time()
         client = PlantLinkClient(connect=[f"tcp/127.0.0.1:{self.sim.zenoh_port}"], connect_timeout_s=10.0,
                                  queue_size=8).open()
         try:
@@ -142,7 +142,7 @@ class SharedStack:
                     raise TimeoutError(f"no sensor frame from the plant on port {self.sim.zenoh_port}")
                 v.recv(0.02)
             client.send_reset()
-            v.wait_for(lambda: len([t for t in v.statustexts if "Plant restarted" in t.text]) > n_texts,
+            v.wait_for(lambda: any(t.t_s >= sent_s and "Plant restarted" in t.text for t in v.statustexts),
                        RESET_TIMEOUT_S, "the autopilot to report the plant restart")
             said_s = time.time()
         finally:

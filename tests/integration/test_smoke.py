@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from gcs_tools.api import MissionItem, ParamError, connect, mavlink
+from gcs_tools.geodesy import enu_to_latlon
 from gcs_tools.link import apply_signing, passphrase_to_key
 from gcs_tools.signing import provision
 
@@ -72,15 +73,13 @@ def test_arm_takeoff_hover_land(shared_vehicle, shared_stack) -> None:
 def test_short_mission_upload_verify_fly(shared_vehicle, shared_stack) -> None:
     v = shared_vehicle
     home = v.home()
-    north_m = [(2.0, 0.0), (2.0, 2.0), (0.0, 2.0)]
-    m_per_deg = 111_320.0
+    north_east_m = [(2.0, 0.0), (2.0, 2.0), (0.0, 2.0)]
     items = [MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL,
                          x=home.lat_deg, y=home.lon_deg, z=home.alt_amsl_m)]
     items.append(MissionItem(command=mavlink.MAV_CMD_NAV_TAKEOFF, z=2.0))
-    for n, e in north_m:
-        items.append(MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, z=2.0,
-                                 x=home.lat_deg + n / m_per_deg,
-                                 y=home.lon_deg + e / (m_per_deg * math.cos(math.radians(home.lat_deg)))))
+    for n, e in north_east_m:
+        lat, lon = enu_to_latlon(e, n, home.lat_deg, home.lon_deg, home.alt_amsl_m)
+        items.append(MissionItem(command=mavlink.MAV_CMD_NAV_WAYPOINT, z=2.0, x=float(lat), y=float(lon)))
     items.append(MissionItem(command=mavlink.MAV_CMD_NAV_LAND))
     v.mission.upload(items)
     v.mission.verify(items, skip_seq0=True)
