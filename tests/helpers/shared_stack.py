@@ -45,6 +45,13 @@ RESET_TIMEOUT_S = 30.0
 HOME_TOL_M = 0.15
 
 
+def sim_time_s(v: Vehicle) -> float:
+    """The vehicle's time since boot (s, simulated) in its latest LOCAL_POSITION_NED (waits up
+    to 5 s for one if none came yet)."""
+    lp = v.last("LOCAL_POSITION_NED") or v.wait_message("LOCAL_POSITION_NED", 5.0)
+    return lp.time_boot_ms * 1e-3
+
+
 class VehicleNotReady(AssertionError):
     """The shared vehicle is not disarmed on the ground at home (the previous test left it so)."""
 

@@ -27,6 +27,7 @@ from gcs_tools.api import MissionItem, ParamError, connect, mavlink
 from gcs_tools.geodesy import enu_to_latlon
 from gcs_tools.link import apply_signing, passphrase_to_key
 from gcs_tools.signing import provision
+from helpers.shared_stack import sim_time_s
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -34,16 +35,10 @@ HOVER_ALT_M = 1.5
 HOVER_TOL_M = 0.3
 
 
-def _sim_t_s(v) -> float:
-    """The vehicle's time since boot (s, simulated) from its latest LOCAL_POSITION_NED."""
-    return v.wait_message("LOCAL_POSITION_NED", 5.0).time_boot_ms * 1e-3
-
-
 def _hover_for(v, sim_s: float) -> tuple[float, float]:
     """Pump until ``sim_s`` of simulated time passed; returns (start, end) simulated s."""
-    t0 = _sim_t_s(v)
-    v.wait_for(lambda: (lp := v.last("LOCAL_POSITION_NED")) is not None and lp.time_boot_ms * 1e-3 >= t0 + sim_s,
-               60, f"{sim_s} s of simulated hover")
+    t0 = sim_time_s(v)
+    v.wait_for(lambda: sim_time_s(v) >= t0 + sim_s, 60, f"{sim_s} s of simulated hover")
     return t0, t0 + sim_s
 
 

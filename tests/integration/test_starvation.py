@@ -54,6 +54,7 @@ from gcs_tools.api import ArmingRefused, WaitTimeout, connect, mavlink
 from gcs_tools.flood import mixed_flood
 from helpers.processes import ProcessManager
 
+from helpers.shared_stack import sim_time_s  # noqa: E402
 from helpers.stack import SimVehicle, Truth  # noqa: E402
 
 REPEAT = int(os.environ.get("STARVATION_REPEAT", "10"))
@@ -229,8 +230,8 @@ def test_hover_holds_under_gcs_traffic_lockstep_max_speed(shared_vehicle, shared
     v.set_mode("GUIDED")
     v.arm()
     v.takeoff(HOVER_ALT_M, wait_s=60, tol_m=0.05)
-    t_start_s = v.wait_message("LOCAL_POSITION_NED", 5.0).time_boot_ms * 1e-3 + 2.0  # settle 2 s
-    v.wait_for(lambda: v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3 >= t_start_s, 60, "the hover to settle")
+    t_start_s = sim_time_s(v) + 2.0  # settle 2 s
+    v.wait_for(lambda: sim_time_s(v) >= t_start_s, 60, "the hover to settle")
     assert v.armed and v.mode == "GUIDED"
     done, stop = threading.Event(), threading.Event()
     if repro == "stream":
@@ -242,12 +243,12 @@ def test_hover_holds_under_gcs_traffic_lockstep_max_speed(shared_vehicle, shared
     try:
         # pumped by hand, not with v.wait_for: under the flood simulated time (and with it the
         # vehicle's 1 Hz HEARTBEAT) slows far below wall time, which wait_for takes for a lost link
-        wall_end = time.monotonic() + 240
-        while not (done.is_set() and v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3 >= t_start_s + REPRO_S):
-            assert time.monotonic() < wall_end, f"{REPRO_S} s of simulated time under the {repro} not reached"
+        wall0 = time.monotonic()
+        while not (done.is_set() and sim_time_s(v) >= t_start_s + REPRO_S):
+            assert time.monotonic() < wall0 + 240, f"{REPRO_S} s of simulated time under the {repro} not reached"
             v.recv(0.05)
-        t_end_s = v.last("LOCAL_POSITION_NED").time_boot_ms * 1e-3
-        wall_s = time.monotonic() - (wall_end - 240)
+        t_end_s = sim_time_s(v)
+        wall_s = time.monotonic() - wall0
         texts = [t.text for t in v.statustexts]
         assert v.armed and v.mode == "GUIDED", texts[-10:]
     finally:
