@@ -113,6 +113,19 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         items[:] = keep
 
 
+@pytest.fixture
+def processes(tmp_path):
+    """A :class:`helpers.processes.ProcessManager`; every process it started is killed afterwards."""
+    with ProcessManager(tmp_path / "proc-logs") as manager:
+        yield manager
+
+
+@pytest.fixture
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1."""
+    return free_tcp_port()
+
+
 class _SharedStackHolder:
     """Owns the session's shared stack: started by the first test that asks for it, stopped as
     soon as a test that does not use it starts (a lockstep stack at ``--speedup max`` computes

@@ -325,8 +325,10 @@ def test_mavsdk_mission_square(tmp_path, side_m):
             action.return_to_launch()
             watcher.wait(lambda w: not w.armed and w.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND,
                          FLIGHT_WALL_LIMIT_S, "RTL, landing and disarm", stack.logs)
+            # MAVSDK takes armed from HEARTBEAT and in_air from EXTENDED_SYS_STATE (1 Hz of wall
+            # time): wait for both, each may come a moment after the other on a busy machine
             deadline = time.monotonic() + 10.0
-            while telemetry.armed() and time.monotonic() < deadline:
+            while (telemetry.armed() or telemetry.in_air()) and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert not telemetry.armed(), "MAVSDK still sees the vehicle armed"
             assert not telemetry.in_air(), "MAVSDK still sees the vehicle in the air"
