@@ -45,9 +45,11 @@ CAMPAIGN_DIR_NAME = "campaigns"
 @dataclass(frozen=True)
 class Distribution:
     """One drawn quantity: ``uniform`` in [lo, hi], ``normal`` (mean, std) clipped to [lo, hi],
-    or ``fixed`` at ``value``."""
+    ``fixed`` at ``value``, or ``corner``: lo or hi by one bit of the draw index (the j-th
+    ``corner`` quantity of the file takes bit j, so draws 0 .. 2^n - 1 of n corner quantities
+    visit every corner of their box once; later draws repeat them in the same order)."""
 
-    kind: str = param("uniform", choices=("uniform", "normal", "fixed"), doc="distribution")
+    kind: str = param("uniform", choices=("uniform", "normal", "fixed", "corner"), doc="distribution")
     lo: float = param(0.0, lo=-1e6, hi=1e6, doc="lower bound (uniform; clip of normal)")
     hi: float = param(0.0, lo=-1e6, hi=1e6, doc="upper bound (uniform; clip of normal)")
     mean: float = param(0.0, lo=-1e6, hi=1e6, doc="normal: mean")
@@ -55,15 +57,18 @@ class Distribution:
     value: float = param(0.0, lo=-1e6, hi=1e6, doc="fixed: the value")
 
     def validate(self) -> None:
-        if self.kind in ("uniform", "normal") and self.lo > self.hi:
+        if self.kind in ("uniform", "normal", "corner") and self.lo > self.hi:
             raise ConfigError(f"lo = {self.lo} > hi = {self.hi}")
 
-    def draw(self, rng: np.random.Generator) -> float:
+    def draw(self, rng: np.random.Generator, corner_high: bool = False) -> float:
         """One value; always consumes exactly one number from ``rng`` (so adding a ``fixed``
-        quantity does not shift the others' streams)."""
+        or ``corner`` quantity does not shift the others' streams). ``corner_high``: the draw
+        index's bit for this quantity (``corner`` only)."""
         u = float(rng.random())
         if self.kind == "fixed":
             return float(self.value)
+        if self.kind == "corner":
+            return float(self.hi if corner_high else self.lo)
         if self.kind == "uniform":
             return self.lo + (self.hi - self.lo) * u
         # inverse-CDF normal from the same uniform (one number per quantity)
@@ -232,13 +237,18 @@ def make_draw(campaign: Campaign, index: int, scenario_config: Any) -> Draw:
     rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), int(index)]))
     values: dict[str, float] = {}
     offsets = []
+    corner_bit = 0  # the next corner quantity's bit of the draw index
     for q in QUANTITIES:
         dist: Distribution = getattr(cfg.draw, q)
         if q == "initial_offset_m":
-            offsets = [dist.draw(rng) for _ in range(3)]
+            offsets = []
+            for _ in range(3):
+                offsets.append(dist.draw(rng, bool((int(index) >> corner_bit) & 1)))
+                corner_bit += dist.kind == "corner"
             values["initial_offset_x_m"], values["initial_offset_y_m"], values["initial_offset_z_m"] = offsets
         else:
-            values[q] = dist.draw(rng)
+            values[q] = dist.draw(rng, bool((int(index) >> corner_bit) & 1))
+            corner_bit += dist.kind == "corner"
     plant_seed = int(rng.integers(0, 2**31 - 1))
     ini = scenario_config.scenario.initial
     wind_dir = math.radians(values["wind_direction_deg"])
