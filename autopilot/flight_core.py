@@ -254,6 +254,11 @@ class FlightCore:
             self._ground_z = float(nav.pos_m[2])
         return RotorCommand(frame=frame.frame, t_us=frame.t_us, omega_rad_s=self.omega_rad_s.copy())
 
+    def _thrust_gain(self) -> float:
+        """The estimated thrust gain the outer MPC flies on (1.0: none, or not compensating)."""
+        g = self.nav.thrust_gain if self.nav is not None else 1.0
+        return g if self.outer.compensate and g > 0.0 else 1.0
+
     # ------------------------------------------------------------------------------------------
     def _due(self, last: int | None, t_us: int, period_us: int) -> bool:
         return last is None or t_us - last >= period_us - self.inner_period_us // 2
@@ -320,7 +325,7 @@ class FlightCore:
             self.held = False
             self.outer.reset()
             self.inner.reset()
-            self.u[0] = self._hover_u1
+            self.u[0] = self._hover_u1 / self._thrust_gain()
         nav = self._estimate(frame, truth, held=False)
         if self.spooling and (float(nav.pos_m[2]) > self._ground_z + LIFTOFF_HEIGHT_M
                               or float(nav.vel_m_s[2]) > LIFTOFF_SPEED_M_S
@@ -359,7 +364,7 @@ class FlightCore:
             if d is not None and (self.imu_failed or not getattr(self.reference, "trim_disturbance", True)):
                 # told not to fight the wind (beyond the limits): fly estimated-level, drift
                 d = np.array([0.0, 0.0, float(d[2])])
-        res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2])
+        res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2], nav.thrust_gain)
         if clock:
             self.timing.outer_us.append((clock() - t0) * 1e6)
         self.counters.outer_steps += 1

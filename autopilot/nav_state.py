@@ -4,13 +4,16 @@ A state estimator (the EKF of ``autopilot.estimation``, or the truth pass-throug
 debugging) turns sensor frames into a :class:`NavState`. Frames: world ENU, body FLU, ZYX Euler
 angles (see ``autopilot.frames``).
 
-``disturbance_accel_m_s2`` is the world-frame acceleration not explained by the controller's
-nominal translational model (paper Eq. 2 with Table 1 values):
+``thrust_gain`` and ``disturbance_accel_m_s2`` are what the controller's nominal translational
+model (paper Eq. 2 with Table 1 values) does not explain:
 
-    a_true = R(phi, theta, psi) e3 * U1 / m_nominal - g e3 + disturbance_accel_m_s2
+    a_true = thrust_gain * R(phi, theta, psi) e3 * U1 / m_nominal - g e3 + disturbance_accel_m_s2
 
-so it lumps wind and drag forces (divided by the nominal mass) and thrust-to-weight errors.
-The outer MPC adds it to its prediction when ``controller.disturbance_compensation`` is true.
+``thrust_gain`` (dimensionless, 1: Table 1) is the multiplicative part of the thrust-model error
+(b/m of the vehicle over Table 1's, ``autopilot.estimation.thrust_gain``); the disturbance
+acceleration (world, m/s^2) the additive part: wind and drag forces divided by the nominal mass,
+plus any thrust error the gain does not carry (all of it when no gain is estimated: gain 1).
+The outer MPC flies on both when ``controller.disturbance_compensation`` is true.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ class NavState:
     quat_wxyz: np.ndarray
     body_rates_rad_s: np.ndarray
     disturbance_accel_m_s2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    thrust_gain: float = 1.0
     pos_std_m: float = 0.0
     vel_std_m_s: float = 0.0
     converged: bool = True

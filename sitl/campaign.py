@@ -271,7 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="output directory (default output/campaign-<name>)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on this Dask cluster instead")
-    p.add_argument("--draws", default=None, metavar="A:B", help="only draws A..B-1 (default all)")
+    p.add_argument("--draws", default=None, metavar="A:B|K,L,..",
+                   help="only draws A..B-1, or the listed draws (ranges and indices, comma-separated; default all)")
     p.add_argument("--through-stack", type=int, default=0, metavar="K",
                    help="also fly K draws through the two-process stack and MAVLink")
     p.add_argument("--report-only", action="store_true", help="only (re)write the report from results.csv")
@@ -286,10 +287,11 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.csv"
     if not args.report_only:
-        draws = None
-        if args.draws:
-            a, _, b = args.draws.partition(":")
-            draws = range(int(a or 0), int(b or campaign.config.draws))
+        try:
+            draws = parse_draws(args.draws, campaign.config.draws) if args.draws else None
+        except ValueError as exc:
+            print(f"sitl-campaign: --draws {args.draws!r}: {exc}", file=sys.stderr)
+            return 2
         code = _run(campaign, results_path, draws, args)
         if code:
             return code
@@ -313,7 +315,26 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _run(campaign: Campaign, results_path: Path, draws: range | None, args: argparse.Namespace) -> int:
+def parse_draws(text: str, n_draws: int) -> list[int]:
+    """``--draws``: "A:B" (A..B-1; A and B may be left out), "K" or a comma-separated mix of
+    both, e.g. "16,18,50:60". Every index must lie in 0..n_draws-1; duplicates are dropped."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        if ":" in part:
+            a, _, b = part.partition(":")
+            out.extend(range(int(a or 0), int(b or n_draws)))
+        else:
+            out.append(int(part))
+    bad = [k for k in out if not 0 <= k < n_draws]
+    if bad or not out:
+        raise ValueError(f"draws must lie in 0..{n_draws - 1}, got {bad or 'none'}")
+    return list(dict.fromkeys(out))
+
+
+def _run(campaign: Campaign, results_path: Path, draws: list[int] | None, args: argparse.Namespace) -> int:
     columns = columns_for(campaign)
     try:
         writer = ResultsWriter(results_path, columns)

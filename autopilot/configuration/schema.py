@@ -531,6 +531,16 @@ class EstimatorConfig:
         doc="the published disturbance is clamped to this norm (it lumps thrust-model errors: b/m -40 % ~ 13 m/s^2)")
     thrust_lag_time_constant_s: float = param(
         0.02, unit="s", lo=0.0, hi=1.0, doc="first-order lag applied to commanded U1 (motor response model); 0: none")
+    thrust_gain_estimation: bool = param(
+        True, doc="estimate the thrust gain (actual / nominal thrust per N commanded) from the body-z "
+                  "specific force; the disturbance is then what the gain does not explain, and the "
+                  "compensating outer MPC flies on both (false: d lumps thrust errors, as before)")
+    thrust_gain_walk_per_sqrt_s: float = param(
+        0.005, unit="1/sqrt(s)", lo=0.0, hi=10.0, doc="random walk of the thrust gain (sets its bandwidth)")
+    thrust_gain_meas_noise_m_s2: float = param(
+        0.15, unit="m/s^2", lo=1e-4, hi=100.0, doc="sigma of the body-z specific-force model per pseudo-measurement")
+    thrust_gain_init_std: float = param(
+        0.5, lo=1e-4, hi=10.0, doc="initial sigma of the thrust gain (1.0 +- this covers the +-40 % envelope)")
     # -- initial uncertainty --
     init_pos_std_m: float = param(0.1, unit="m", lo=1e-4, hi=1e4, doc="initial position sigma per axis")
     init_vel_std_m_s: float = param(0.1, unit="m/s", lo=1e-4, hi=1e3, doc="initial velocity sigma per axis")

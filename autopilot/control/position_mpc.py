@@ -10,7 +10,10 @@ and the measured psi::
     a(u) ~ a(u0) + Ja (u - u0) + d,        d = estimated disturbance acceleration (world)
 
 where d enters only when ``controller.disturbance_compensation`` is true (false: the paper's
-controller exactly). With the double integrator the zero-order-hold discretization is exact:
+controller exactly). With compensation the model's thrust is also scaled by the estimated thrust
+gain (``NavState.thrust_gain``, ``autopilot.estimation.thrust_gain``): Eq. 2 is evaluated with
+the mass m / gain, so the model's gain from U1 and from the attitude references to the
+acceleration is the vehicle's, not Table 1's (across the +-40 % envelope it differs by up to 2.3x). With the double integrator the zero-order-hold discretization is exact:
 A is constant, B = [dt^2/2; dt] (x) Ja, c = [dt^2/2; dt] (x) (a(u0) - Ja u0 + d - g e3 ...).
 Because A is constant, Psi and Xi are precomputed and only Theta and Upsilon (linear in B) are
 rebuilt each step.
@@ -144,6 +147,8 @@ class PositionMpc:
             self._aug[6, 8 + 1] = self._aug[7, 8 + 2] = 1.0 / self.att_tau
         # Relinearize when (U1 / m g, phi, theta, psi) moved by more than this; 0: every step.
         self.relin_tol = cfg.relinearize_tolerance
+        # Eq. 2's mass in the model: m / thrust gain (m without compensation: the paper's model)
+        self.model_mass_kg = self.mass
         self._u1_scale = self.mass * self.g
         self._lin_point = None
         self._lin = None
@@ -152,8 +157,19 @@ class PositionMpc:
         self.relinearizations = 0
         self.u_prev = np.array([self.mass * self.g, 0.0, 0.0])
 
+    def set_thrust_gain(self, gain: float) -> None:
+        """The estimated thrust gain (actual / nominal thrust per N) the model flies on from the
+        next step; ignored (1.0) without disturbance compensation or when not finite and > 0."""
+        g = float(gain)
+        if not (self.compensate and math.isfinite(g) and g > 0.0):
+            g = 1.0
+        self.model_mass_kg = self.mass / g
+        self._u1_scale = self.model_mass_kg * self.g  # U1 / m g of the linearization point: T/W
+
     def reset(self, u_prev: np.ndarray | None = None) -> None:
-        self.u_prev = np.array([self.mass * self.g, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
+        """Forget the Delta-u memory; u(k-1) becomes ``u_prev`` or the hover of the model."""
+        hover = self.model_mass_kg * self.g
+        self.u_prev = np.array([hover, 0.0, 0.0]) if u_prev is None else np.asarray(u_prev, float).copy()
         self.mpc.reset()
         self._lin_point = None
         self._lin_arr[:] = np.nan
@@ -170,16 +186,19 @@ class PositionMpc:
 
     def step(self, pos_m: np.ndarray, vel_m_s: np.ndarray, psi_rad: float, ref_pos_m: np.ndarray,
              disturbance_accel_m_s2: np.ndarray | None = None,
-             attitude_rad: np.ndarray | None = None) -> MpcResult:
+             attitude_rad: np.ndarray | None = None, thrust_gain: float = 1.0) -> MpcResult:
         """One outer step. ``ref_pos_m`` is r(k+1..k+Hp), shape (Hp, 3); ``attitude_rad`` the
-        measured (phi, theta) (used by the attitude-lag model only)."""
+        measured (phi, theta) (used by the attitude-lag model only); ``thrust_gain`` the
+        estimated thrust gain (used with disturbance compensation only, see
+        :meth:`set_thrust_gain`)."""
+        self.set_thrust_gain(thrust_gain)
         d = None
         if self.compensate and disturbance_accel_m_s2 is not None:
             d = np.asarray(disturbance_accel_m_s2, float)
         if self.nx == 8:
             return self._step_lag(pos_m, vel_m_s, psi_rad, ref_pos_m, d, attitude_rad)
         u0 = self.u_prev
-        a0, jac = accel_and_jacobian(u0, psi_rad, self.mass, self.g)
+        a0, jac = accel_and_jacobian(u0, psi_rad, self.model_mass_kg, self.g)
         acc_aff = a0 - jac @ u0
         if d is not None:
             acc_aff = acc_aff + d
@@ -198,7 +217,7 @@ class PositionMpc:
         The disturbance acceleration d enters as c + Gd d (Gd: ZOH of d held over a step).
         """
         x0 = np.array([u1_n, phi, theta])
-        a0, jac = accel_and_jacobian(x0, psi, self.mass, self.g)
+        a0, jac = accel_and_jacobian(x0, psi, self.model_mass_kg, self.g)
         m = self._aug
         for i, k in enumerate((1, 3, 5)):
             m[k, 6] = jac[i, 1]

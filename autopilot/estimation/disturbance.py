@@ -34,6 +34,7 @@ import numpy as np
 
 from autopilot.configuration.schema import Config
 from autopilot.estimation import jacobians as J
+from autopilot.estimation.thrust_gain import ThrustGainEstimator, ThrustGainSettings
 from autopilot.frames import quat_to_rotation, skew
 from autopilot.samples import SensorFrame
 
@@ -51,6 +52,10 @@ class DisturbanceFusion:
         n = ec.disturbance_update_every_n_imu
         self.R_sf = np.eye(3) * (self.sig_a**2 / n + ec.disturbance_meas_noise_m_s2**2)
         self._H_sf = np.zeros((3, J.N_ERR))
+        self.thrust_gain_enabled = ec.thrust_gain_estimation
+        self.thrust_gain = ThrustGainEstimator(ThrustGainSettings(
+            initial_std=ec.thrust_gain_init_std, walk_per_sqrt_s=ec.thrust_gain_walk_per_sqrt_s,
+            meas_noise_m_s2=ec.thrust_gain_meas_noise_m_s2))
 
     def _reset_disturbance(self) -> None:
         self.u1_filt: float | None = None
@@ -59,6 +64,8 @@ class DisturbanceFusion:
         self._sf_n = 0
         self._sf_reject_run = 0
         self.disturbance_resets = 0
+        self.thrust_gain.reset()
+        self._thrust_gain_t_us: int | None = None
 
     def _clear_specific_force_window(self) -> None:
         """Drop the samples accumulated towards the next pseudo-measurement."""
@@ -92,17 +99,30 @@ class DisturbanceFusion:
         u_mean = self._u_sum / self._sf_n
         self._clear_specific_force_window()
         self._check_covariance()
+        if self._thrust_gain_t_us is not None:
+            self.thrust_gain.predict((self.t_us - self._thrust_gain_t_us) * 1e-6)
+        self._thrust_gain_t_us = self.t_us
         if self.ground_touch or u_mean < self.cfg.disturbance_min_thrust_fraction * self.m_nom * self.g:
-            return  # the ground reaction is not a disturbance: d is held
+            return  # the ground reaction is not a disturbance: d and the thrust gain are held
         if self.t_us < self._disturbance_hold_until_us:
             return  # commands late or held after a gap: the thrust model is not what flew
+        if self.thrust_gain_enabled:
+            # body-z specific force -> the thrust gain first (it never reads d: a cascade)
+            ba_z_var = float(self.kf.P[14, 14])  # the accel bias's z variance (error state 12:15)
+            self.thrust_gain.update(float(f_mean[2]) - float(self.ba[2]), u_mean / self.m_nom, ba_z_var)
         self._update_disturbance(f_mean, u_mean)
+
+    @property
+    def thrust_gain_estimate(self) -> float:
+        """The thrust gain the disturbance is defined against (1.0 when not estimated)."""
+        return self.thrust_gain.gain if self.thrust_gain_enabled else 1.0
 
     def _update_disturbance(self, f_mean: np.ndarray, u_mean: float) -> None:
         """The decoupled pseudo-measurement: mean specific force ``f_mean`` (m/s^2, body) at the
         mean lagged thrust ``u_mean`` (N)."""
         R = quat_to_rotation(self.q)
-        hx = J.h_specific_force_from_R(R, self.d, self.ba, u_mean / self.m_nom)
+        thrust_accel = self.thrust_gain_estimate * u_mean / self.m_nom
+        hx = J.h_specific_force_from_R(R, self.d, self.ba, thrust_accel)
         # Decoupled ("consider") update: attitude and accel bias are treated as known here and
         # their uncertainty is added to the noise, so the full Jacobian
         # (J.H_specific_force_from_R) is reduced to its disturbance block.
@@ -121,7 +141,7 @@ class DisturbanceFusion:
         if self._sf_reject_run >= self.cfg.disturbance_reset_after_rejections:
             self._sf_reject_run = 0
             self.disturbance_resets += 1
-            self.d = R @ (f_mean - self.ba) - (u_mean / self.m_nom) * (R @ _E3)
+            self.d = R @ (f_mean - self.ba) - thrust_accel * (R @ _E3)
             P = self.kf.P
             P[J.ID, :] = 0.0
             P[:, J.ID] = 0.0

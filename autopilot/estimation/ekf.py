@@ -11,8 +11,10 @@ Design
 * Position (with latency), heading, baro, and on the ground a zero-velocity update; the
   position/velocity reset of a touchdown the accelerometer did not see
   (:mod:`autopilot.estimation.fusion`).
-* Disturbance d: a decoupled pseudo-measurement of the mean specific force against the nominal
-  thrust model, not part of the prediction (:mod:`autopilot.estimation.disturbance`).
+* Thrust gain and disturbance d: the mean specific force's body-z part feeds a scalar filter of
+  the thrust gain (:mod:`autopilot.estimation.thrust_gain`), then a decoupled pseudo-measurement
+  of d against the gain's thrust model; neither is part of the prediction
+  (:mod:`autopilot.estimation.disturbance`).
 * Gating statistics, input plausibility, IMU-gap bridging, divergence checks and resets,
   convergence and health (:mod:`autopilot.estimation.supervision`).
 * Start: ground alignment at rest or an air start at a known pose
@@ -199,6 +201,7 @@ class ErrorStateEkf(Supervision, DisturbanceFusion, SensorFusion, FilterCore):
             quat_wxyz=self.q.copy(),
             body_rates_rad_s=gyro - self.bg,
             disturbance_accel_m_s2=d_out,
+            thrust_gain=self.thrust_gain_estimate,
             pos_std_m=ps,
             vel_std_m_s=vs,
             converged=self._converged,
