@@ -65,10 +65,19 @@ class EvaluationResult:
     timing_clock: str
     min_z_m: float = float("nan")       # lowest plant height (world ENU z) of the flight
     max_tilt_rad: float = float("nan")  # largest tilt of the body z axis from vertical
+    thrust_gain_estimate: float = float("nan")  # the estimator's thrust gain at the end (NavState.thrust_gain)
+    thrust_gain_true: float = float("nan")      # the plant's: (b / b_nominal) / (m / m_nominal)
 
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
+
+
+def true_thrust_gain(config: Config, plant) -> float:
+    """The plant's thrust gain against the controller's Table 1 model (``NavState.thrust_gain``):
+    thrust per N commanded over the nominal, per unit of mass over the nominal."""
+    nom, v = config.vehicle, plant.vehicle
+    return (v.thrust_coeff_n_s2 / nom.thrust_coeff_n_s2) / (v.mass_kg / nom.mass_kg)
 
 
 def make_estimator(kind: str, config: Config):
@@ -199,6 +208,8 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
         finite=finite, timing_clock=timing_clock,
         min_z_m=min_z if math.isfinite(min_z) else float("nan"),
         max_tilt_rad=math.acos(max(-1.0, min(1.0, min_cos_tilt))) if math.isfinite(min_cos_tilt) else float("nan"),
+        thrust_gain_estimate=float(core.nav.thrust_gain) if core.nav is not None else float("nan"),
+        thrust_gain_true=true_thrust_gain(config, plant),
         **tstats,
     )
 

@@ -136,10 +136,12 @@ def fly(scenario="paper-nominal", seed=0, duration=10.0, overrides=(), tamper=No
         if keep_states:
             fl.navs.append(nav)
             fl.truths.append(tr)
-        # true disturbance by the NavState definition: a = R e3 U1/m_nom - g e3 + d
+        # true disturbance by the NavState definition: a = gain R e3 U1/m_nom - g e3 + d (with
+        # the estimated thrust gain: d is what the gain does not explain)
         Rt = quat_to_rotation(tr.quat_wxyz)
         thrust = pv.thrust_coeff_n_s2 * float(np.sum(tr.omega_rad_s ** 2))
-        dtr.append(Rt @ E3 * (thrust / pv.mass_kg - u1 / cfg.vehicle.mass_kg) + tr.aero_force_n / pv.mass_kg)
+        dtr.append(Rt @ E3 * (thrust / pv.mass_kg - nav.thrust_gain * u1 / cfg.vehicle.mass_kg)
+                   + tr.aero_force_n / pv.mass_kg)
         trk.append(np.linalg.norm(tr.pos_m - pilot.reference(tr.t_us * 1e-6)[0]))
         d = nav.disturbance_accel_m_s2 if compensate else None
         omega, u1 = pilot.command(tr.t_us * 1e-6, tr.pos_m, tr.vel_m_s, Rt, tr.body_rates_rad_s, d)
