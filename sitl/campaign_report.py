@@ -95,6 +95,36 @@ def summarize(campaign: Campaign, rows: list[dict]) -> dict[str, Any]:
     return out
 
 
+def plain_log_ticks(axis) -> None:
+    """Plain numbers (0.5, 2, 30) on a log axis, major and minor, instead of 2x10^0."""
+    import matplotlib.ticker
+
+    fmt = matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}")
+    axis.set_major_formatter(fmt)
+    axis.set_minor_formatter(matplotlib.ticker.FuncFormatter(
+        lambda x, _: f"{x:g}" if f"{x:.1e}"[0] in "25" else ""))
+
+
+def cdf_axes(ax, values_m: dict[str, list[float]], totals: dict[str, int], xlabel: str,
+             styles: dict[str, dict] | None = None) -> None:
+    """Empirical CDFs on ``ax``: per label the values (m, drawn in cm) of the runs that flew,
+    as a fraction of ``totals`` (all runs, so failed runs keep the curve below 1). Linear axis
+    from 0 with plain ticks."""
+    vmax = 0.0
+    for label, vals in values_m.items():
+        v = np.sort(np.asarray(vals, float)) * 100.0
+        n = max(int(totals.get(label, v.size)), 1)
+        if v.size:
+            ax.step(np.r_[0.0, v], np.r_[0.0, np.arange(1, v.size + 1) / n], where="post",
+                    label=f"{label} ({v.size}/{n} flown)", **(styles or {}).get(label, {}))
+            vmax = max(vmax, float(v[-1]))
+    ax.set_xlim(0.0, vmax * 1.03 if vmax > 0 else 1.0)
+    ax.set_ylim(0.0, 1.02)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("fraction of draws")
+    ax.grid(True, alpha=0.3)
+
+
 def _figures(campaign: Campaign, rows: list[dict], summary: dict, out: Path) -> list[tuple[str, str]]:
     import matplotlib
 
@@ -107,20 +137,12 @@ def _figures(campaign: Campaign, rows: list[dict], summary: dict, out: Path) -> 
     figs: list[tuple[str, str]] = []
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for a in arms:
-        for ax, key, label in ((axes[0], "rms_error_m", "RMS error"), (axes[1], "max_error_m", "max error")):
-            v = np.sort(np.array([r[key] for r in ok[a]], float)) * 100
-            if v.size:
-                ax.step(v, np.arange(1, v.size + 1) / v.size, where="post", label=f"{a} (n={v.size})")
-            if v.size and v.min() > 0:
-                ax.set_xscale("log")
-                ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
-            ax.set_xlabel(f"{label} (cm)")
-            ax.set_ylabel("fraction of draws")
-            ax.grid(True, which="both", alpha=0.3)
+    for ax, key, label in ((axes[0], "rms_error_m", "RMS error"), (axes[1], "max_error_m", "max error")):
+        cdf_axes(ax, {a: [r[key] for r in ok[a]] for a in arms},
+                 {a: sum(1 for r in rows if r["arm"] == a) for a in arms}, f"{label} (cm)")
     if any(ok.values()):
         axes[0].legend()
-    fig.suptitle(f"campaign {campaign.name}: CDF of the tracking error per arm")
+    fig.suptitle(f"campaign {campaign.name}: CDF of the tracking error per arm (failed runs never reach the top)")
     fig.tight_layout()
     fig.savefig(out / "cdf.png", dpi=110)
     plt.close(fig)
@@ -134,6 +156,7 @@ def _figures(campaign: Campaign, rows: list[dict], summary: dict, out: Path) -> 
                 bins = np.logspace(np.log10(v.min()), np.log10(v.max()) + 1e-9, 30)
                 ax.hist(v, bins=bins, alpha=0.6, label=a)
                 ax.set_xscale("log")
+                plain_log_ticks(ax.xaxis)
             ax.set_xlabel(f"{label} (cm)")
             ax.set_ylabel("draws")
     if any(ok.values()):
@@ -151,6 +174,8 @@ def _figures(campaign: Campaign, rows: list[dict], summary: dict, out: Path) -> 
         fig, ax = plt.subplots(figsize=(6, 4))
         ax.hist(ratios, bins=np.logspace(np.log10(max(ratios.min(), 1e-3)), np.log10(ratios.max()) + 1e-9, 30))
         ax.set_xscale("log")
+        plain_log_ticks(ax.xaxis)
+        ax.axvline(1.0, color="tab:red", lw=0.8, label="1x: equal")
         ax.axvline(summary["paired"]["median"], color="k", ls="--", label=f"median {summary['paired']['median']:.1f}x")
         ax.set_xlabel(f"RMS {a1} / RMS {a0} (same draw)")
         ax.set_ylabel("draws")
@@ -175,6 +200,7 @@ def _figures(campaign: Campaign, rows: list[dict], summary: dict, out: Path) -> 
                 ax.scatter([r[q] for r in ok[a]], [100 * r["rms_error_m"] for r in ok[a]], s=6, alpha=0.6, label=a)
             if any(r["rms_error_m"] > 0 for a in arms for r in ok[a]):
                 ax.set_yscale("log")
+                plain_log_ticks(ax.yaxis)
             ax.set_title(f"{q} (rho {rho[q]:+.2f})", fontsize=9)
             ax.tick_params(labelsize=7)
         for j in range(n, nrows * cols):

@@ -73,6 +73,29 @@ def test_envelope_defaults_cover_the_40_percent_envelope() -> None:
     assert w.min() >= 0.0 and w.max() <= 2.0
 
 
+def test_corners_visit_every_corner_of_the_seven_scales_once() -> None:
+    c = load_campaign("corners")
+    assert c.config.draws == 128 and [a.name for a in c.arms] == ["ours", "paper"]
+    base = load_config(c.config.scenario)
+    scales = ("mass", "thrust_coeff", "drag_coeff", "ixx", "iyy", "izz", "rotor_inertia")
+    draws = [make_draw(c, k, base) for k in range(128)]
+    corners = {tuple(d.values[q] for q in scales) for d in draws}
+    assert len(corners) == 128 and {v for cnr in corners for v in cnr} == {0.6, 1.4}
+    # bit j of the index is scale j high; the weather is still drawn per draw
+    assert [draws[58].values[q] for q in scales] == [0.6, 1.4, 0.6, 1.4, 1.4, 1.4, 0.6]
+    assert len({d.values["wind_speed_m_s"] for d in draws}) == 128
+    assert make_draw(c, 128, base).values["mass"] == draws[0].values["mass"]  # repeats in order
+
+
+def test_draws_option_takes_ranges_and_lists() -> None:
+    assert camp.parse_draws("16,18,50:53", 200) == [16, 18, 50, 51, 52]
+    assert camp.parse_draws(":3", 200) == [0, 1, 2] and camp.parse_draws("198:", 200) == [198, 199]
+    assert camp.parse_draws("5,5,4", 200) == [5, 4]
+    for bad in ("200", "-1", "a", ",", "3:1x"):
+        with pytest.raises(ValueError):
+            camp.parse_draws(bad, 200)
+
+
 def test_distributions() -> None:
     rng = np.random.default_rng(0)
     assert Distribution("fixed", value=3.5).draw(rng) == 3.5
@@ -86,6 +109,8 @@ def test_distributions() -> None:
     Distribution("fixed", value=1.0).draw(r1)
     c1.draw(r2)
     assert c1.draw(r1) == c1.draw(r2)
+    corner = Distribution("corner", lo=0.6, hi=1.4)
+    assert corner.draw(rng, False) == 0.6 and corner.draw(rng, True) == 1.4
 
 
 @pytest.mark.parametrize("text,needle", [
