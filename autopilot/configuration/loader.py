@@ -32,9 +32,6 @@ class ConfigError(ValueError):
         self.key = key
 
 
-_MISSING = dataclasses.MISSING
-
-
 def param(
     default: Any,
     *,

@@ -464,13 +464,6 @@ class CondensedMpc:
         """H of Eq. 16 for the current model."""
         return self._H
 
-    def free_response(self, x: np.ndarray, u_prev: np.ndarray, c: np.ndarray | None) -> np.ndarray:
-        """Psi x + Upsilon u(k-1) + Xi c: the predicted outputs for dU = 0, shape (hp*ny,)."""
-        f = self._psi @ x + self._ups @ u_prev
-        if c is not None:
-            f = f + self._xi @ c
-        return f
-
     def solve(
         self,
         x: np.ndarray,

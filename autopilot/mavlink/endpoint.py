@@ -77,7 +77,6 @@ DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:
 #: vehicles streamed into one UDP port (a client assuming one vehicle per port answered the wrong
 #: one). 14540 + I stays clear of every GCS port 14550 + 10 J up to instance 9.
 DEFAULT_PORT_STEPS = (10, 1, 10)
-PORT_STEP_PER_INSTANCE = 10  # the ground-station and TCP ports' step (ArduPilot's)
 MAX_UDP_PEERS = 16
 MAX_TCP_CLIENTS = 32
 #: Received messages waiting per channel (the oldest is dropped when full): 12 service calls of

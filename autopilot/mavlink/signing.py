@@ -84,7 +84,6 @@ MAVLINK_IFLAG_SIGNED = 0x01
 #: (RADIO_STATUS, ADSB_VEHICLE, COLLISION) both allow.
 MSG_ID_RADIO_STATUS = 109
 UNSIGNED_ALLOWED = frozenset({MSG_ID_RADIO_STATUS})
-MSG_ID_SETUP_SIGNING = 256
 #: Streams remembered at once (the C library has 16); a new stream beyond it is dropped.
 MAX_STREAMS = 64
 #: Period of the drop STATUSTEXT while drops continue (s, wall).
