@@ -22,7 +22,7 @@ if [ ! -f "$stamp" ]; then
   echo "setup: installing the project and its dependencies into .venv" >&2
   .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip >/dev/null 2>&1 || true
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]' 2>&1 | grep -v '^WARNING: Location' || true
-  .venv/bin/python -c 'import numpy, osqp, zenoh, pymavlink, filterpy, scipy, matplotlib, pytest' \
+  .venv/bin/python -c 'import numpy, osqp, zenoh, pymavlink, filterpy, scipy, matplotlib, cryptography, pytest' \
     || { echo "setup: dependency import failed" >&2; exit 1; }
   rm -f .venv/.installed-*
   touch "$stamp"
@@ -41,17 +41,6 @@ if [ ! -f "$mp_stamp" ]; then
     || { echo "setup: MAVProxy import failed" >&2; exit 1; }
   rm -f .venv/.installed-mavproxy-*
   touch "$mp_stamp"
-fi
-# The openssl command line tool makes the certificates of the zenoh TLS tests and of `python -m
-# sitl.certs` (docs/plant-link.md "Security"); Debian images nearly always have it.
-if ! command -v openssl >/dev/null 2>&1; then
-  if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
-    echo "setup: installing openssl (apt)" >&2
-    (apt-get install -y -qq openssl >/dev/null 2>&1 || { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq openssl >/dev/null 2>&1; }) \
-      || echo "setup: could not install openssl; the zenoh TLS tests will fail" >&2
-  else
-    echo "setup: openssl not found (install it for the zenoh TLS tests and sitl.certs)" >&2
-  fi
 fi
 # Compiled kernels (numba, cache=True): compile them once here, so that no stack process or test
 # pays the first compile (tens of seconds on this kind of machine) and concurrent first starts do

@@ -16,7 +16,7 @@ access-control policy matches (``autopilot/plant_link/security.py``). Keys are E
 PKCS#8 PEM; validity ``--days`` (default 365).
 
 This is a development / test CA: for a real deployment use your organisation's PKI, with the
-same CNs. It uses the ``openssl`` command line tool (OpenSSL >= 1.1.1).
+same CNs. It uses the ``cryptography`` package (a dependency of the project: nothing outside pip).
 
 Examples::
 
@@ -27,20 +27,23 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import datetime
 import ipaddress
 import os
-import shutil
-import subprocess
 import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 DEFAULT_SANS = ("DNS:localhost", "IP:127.0.0.1")
 
 
 class CertError(RuntimeError):
-    """Certificate generation failed (openssl missing or an openssl step failed)."""
+    """Certificate generation failed (e.g. the CA key is not an EC key)."""
 
 
 @dataclass(frozen=True)
@@ -77,55 +80,90 @@ def normalise_san(text: str) -> str:
         return f"DNS:{text}"
 
 
-def _openssl() -> str:
-    exe = shutil.which("openssl")
-    if exe is None:
-        raise CertError("the openssl command line tool is needed (apt-get install openssl)")
-    return exe
+def _new_key(path: Path) -> ec.EllipticCurvePrivateKey:
+    """A new ECDSA P-256 key, written to ``path`` as unencrypted PKCS#8 PEM readable by its owner only."""
+    key = ec.generate_private_key(ec.SECP256R1())
+    pem = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                            serialization.NoEncryption())
+    if path.exists():
+        path.unlink()
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(pem)
+    os.chmod(path, 0o600)  # whatever the umask
+    return key
 
 
-def _run(args: list[str]) -> None:
-    proc = subprocess.run([_openssl(), *args], capture_output=True, text=True)
-    if proc.returncode != 0:
-        raise CertError(f"openssl {' '.join(args[:2])} failed: {proc.stderr.strip()}")
+def _load_key(path: Path) -> ec.EllipticCurvePrivateKey:
+    key = serialization.load_pem_private_key(path.read_bytes(), password=None)
+    if not isinstance(key, ec.EllipticCurvePrivateKey):
+        raise CertError(f"{path}: not an EC private key")
+    return key
 
 
-def _new_key(path: Path) -> None:
-    _run(["genpkey", "-algorithm", "EC", "-pkeyopt", "ec_paramgen_curve:P-256", "-out", str(path)])
-    os.chmod(path, 0o600)
+def _san(text: str) -> x509.GeneralName:
+    kind, value = normalise_san(text).split(":", 1)
+    return x509.IPAddress(ipaddress.ip_address(value)) if kind == "IP" else x509.DNSName(value)
+
+
+def _builder(subject: x509.Name, issuer: x509.Name, public_key: ec.EllipticCurvePublicKey,
+             days: int) -> x509.CertificateBuilder:
+    now = datetime.datetime.now(datetime.timezone.utc)
+    return (x509.CertificateBuilder().subject_name(subject).issuer_name(issuer).public_key(public_key)
+            .serial_number(x509.random_serial_number()).not_valid_before(now)
+            .not_valid_after(now + datetime.timedelta(days=int(days)))
+            .add_extension(x509.SubjectKeyIdentifier.from_public_key(public_key), critical=False))
+
+
+def _key_usage(*, digital_signature: bool = False, key_cert_sign: bool = False,
+               crl_sign: bool = False) -> x509.KeyUsage:
+    return x509.KeyUsage(digital_signature=digital_signature, content_commitment=False, key_encipherment=False,
+                         data_encipherment=False, key_agreement=False, key_cert_sign=key_cert_sign,
+                         crl_sign=crl_sign, encipher_only=False, decipher_only=False)
+
+
+def _write_cert(path: Path, cert: x509.Certificate) -> None:
+    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
 
 
 def make_ca(out: Path, common_name: str = "mpc-quad-sitl plant-link CA", days: int = 365,
             name: str = "ca") -> IssuedCert:
     """Create a self-signed CA (``<name>.pem``, ``<name>.key``) in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
-    key, cert = out / f"{name}.key", out / f"{name}.pem"
-    _new_key(key)
-    _run(["req", "-x509", "-new", "-key", str(key), "-sha256", "-days", str(int(days)), "-subj", f"/CN={common_name}",
-          "-addext", "basicConstraints=critical,CA:TRUE", "-addext", "keyUsage=critical,keyCertSign,cRLSign",
-          "-out", str(cert)])
-    return IssuedCert(common_name, cert, key)
+    key_path, cert_path = out / f"{name}.key", out / f"{name}.pem"
+    key = _new_key(key_path)
+    subject = _name(common_name)
+    cert = (_builder(subject, subject, key.public_key(), days)
+            .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+            .add_extension(_key_usage(key_cert_sign=True, crl_sign=True), critical=True)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(key.public_key()), critical=False)
+            .sign(key, hashes.SHA256()))
+    _write_cert(cert_path, cert)
+    return IssuedCert(common_name, cert_path, key_path)
 
 
 def issue(ca: IssuedCert, out: Path, common_name: str, sans: tuple[str, ...] = DEFAULT_SANS,
           days: int = 365) -> IssuedCert:
     """Issue a leaf certificate ``<common_name>.pem`` / ``.key`` in ``out`` signed by ``ca``."""
-    key, cert = out / f"{common_name}.key", out / f"{common_name}.pem"
-    _new_key(key)
-    with tempfile.TemporaryDirectory() as tmp:
-        csr = Path(tmp) / "req.csr"
-        ext = Path(tmp) / "ext.cnf"
-        _run(["req", "-new", "-key", str(key), "-subj", f"/CN={common_name}", "-out", str(csr)])
-        ext.write_text("basicConstraints=critical,CA:FALSE\n"
-                       "keyUsage=critical,digitalSignature\n"
-                       "extendedKeyUsage=serverAuth,clientAuth\n"
-                       f"subjectAltName={','.join(normalise_san(s) for s in sans)}\n")
-        _run(["x509", "-req", "-in", str(csr), "-CA", str(ca.cert), "-CAkey", str(ca.key), "-CAcreateserial",
-              "-days", str(int(days)), "-sha256", "-extfile", str(ext), "-out", str(cert)])
-    srl = ca.cert.with_suffix(".srl")
-    if srl.exists():
-        srl.unlink()
-    return IssuedCert(common_name, cert, key)
+    names = [_san(s) for s in sans]  # ValueError on a bad name, before any file is written
+    ca_cert = x509.load_pem_x509_certificate(ca.cert.read_bytes())
+    ca_key = _load_key(ca.key)
+    key_path, cert_path = out / f"{common_name}.key", out / f"{common_name}.pem"
+    key = _new_key(key_path)
+    cert = (_builder(_name(common_name), ca_cert.subject, key.public_key(), days)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(_key_usage(digital_signature=True), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(x509.SubjectAlternativeName(names), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()), critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    _write_cert(cert_path, cert)
+    return IssuedCert(common_name, cert_path, key_path)
+
+
+def _name(common_name: str) -> x509.Name:
+    return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name)])
 
 
 def generate(out: Path | str, instances: int = 1, sans: tuple[str, ...] = DEFAULT_SANS,

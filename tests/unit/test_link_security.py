@@ -274,28 +274,40 @@ def test_dataclass_defaults_match_link_toml() -> None:
 
 # ---- certificates (python -m sitl.certs) ----------------------------------------------------
 
-@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="the openssl command is not installed")
 def test_generated_certificates_name_role_and_instance_and_chain_to_the_ca(tmp_path: Path) -> None:
-    import subprocess
+    import datetime
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
     from sitl.certs import generate, normalise_san
 
     issued = generate(tmp_path, instances=2, sans=("DNS:localhost", "IP:127.0.0.1", "IP:10.0.0.1"), days=2)
     assert set(issued) == {"ca", "router", "plant-0", "autopilot-0", "plant-1", "autopilot-1"}
+    ca = x509.load_pem_x509_certificate((tmp_path / "ca.pem").read_bytes())
+    assert ca.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
+    assert ca.extensions.get_extension_for_class(x509.KeyUsage).value.key_cert_sign
     for cn, c in issued.items():
         assert c.cert.exists() and c.key.exists() and (c.key.stat().st_mode & 0o077) == 0, cn  # keys private
+        assert c.key.read_text().startswith("-----BEGIN PRIVATE KEY-----"), cn  # PKCS#8 PEM
+        key = serialization.load_pem_private_key(c.key.read_bytes(), password=None)
+        assert isinstance(key, ec.EllipticCurvePrivateKey) and key.curve.name == "secp256r1", cn
+        cert = x509.load_pem_x509_certificate(c.cert.read_bytes())
+        assert cert.public_key().public_numbers() == key.public_key().public_numbers(), cn
+        life = cert.not_valid_after_utc - cert.not_valid_before_utc
+        assert abs(life - datetime.timedelta(days=2)) < datetime.timedelta(seconds=5), (cn, life)
         if cn == "ca":
             continue
-        text = subprocess.run(["openssl", "x509", "-in", str(c.cert), "-noout", "-subject", "-ext",
-                               "subjectAltName,extendedKeyUsage,basicConstraints"],
-                              capture_output=True, text=True, check=True).stdout
-        assert f"CN = {cn}" in text or f"CN={cn}" in text, text
-        assert "IP Address:10.0.0.1" in text and "DNS:localhost" in text, text
-        assert "TLS Web Server Authentication" in text and "TLS Web Client Authentication" in text, text
-        assert "CA:FALSE" in text, text
-        ok = subprocess.run(["openssl", "verify", "-CAfile", str(tmp_path / "ca.pem"), str(c.cert)],
-                            capture_output=True, text=True)
-        assert ok.returncode == 0, ok.stdout + ok.stderr
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == cn
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert san.get_values_for_type(x509.DNSName) == ["localhost"], cn
+        assert {str(a) for a in san.get_values_for_type(x509.IPAddress)} == {"127.0.0.1", "10.0.0.1"}, cn
+        eku = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
+        assert set(eku) == {ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH}, cn
+        assert cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca is False, cn
+        cert.verify_directly_issued_by(ca)  # signed by the CA (raises otherwise)
     assert normalise_san("10.1.2.3") == "IP:10.1.2.3" and normalise_san("sim-a.lab") == "DNS:sim-a.lab"
     with pytest.raises(ValueError):
         normalise_san("IP:not-an-address")
