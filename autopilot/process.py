@@ -394,7 +394,9 @@ class AutopilotProcess:
         from autopilot.plant_link import Mode, PlantState
 
         lockstep = clock is not None and clock.mode == Mode.LOCKSTEP and clock.state != PlantState.STOPPING
-        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep)
+        link = self._link
+        gone = link is not None and link.plant_gone
+        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep, gone)
 
     def _check_speedup(self) -> None:
         """The plant's CLOCK status, when a new one arrived: a STATUSTEXT when lockstep falls

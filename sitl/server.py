@@ -172,6 +172,7 @@ class PlantServer:
         self._commands: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._session = None
+        self._alive_token = None      # the plant's liveliness token (keys.alive), set in _open
         self._pubs: dict = {}
         self._publish_truth = bool(self.link.publish_truth)
         self._put_sensors = self._put_truth = None  # bound publisher.put methods, set in _open
@@ -221,12 +222,15 @@ class PlantServer:
         self._put_truth = self._pubs["truth"].put
         self._cmd_sub = self._session.declare_subscriber(self.keys.command, self._on_command_sample)
         self._sim_sub = self._session.declare_subscriber(self.keys.sim, self._on_sim_sample)
+        # Liveliness: the token lives as long as this session; the autopilot sees it go at once
+        # when this process dies or closes the link, and so tells a dead plant from a paused one.
+        self._alive_token = self._session.liveliness().declare_token(self.keys.alive)
         try:
             self._matching = self._pubs["sensors"].declare_matching_listener(self._on_matching)
         except Exception:  # pragma: no cover - optional diagnostics
             self._matching = None
-        log.info("keys: %s (out), %s (in), %s, %s, %s (in)", self.keys.sensors, self.keys.command, self.keys.truth,
-                 self.keys.clock, self.keys.sim)
+        log.info("keys: %s (out), %s (in), %s, %s, %s (in), %s (liveliness token)", self.keys.sensors,
+                 self.keys.command, self.keys.truth, self.keys.clock, self.keys.sim, self.keys.alive)
 
     def _on_command_sample(self, sample) -> None:
         payload = sample.payload.to_bytes()

@@ -66,7 +66,7 @@ SOAK_TESTS: dict[str, str] = {
     "tests/integration/test_e2e_telemetry.py": "telemetry rates at 1x real time",
     "tests/integration/test_failures_e2e.py": "every scripted failure, each on its own stack (the smoke injects one)",
     "tests/integration/test_landing.py": "touchdown in two scenarios (the smoke lands once)",
-    "tests/integration/test_lockstep_pause.py": "a plant frozen mid-hover",
+    "tests/integration/test_lockstep_pause.py": "a plant frozen mid-hover for 12 s, one killed mid-hover",
     "tests/integration/test_sim_params_e2e.py": "every SIM parameter, the MAVLink signal-loss failsafe",
     "tests/integration/test_conformance_plant.py::test_autopilot_flies_the_conformance_plant": "a flight on the conformance plant",
     "tests/integration/test_fleet.py::test_a_dead_child_stops_the_whole_fleet": "fleet",

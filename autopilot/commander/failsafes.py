@@ -3,7 +3,9 @@
 * Plant link lost (no sensor frame for ``plant_timeout_s``) while armed -> motors cut and disarm
   (EMERGENCY when it happened in flight); disarmed, only reported. A lockstep plant's silence
   (``LinkStatus.plant_lockstep``) is only reported ("paused, waiting"): simulated time is paused
-  with it; after ``plant_lockstep_timeout_s`` it is taken as gone (motors cut, disarm).
+  with it; after ``plant_lockstep_timeout_s`` it is taken as gone (motors cut, disarm). A plant
+  whose liveliness token went while its frames were arriving (``LinkStatus.plant_gone``: the
+  process was killed or exited) is lost at once, lockstep or not.
 * Estimator unhealthy for ``estimator_timeout_s`` while flying -> LAND (only reported when the
   reference is already descending onto the ground).
 * Fence breach (``fence_alt_max_m`` above home, ``fence_radius_m`` from home) -> RTL.
@@ -291,6 +293,18 @@ class Failsafes:
     def plant(self, v: FailsafeView) -> list[FailsafeAction]:
         latch = self.latch
         silence = v.link.plant_silence_s
+        if v.link.plant_gone:
+            # the plant's liveliness token went while its frames were arriving: the process is
+            # gone (killed, exited), so there is nothing to wait for, lockstep or not
+            if latch.plant_triggered:
+                return []
+            latch.plant_triggered = True
+            latch.plant_paused = False
+            if v.armed:
+                self.emergency = v.flying
+                return [Say("Plant link lost: plant gone, motors cut", Severity.CRITICAL),
+                        Disarm(DisarmReason.PLANT_LINK_LOST)]
+            return [Say("Plant link lost: plant gone", Severity.WARNING)]
         if v.link.plant_lockstep and v.fs.plant_timeout_s < silence <= v.fs.plant_lockstep_timeout_s:
             # lockstep (as ArduPilot and PX4 SITL): simulated time stops with the plant's
             # frames, so the vehicle is where it was when they resume; cutting the motors now

@@ -494,7 +494,8 @@ class Commander:
         self.link = link
         if sensors is not None:
             self.sensors = sensors
-        self.plant_ok = link.plant_silence_s <= self.fs.plant_timeout_s and (nav is not None or self.nav is not None)
+        self.plant_ok = (link.plant_silence_s <= self.fs.plant_timeout_s and not link.plant_gone
+                         and (nav is not None or self.nav is not None))
         if nav is not None:
             self.nav = nav
             self._pos = np.asarray(nav.pos_m, float).copy()

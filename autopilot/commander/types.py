@@ -153,6 +153,10 @@ class LinkStatus:
     #: the plant runs in lockstep and has not announced a stop: its silence pauses simulated
     #: time for the vehicle too (nothing falls), so it is waited for, not failsafed
     plant_lockstep: bool = False
+    #: the plant's liveliness token went while its frames were arriving: the plant process is
+    #: gone (killed, exited), not paused; its silence is not waited for
+    #: (``PlantLinkClient.plant_gone``; never true for a plant that declares no token)
+    plant_gone: bool = False
 
 
 @dataclass(frozen=True, slots=True)

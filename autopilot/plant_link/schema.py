@@ -587,12 +587,17 @@ class LinkKeys:
     truth: str
     clock: str
     sim: str
+    #: the plant's zenoh liveliness token (no samples: declared while the plant process lives,
+    #: gone when its session ends; ``docs/plant-link.md`` "Plant liveliness")
+    alive: str
 
 
 def link_keys(prefix: str = "quad", instance: int = 0) -> LinkKeys:
-    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock|sim``."""
+    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock|sim``
+    and the plant's liveliness token ``<prefix>/<instance>/alive``."""
     base = f"{prefix}/{int(instance)}"
-    return LinkKeys(f"{base}/sensors", f"{base}/command", f"{base}/truth", f"{base}/clock", f"{base}/sim")
+    return LinkKeys(f"{base}/sensors", f"{base}/command", f"{base}/truth", f"{base}/clock", f"{base}/sim",
+                    f"{base}/alive")
 
 
 def new_epoch() -> int:

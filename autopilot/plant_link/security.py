@@ -15,6 +15,9 @@ plant          ``<p>/I/sensors``, ``truth``, ``clock``   ``<p>/I/command``, ``<p
 autopilot      ``<p>/I/command``, ``<p>/I/sim``          ``<p>/I/sensors``, ``truth``, ``clock``
 =============  ========================================  ========================================
 
+and the plant's liveliness token ``<p>/I/alive``: the plant may declare it (``liveliness_token``),
+the autopilot may watch it (``declare_liveliness_subscriber``); no liveliness queries.
+
 Certificates name the role and instance in their common name: ``plant-<I>``, ``autopilot-<I>``,
 ``router`` (:func:`common_name`; ``python -m sitl.certs`` makes them). zenoh's access control
 identifies a remote session by that common name (``cert_common_names``), so access control needs
@@ -27,7 +30,7 @@ Where the policy is enforced:
   (``link.access.instances``): it admits from ``plant-I`` only the plant's puts and
   subscriptions of instance I, from ``autopilot-I`` only the autopilot's, and forwards to each
   only what its role may receive. Everything else (other names, other instances, queries,
-  liveliness) is denied. The clients enforce nothing: their single peer is the router, and a
+  liveliness other than the plant's token) is denied. The clients enforce nothing: their single peer is the router, and a
   client cannot bypass it (clients do not connect to each other).
 - **direct peer link**: there is no router, so each end enforces its half: the plant admits only
   ``autopilot-I`` with the autopilot's rights, the autopilot admits only ``plant-I`` with the
@@ -49,6 +52,8 @@ if TYPE_CHECKING:
 ROLES = ("plant", "autopilot", "router")
 PLANT_PUBLISHES = ("sensors", "truth", "clock")
 AUTOPILOT_PUBLISHES = ("command", "sim")
+#: the plant's liveliness token, ``<p>/I/alive`` (declared by the plant, watched by the autopilot)
+LIVELINESS_KEY = "alive"
 DEFAULT_ROUTER_PORT = 7446
 # zenoh waits this long per attempt when a client opens its session against a router; the
 # transport retries until the router answers (so either side may start first).
@@ -141,12 +146,21 @@ def remote_rules(remote_role: str, instance: int, prefix: str) -> list[dict]:
         return {"id": f"{cn}/{what}", "permission": "allow", "messages": [message], "flows": [flow],
                 "key_exprs": keys}
 
-    return [
+    rules = [
         rule("put-in", "put", "ingress", send_keys),
         rule("subscribe-in", "declare_subscriber", "ingress", read_keys),
         rule("put-out", "put", "egress", read_keys),
         rule("subscribe-out", "declare_subscriber", "egress", send_keys),
     ]
+    # the plant's liveliness token (``<p>/I/alive``): the plant declares it, the autopilot watches it
+    alive = role_keys(prefix, instance, (LIVELINESS_KEY,))
+    if remote_role == "plant":
+        rules += [rule("alive-in", "liveliness_token", "ingress", alive),
+                  rule("alive-watch-out", "declare_liveliness_subscriber", "egress", alive)]
+    else:
+        rules += [rule("alive-watch-in", "declare_liveliness_subscriber", "ingress", alive),
+                  rule("alive-out", "liveliness_token", "egress", alive)]
+    return rules
 
 
 def admitted_remotes(role: str, instance: int | None, instances: int) -> list[tuple[str, int]]:

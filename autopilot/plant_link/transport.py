@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import queue
 import threading
@@ -33,6 +34,7 @@ from autopilot.plant_link.codec import (
 from autopilot.plant_link.security import (
     LinkSecurityError,
     autopilot_endpoints,
+    is_routed,
     plant_endpoints,
     session_config,
     tls_files,
@@ -59,6 +61,16 @@ __all__ = ["LinkSecurityError", "PlantLinkClient", "autopilot_endpoints", "autop
            "check_link_files", "open_link_session", "plant_endpoint", "plant_endpoints", "plant_zenoh_config"]
 
 log = logging.getLogger("autopilot.plant_link")
+
+#: A plant liveliness token lost while the plant's frames were arriving (the last one less than
+#: this long ago, wall s) is a plant gone: its process ended or closed its session (zenoh
+#: undeclares the token when the session's transport closes, within milliseconds of a kill). A
+#: token lost after a longer silence is the lease expiry of a living but frozen plant (SIGSTOP,
+#: a host stalled: zenoh's lease, 10 s by default), which stays a pause.
+PLANT_GONE_MAX_SILENCE_S = 2.0
+#: Routed link: how long after a token loss the client looks whether its router is still there
+#: (wall s). A token that went with the router is the link lost, not the plant.
+ROUTER_SETTLE_S = 0.3
 
 # ------------------------------------------------------------------------------------------------
 # Endpoints and zenoh configuration
@@ -199,6 +211,12 @@ class PlantLinkClient:
     certificate, access control on a direct link (``autopilot/plant_link/security.py``). Without
     it the session is the plain loopback peer of ``low_latency``.
 
+    ``watch_plant`` (default on): watch the plant's zenoh liveliness token (``<prefix>/<I>/alive``,
+    ``docs/plant-link.md`` "Plant liveliness"). :attr:`plant_gone` turns true when the token goes
+    while the plant's frames were still arriving (:data:`PLANT_GONE_MAX_SILENCE_S`) and, routed,
+    the router is still connected: the plant process ended. A plant that declares no token
+    (e.g. an outside simulator) is never "gone": only its silence counts, as before.
+
     Example::
 
         with PlantLinkClient(instance=0, connect=["tcp/127.0.0.1:7447"]) as link:
@@ -225,6 +243,7 @@ class PlantLinkClient:
         low_latency: bool = True,
         link: LinkConfig | None = None,
         stop_requested: Callable[[], bool] | None = None,
+        watch_plant: bool = True,
     ) -> None:
         self.instance = int(instance)
         self.keys = link_keys(key_prefix, instance)
@@ -247,6 +266,12 @@ class PlantLinkClient:
         self.malformed = 0
         self.plant_epoch: int | None = None
         self.plant_restarts = 0
+        self._watch_plant = bool(watch_plant)
+        #: the plant's liveliness token: None never seen (a plant without one), True present, False gone
+        self.plant_alive: bool | None = None
+        self._last_sensor_wall: float | None = None  # monotonic time of the last sensor sample
+        self._token_lost_wall: float | None = None   # the token went while frames were arriving
+        self._gone = False                           # ... and that was confirmed (plant_gone)
         self._lock = threading.Lock()
         self._session = None
         self._publisher = None
@@ -275,6 +300,9 @@ class PlantLinkClient:
             self._subs.append(self._session.declare_subscriber(self.keys.truth, self._truth_cb))
         if self._subscribe_clock:
             self._subs.append(self._session.declare_subscriber(self.keys.clock, self._clock_cb))
+        if self._watch_plant:
+            self._subs.append(self._session.liveliness().declare_subscriber(self.keys.alive, self._alive_cb,
+                                                                            history=True))
         return self
 
     def close(self) -> None:
@@ -316,6 +344,7 @@ class PlantLinkClient:
         log.error("plant link: dropped malformed %s message: %s", what, exc)
 
     def _sensor_cb(self, sample) -> None:
+        self._last_sensor_wall = time.monotonic()
         try:
             msg = decode_sensor_frame(sample.payload.to_bytes(), instance=self.instance)
         except MalformedMessage as exc:
@@ -360,6 +389,55 @@ class PlantLinkClient:
             self._on_clock(msg)
         else:
             self._put(self.clock, msg)
+
+    def _alive_cb(self, sample) -> None:
+        import zenoh
+
+        now = time.monotonic()
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                if self.plant_alive is not True:
+                    log.info("plant link: the plant's liveliness token %s is present", self.keys.alive)
+                self.plant_alive, self._token_lost_wall, self._gone = True, None, False
+                return
+            self.plant_alive = False
+            last = self._last_sensor_wall
+            silence = math.inf if last is None else now - last
+            if silence < PLANT_GONE_MAX_SILENCE_S:
+                log.warning("plant link: the plant's liveliness token is gone (its session ended, "
+                            "last frame %.2f s ago)", silence)
+                self._token_lost_wall = now
+            else:
+                log.warning("plant link: the plant's liveliness token is gone after %.1f s without frames "
+                            "(a lease expiry: a stopped plant or host, still taken as a pause)", silence)
+
+    @property
+    def plant_gone(self) -> bool:
+        """The plant's liveliness token went away while its frames were arriving (and, routed, the
+        router is still connected): the plant process is gone, not paused. False while the token
+        was never seen (a plant that declares none), while it is present, and after it came back."""
+        with self._lock:
+            lost = self._token_lost_wall
+            if lost is None:
+                return False
+            if self._gone:
+                return True
+            if self._link is not None and is_routed(self._link):
+                if time.monotonic() - lost < ROUTER_SETTLE_S:
+                    return False
+                session = self._session
+                try:
+                    routers = list(session.info.routers_zid()) if session is not None else []
+                except Exception as exc:  # pragma: no cover - cannot tell: take the plant as gone
+                    log.debug("plant link: routers_zid: %s", exc)
+                    routers = [None]
+                if not routers:
+                    log.warning("plant link: the plant's liveliness token went with the router: "
+                                "the link is lost, the plant not known gone")
+                    self._token_lost_wall = None
+                    return False
+            self._gone = True
+            return True
 
     def decode_truth_payload(self, data: bytes) -> TruthMessage | None:
         """Decode a payload given to ``on_truth_raw``; None (logged, counted) if malformed."""

@@ -84,10 +84,9 @@ def test_takeoff_guided_goto_gcs_failsafe_rtl_land_disarm(processes) -> None:
 
 
 def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
-    # a killed lockstep plant is waited for (simulated time paused) for FS_PLANT_LSTEP, then
-    # taken as gone: 2 s here instead of 20 s
-    sitl, ap, m, port, zenoh_ep = _start(processes, "--estimator", FLIGHT_ESTIMATOR,
-                                         "--set", "failsafe.plant_lockstep_timeout_s=2")
+    # FS_PLANT_LSTEP at its default (20 s): a killed plant is not waited for as a lockstep pause,
+    # its liveliness token goes with it (docs/plant-link.md "Plant liveliness")
+    sitl, ap, m, port, zenoh_ep = _start(processes, "--estimator", FLIGHT_ESTIMATOR)
     lat0, lon0 = 473977420, 85455940
     wp = lambda seq, dlat, dlon, alt: (seq, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,  # noqa: E731
                                        0, 1, 0.0, 0.0, 0.0, float("nan"), lat0 + dlat, lon0 + dlon, alt)
@@ -119,11 +118,11 @@ def test_auto_mission_under_flood_then_plant_killed(processes) -> None:
     mc = wait_msg(m, "MISSION_CURRENT", lambda c: c.mission_state == mavlink.MISSION_STATE_COMPLETE, 10, texts)
     assert mc.total == 3 and mc.seq == 2
     assert last_current is not None
-    # kill the plant mid-flight: the autopilot reports a pause, then (FS_PLANT_LSTEP) the loss,
-    # and cuts the motors (disarms)
+    # kill the plant mid-flight: its liveliness token goes, the autopilot reports the loss at once
+    # (no lockstep pause) and cuts the motors (disarms)
     sitl.kill()
-    wait_msg(m, "STATUSTEXT", lambda st: "lockstep paused" in st.text, 10, texts)
-    wait_msg(m, "STATUSTEXT", lambda st: "Plant link lost" in st.text, 10, texts)
+    wait_msg(m, "STATUSTEXT", lambda st: "Plant link lost: plant gone" in st.text, 5, texts)
+    assert not any("lockstep paused" in t for t in texts), texts
     hb = wait_msg(m, "HEARTBEAT", lambda h: True, 5)
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     sys_status = wait_msg(m, "SYS_STATUS", lambda s: True, 5)

@@ -177,6 +177,8 @@ def test_mtls_router_with_access_control_flies_and_keeps_foreign_sessions_out(pr
     ap, m = start_autopilot(processes, "--router", ep, *sec)
     w, hover = take_off_and_hold(m, hold_s=4.0)
     check_truth_hover(tmp_path / "truth.csv", hover)
+    # the policy lets the plant's liveliness token through to its autopilot (a killed plant is gone at once)
+    ap.wait_for_log(r"liveliness token quad/0/alive is present", timeout=10)
     assert "certificate plant-0" in router.stderr() or "certificate autopilot-0" in router.stderr(), router.stderr()
 
     _foreign_sessions_cannot_join(ep, certs, other_certs, mode="client")
@@ -215,6 +217,7 @@ def test_direct_mtls_peer_link_with_access_control(processes, certs, other_certs
     assert "zenoh peer: listen ['" + ep + "']" in sitl.stderr() and "TLS, access control" in sitl.stderr()
     ap, _m = start_autopilot(processes, "--connect", ep, *sec)
     sitl.wait_for_log(r"autopilot connected \(epoch", timeout=60)
+    ap.wait_for_log(r"liveliness token quad/0/alive is present", timeout=30)  # admitted by both policies
     wait_until(lambda: "accepted=" in sitl.stderr() and
                int(sitl.stderr().rsplit("accepted=", 1)[1].split()[0]) > 500, 60, interval=0.5,
                message="the plant accepting the autopilot's commands over mTLS")

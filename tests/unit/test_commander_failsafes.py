@@ -127,3 +127,29 @@ def test_lockstep_plant_silence_is_a_pause_then_gone_after_its_own_timeout() -> 
     v.link = LinkStatus(0.6, None, False)  # a free-running plant: the short timeout cuts at once
     f2 = Failsafes()
     assert _kinds(f2.plant(v)) == [Say, Disarm]
+
+
+def test_a_gone_plant_is_lost_at_once_lockstep_or_not_and_restored_when_frames_return() -> None:
+    """The plant's liveliness token went while its frames arrived (``LinkStatus.plant_gone``):
+    the process is gone, so its silence is not waited for as a lockstep pause."""
+    fs = FailsafeConfig(plant_timeout_s=0.5, plant_lockstep_timeout_s=20.0)
+    f, v = Failsafes(), View(fs=fs, armed=True, flying=True, nav=_nav(True))
+    v.link = LinkStatus(0.05, None, True, plant_gone=True)
+    acts = f.plant(v)
+    assert _kinds(acts) == [Say, Disarm] and acts[0] == Say("Plant link lost: plant gone, motors cut",
+                                                            Severity.CRITICAL)
+    assert acts[1] == Disarm(DisarmReason.PLANT_LINK_LOST) and f.emergency
+    v.link = LinkStatus(3.0, None, True, plant_gone=True)
+    assert f.plant(v) == []  # reported once
+    v.link = LinkStatus(3.0, None, True)  # a new plant's token: its frames are not there yet
+    assert f.plant(v) == []
+    v.link = LinkStatus(0.0, None, True)
+    assert f.plant(v) == [Say("Plant link restored", Severity.NOTICE)] and not f.emergency
+    # disarmed: only reported
+    f2, v2 = Failsafes(), View(fs=fs, armed=False, flying=False, nav=_nav(True))
+    v2.link = LinkStatus(0.0, None, False, plant_gone=True)
+    assert f2.plant(v2) == [Say("Plant link lost: plant gone", Severity.WARNING)]
+    # a token never seen or present: the silence rules alone, as before
+    f3, v3 = Failsafes(), View(fs=fs, armed=True, flying=True, nav=_nav(True))
+    v3.link = LinkStatus(2.0, None, True, plant_gone=False)
+    assert f3.plant(v3) == [Say("Plant link silent 2.0 s: lockstep paused", Severity.WARNING)]

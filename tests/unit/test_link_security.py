@@ -163,8 +163,14 @@ def test_router_policy_each_role_only_its_own_instance_and_direction() -> None:
         assert _allowed(acl, a, "put", "ingress") == commands
         assert _allowed(acl, a, "declare_subscriber", "ingress") == sensors
         assert _allowed(acl, a, "put", "egress") == sensors
-        for name in (p, a):  # nothing else: no queries, no deletes, no liveliness
-            for message in ("query", "reply", "delete", "declare_queryable", "liveliness_token"):
+        # liveliness: only the plant's token, declared by the plant and watched by the autopilot
+        alive = {f"quad/{i}/alive"}
+        assert _allowed(acl, p, "liveliness_token", "ingress") == alive and not _allowed(acl, p, "liveliness_token", "egress")
+        assert _allowed(acl, a, "liveliness_token", "egress") == alive and not _allowed(acl, a, "liveliness_token", "ingress")
+        assert _allowed(acl, a, "declare_liveliness_subscriber", "ingress") == alive
+        assert not _allowed(acl, p, "declare_liveliness_subscriber", "ingress")
+        for name in (p, a):  # nothing else: no queries, no deletes
+            for message in ("query", "reply", "delete", "declare_queryable", "liveliness_query"):
                 assert not _allowed(acl, name, message, "ingress") and not _allowed(acl, name, message, "egress")
     # instance 1's autopilot has no right at all on instance 0
     assert not any(k.startswith("quad/0/") for m in ("put", "declare_subscriber") for f in ("ingress", "egress")

@@ -211,6 +211,7 @@ def test_keys_and_endpoints():
     k = pl.link_keys("quad", 2)
     assert (k.sensors, k.command, k.truth, k.clock) == ("quad/2/sensors", "quad/2/command", "quad/2/truth",
                                                         "quad/2/clock")
+    assert k.alive == "quad/2/alive"  # the plant's liveliness token
     assert pl.plant_endpoint("127.0.0.1", 7447, 2) == "tcp/127.0.0.1:7449"
 
 
