@@ -17,7 +17,9 @@ One loop, driven by the plant's sensor frames (``autopilot.plant_link``):
 6. MAVLink service (received messages, protocol timers, telemetry, events).
 
 When no frame arrives, steps 5 and 6 still run on the wall clock, so heartbeats continue and the
-plant-link failsafe fires (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
+plant-link failsafe runs: a lockstep plant's silence is reported as a pause and waited for
+(``FS_PLANT_LSTEP``), a free-running plant's silence, a plant that announced its stop and a plant
+whose liveliness token is gone are a loss (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
 
@@ -642,7 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_arguments(p)
     p.add_argument("--instance", type=int, default=0, metavar="I",
-                   help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I")
+                   help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I (the 14540 API port +I)")
     p.add_argument("--mavlink", action="append", default=None, metavar="ENDPOINT",
                    help="MAVLink endpoint (repeatable): udpout:H:P, udpin:H:P, tcpin:H:P, tcp:H:P; default "
                         "udpout:127.0.0.1:14550, udpout:127.0.0.1:14540, tcpin:127.0.0.1:5760 (+10*I; the 14540 API port +I)")

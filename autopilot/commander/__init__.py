@@ -7,7 +7,11 @@ Pure logic (no I/O, no clock reads), one concept per module:
   interfaces.
 * ``arming``: the arming checks.
 * ``land_detector``: the land detector (:class:`LandDetector`).
-* ``failsafes``: plant link, estimator, fence, GCS and control-loop overrun failsafes.
+* ``failsafes``: the failsafes (:class:`Failsafes`): plant link (lost, lockstep pause, plant
+  gone), estimator, sensors (position, heading and baro lost, IMU failed), control saturation
+  (motor saturation, loss of attitude control, wind beyond limits, crash check), geofence, GCS
+  link and control-loop overrun.
+* ``mission_run``: the running mission (item progress, reached/current reports, its references).
 * ``planner``: the navigation package behind the Planner interface (:class:`NavigationPlanner`).
 * ``state_machine``: the :class:`Commander` that runs them (behaviour in its docstring).
 """

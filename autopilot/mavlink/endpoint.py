@@ -10,13 +10,16 @@ Endpoint strings (pymavlink style):
   ``tcpin`` takes one); each client is a channel. Port 0 picks a free port (``bound_address``).
 * ``tcp:HOST:PORT`` a TCP client, reconnecting every second while the server is away.
 
-Defaults (``default_endpoints``, instance 0; GCS and TCP + 10 I, API + I): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
-``tcpin:127.0.0.1:5760``; instance I adds ``10 * I`` to every default port (14560, 14550, 5770
-for instance 1), the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are used as given.
+Defaults (``default_endpoints``): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
+``tcpin:127.0.0.1:5760`` for instance 0; instance I adds ``10 * I`` to the ground-station and TCP
+ports and ``I`` to the API port (:data:`DEFAULT_PORT_STEPS`: 14560, 14541, 5770 for instance 1),
+the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are used as given.
 
 Framing is pymavlink's: every channel owns a ``MAVLink`` parser object (``parse_buffer``, robust
 parsing) used only by the I/O thread, and a separate ``MAVLink`` packer object (its own sequence
-numbers) used only by the thread that calls :meth:`MavlinkEndpoint.send`. Nothing here blocks
+numbers) used only by the thread that calls :meth:`MavlinkEndpoint.send` (the control loop): it
+packs, signs and writes to the socket itself; the I/O thread reads, parses and only flushes what
+a TCP socket did not take at once (the capped backlog). Nothing here blocks
 the caller: sockets are non-blocking, received messages go to a bounded queue per channel
 (``RX_QUEUE_PER_LINK``; when full the **oldest** message is dropped and counted in
 ``rx_dropped``) drained round-robin over the channels with :meth:`poll` (a flood on one link does
