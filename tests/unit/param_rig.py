@@ -78,7 +78,10 @@ class FakeEndpoint:
 
 
 class FakePlantLink:
-    """The two things the process's loop asks of its plant link."""
+    """What the process's loop asks of its plant link: answers, truth decoding and whether the
+    plant is gone (never here: a plant without a liveliness token)."""
+
+    plant_gone = False
 
     def __init__(self) -> None:
         self.omega = np.zeros(4)
