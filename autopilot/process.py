@@ -17,7 +17,9 @@ One loop, driven by the plant's sensor frames (``autopilot.plant_link``):
 6. MAVLink service (received messages, protocol timers, telemetry, events).
 
 When no frame arrives, steps 5 and 6 still run on the wall clock, so heartbeats continue and the
-plant-link failsafe fires (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
+plant-link failsafe runs: a lockstep plant's silence is reported as a pause and waited for
+(``FS_PLANT_LSTEP``), a free-running plant's silence, a plant that announced its stop and a plant
+whose liveliness token is gone are a loss (motors cut while flying, STATUSTEXT, SYS_STATUS health). The process
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
 
@@ -394,7 +396,9 @@ class AutopilotProcess:
         from autopilot.plant_link import Mode, PlantState
 
         lockstep = clock is not None and clock.mode == Mode.LOCKSTEP and clock.state != PlantState.STOPPING
-        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep)
+        link = self._link
+        gone = link is not None and link.plant_gone
+        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep, gone)
 
     def _check_speedup(self) -> None:
         """The plant's CLOCK status, when a new one arrived: a STATUSTEXT when lockstep falls
@@ -640,7 +644,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_config_arguments(p)
     p.add_argument("--instance", type=int, default=0, metavar="I",
-                   help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I")
+                   help="vehicle instance: system id 1+I, plant key quad/I, MAVLink ports +10*I (the 14540 API port +I)")
     p.add_argument("--mavlink", action="append", default=None, metavar="ENDPOINT",
                    help="MAVLink endpoint (repeatable): udpout:H:P, udpin:H:P, tcpin:H:P, tcp:H:P; default "
                         "udpout:127.0.0.1:14550, udpout:127.0.0.1:14540, tcpin:127.0.0.1:5760 (+10*I; the 14540 API port +I)")
