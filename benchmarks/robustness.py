@@ -1,6 +1,8 @@
 """``python -m benchmarks.robustness``: where the cascade's margin goes across the +-40 % envelope.
 
     python -m benchmarks.robustness [--out docs/robustness.png] [--duration 30] [--json]
+    python -m benchmarks.robustness --compare BEFORE/results.csv AFTER/results.csv --name envelope \
+        --out docs/envelope-before-after.png
 
 In-process closed loop (``sitl.evaluate``, EKF, plant seed 0), three controllers on the same
 plants:
@@ -17,7 +19,7 @@ Figures (one PNG, four panels):
 2. helix RMS against the torque gain b/I (all three inertia scales at 1/x), at thrust gain 1 and
    at the envelope's worst thrust gain 2.33;
 3. a 1 m step of the hover position in x at thrust gain 2.33: the x response and the pitch;
-4. the pitch over the helix of envelope draw 18 (b/m 1.9, the issue's 59 cm draw), d only
+4. the pitch over the helix of envelope draw 18 (b/m 1.70, 59.5 cm RMS before the gain), d only
    against d + gain: the ~1 Hz oscillation the additive estimate sets off.
 
 The run prints one line per sweep point (and ``--json`` the figures). A benchmark, not a test:
@@ -175,7 +177,7 @@ def plot(fig_data: dict, path: Path) -> None:
         ax.plot(t, np.degrees(eul[:, 1]), color=COLORS[arm], lw=0.7, label=arm)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("pitch (deg)")
-    ax.set_title("4. envelope draw 18 (b/m 1.9, wind, gust): pitch on the helix")
+    ax.set_title("4. envelope draw 18 (b/m 1.70, wind, gust): pitch on the helix")
     ax.legend()
     for a in axes.flat:
         a.grid(True, alpha=0.3)
@@ -186,12 +188,122 @@ def plot(fig_data: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _rows(path: Path) -> dict[tuple[int, str], dict]:
+    import csv
+
+    out = {}
+    with open(path, newline="") as fh:
+        for r in csv.DictReader(fh):
+            out[(int(r["draw"]), r["arm"])] = r
+    return out
+
+
+def _f(r: dict, key: str) -> float:
+    try:
+        return float(r[key])
+    except (KeyError, ValueError):
+        return math.nan
+
+
+def compare(before_csv: Path, after_csv: Path, out_png: Path, name: str, worst: int = 5) -> dict:
+    """Before / after figures of one campaign on the same draws: the CDF of the RMS of ours
+    before, ours after and the paper's controller; the paired ratio paper / ours before and
+    after. Prints the table of docs/paper.md and the worst draws of ours after with their
+    reproduce commands; returns the figures."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sitl.campaign_report import cdf_axes, plain_log_ticks
+
+    before, after = _rows(before_csv), _rows(after_csv)
+    draws = sorted({k[0] for k in after if (k[0], "ours") in before and (k[0], "ours") in after
+                    and (k[0], "paper") in before})
+    arms = {"ours before": [before[(d, "ours")] for d in draws], "ours after": [after[(d, "ours")] for d in draws],
+            "paper": [after.get((d, "paper"), before[(d, "paper")]) for d in draws]}
+    figures: dict = {"campaign": name, "draws": len(draws)}
+    for label, rows in arms.items():
+        ok = [r for r in rows if r["outcome"] == "ok"]
+        rms = np.array([_f(r, "rms_error_m") for r in ok]) * 100
+        figures[label] = {
+            "flown": len(ok), "failed": len(rows) - len(ok),
+            "tumbled": sum(1 for r in rows if "tumble" in r.get("reason", "")),
+            "violations": int(sum(_f(r, "constraint_violations") for r in ok)),
+            "rms_p50_cm": float(np.percentile(rms, 50)) if rms.size else math.nan,
+            "rms_p95_cm": float(np.percentile(rms, 95)) if rms.size else math.nan,
+            "rms_max_cm": float(rms.max()) if rms.size else math.nan,
+        }
+    for when in ("before", "after"):
+        ours = arms[f"ours {when}"]
+        ratio, worse = [], []
+        for d, o, pp in zip(draws, ours, arms["paper"]):
+            if o["outcome"] != "ok":
+                worse.append(d)
+                continue
+            if pp["outcome"] == "ok" and _f(o, "rms_error_m") > 0:
+                ratio.append(_f(pp, "rms_error_m") / _f(o, "rms_error_m"))
+                if ratio[-1] < 1.0:
+                    worse.append(d)
+        ratio = np.array(ratio)
+        figures[f"paired {when}"] = {"median": float(np.median(ratio)), "p5": float(np.percentile(ratio, 5)),
+                                      "min": float(ratio.min()), "ours_worse_or_lost_on": worse, "ratios": ratio.tolist()}
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+    styles = {"ours before": {"color": "tab:red"}, "ours after": {"color": "tab:blue"}, "paper": {"color": "tab:gray"}}
+    values = {k: [_f(r, "rms_error_m") for r in v if r["outcome"] == "ok"] for k, v in arms.items()}
+    totals = {k: len(v) for k, v in arms.items()}
+    cdf_axes(axes[0], values, totals, "helix RMS error (cm)", styles)
+    axes[0].legend(loc="lower right")
+    axes[0].set_title(f"{name}: CDF of the RMS error, {len(draws)} draws")
+    cdf_axes(axes[1], values, totals, "helix RMS error (cm)", styles)
+    axes[1].set_xlim(0.0, 3.0)
+    axes[1].set_title("the same, 0 to 3 cm (the worst-draw target)")
+    ax = axes[2]
+    for when, color in (("before", "tab:red"), ("after", "tab:blue")):
+        r = np.array(figures[f"paired {when}"]["ratios"])
+        bins = np.logspace(np.log10(0.1), np.log10(max(100.0, float(r.max()) * 1.1)), 40)
+        ax.hist(r, bins=bins, alpha=0.55, color=color,
+                label=f"{when}: median {np.median(r):.1f}x, min {r.min():.2f}x")
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    plain_log_ticks(ax.xaxis)
+    ax.set_xlabel("RMS paper / RMS ours (same draw; > 1: ours better)")
+    ax.set_ylabel("draws")
+    ax.set_title("paired ratio")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    for label in arms:
+        f = figures[label]
+        print(f"{name:9s} {label:12s} flown {f['flown']}/{len(draws)}, tumbled {f['tumbled']}, violations "
+              f"{f['violations']}, RMS p50 {f['rms_p50_cm']:.2f} p95 {f['rms_p95_cm']:.2f} max {f['rms_max_cm']:.2f} cm")
+    for when in ("before", "after"):
+        pr = figures[f"paired {when}"]
+        print(f"{name:9s} paired {when:6s} median {pr['median']:.1f}x, p5 {pr['p5']:.1f}x, min {pr['min']:.2f}x, "
+              f"ours worse or lost on draws {pr['ours_worse_or_lost_on']}")
+    worst_rows = sorted((r for r in arms["ours after"]), key=lambda r: -_f(r, "rms_error_m"))[:worst]
+    for r in worst_rows:
+        print(f"  worst after: draw {r['draw']} RMS {100 * _f(r, 'rms_error_m'):.2f} cm, max "
+              f"{100 * _f(r, 'max_error_m'):.2f} cm, b/m {_f(r, 'thrust_coeff') / _f(r, 'mass'):.2f}: {r['command']}")
+    return figures
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks.robustness", description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("docs/robustness.png"), help="the PNG to write")
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds of each sweep run (helix)")
     p.add_argument("--json", action="store_true", help="print the sweep figures as JSON")
+    p.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE_CSV", "AFTER_CSV"), default=None,
+                   help="instead of the sweeps: before / after figures of two campaign results.csv on the same draws")
+    p.add_argument("--name", default="campaign", help="campaign name for --compare")
     args = p.parse_args(argv)
+    if args.compare:
+        figs = compare(args.compare[0], args.compare[1], args.out, args.name)
+        if args.json:
+            print(json.dumps({k: v for k, v in figs.items()}, default=float)[:100000])
+        return 0
     data = measure(args.duration)
     plot(data, args.out)
     print(f"figure: {args.out}")
