@@ -98,15 +98,18 @@ def _envelope_draw_overrides(index: int) -> tuple[list[str], int]:
     return run_overrides(camp, draw, arm), draw.plant_seed
 
 
-def measure(duration_s: float) -> dict:
+def measure(duration_s: float, sweeps: dict | None = None) -> dict:
+    """Fly every panel's runs; ``sweeps`` (a former run's ``--json`` output) skips the sweeps."""
     out: dict = {"thrust_gain_sweep": {}, "torque_gain_sweep": {}, "step": {}, "draw18": {}}
-    for arm, sets in ARMS.items():
+    if sweeps is not None:
+        out["thrust_gain_sweep"], out["torque_gain_sweep"] = sweeps["thrust_gain_sweep"], sweeps["torque_gain_sweep"]
+    for arm, sets in ARMS.items() if sweeps is None else ():
         row = []
         for g in GAINS:
             row.append(_rms_cm(load_config("paper-nominal", [*_scale(g), *sets]), duration_s))
             print(f"thrust gain {g:4.2f}  {arm:8s}  RMS {row[-1]:7.2f} cm", flush=True)
         out["thrust_gain_sweep"][arm] = row
-    for tg in (1.0, 2.33):
+    for tg in (1.0, 2.33) if sweeps is None else ():
         for arm, sets in ARMS.items():
             row = []
             for g in GAINS:
@@ -154,6 +157,9 @@ def plot(fig_data: dict, path: Path) -> None:
         arm = label.split(" @ ")[0]
         ls = "-" if label.endswith("1.0") else "--"
         ax.plot(GAINS, row, "o" + ls, color=COLORS[arm], label=label)
+    # thrust gain 2.33 needs b 1.4 and m 0.6, so inside the +-40 % box its torque gain b/I >= 1
+    ax.axvspan(GAINS[0] - 0.05, 1.0, color="k", alpha=0.05)
+    ax.text(0.45, 30.0, "dashed: outside\nthe +-40 % box", fontsize=8)
     ax.set_xlabel("torque gain b/I of the plant over Table 1's (all three inertias)")
     ax.set_ylabel("helix RMS error (cm, log)")
     ax.set_title("2. torque gain sweep at thrust gain 1 (solid) and 2.33 (dashed)")
@@ -298,13 +304,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE_CSV", "AFTER_CSV"), default=None,
                    help="instead of the sweeps: before / after figures of two campaign results.csv on the same draws")
     p.add_argument("--name", default="campaign", help="campaign name for --compare")
+    p.add_argument("--sweeps", type=Path, default=None, metavar="JSON",
+                   help="reuse the sweep figures of a former run's --json output (fly only the traces)")
     args = p.parse_args(argv)
     if args.compare:
         figs = compare(args.compare[0], args.compare[1], args.out, args.name)
         if args.json:
             print(json.dumps({k: v for k, v in figs.items()}, default=float)[:100000])
         return 0
-    data = measure(args.duration)
+    data = measure(args.duration, json.loads(args.sweeps.read_text()) if args.sweeps else None)
     plot(data, args.out)
     print(f"figure: {args.out}")
     if args.json:
