@@ -10,15 +10,33 @@ Scheduling uses the sample timestamps only (``frame.t_us``), never the wall cloc
 runs when at least its period (less half a frame of tolerance) has passed since its last run; the
 first frame runs both. The reference time is the frame time in seconds since the plant started.
 
-Ground contact (``set_vehicle_state``, from the commander every frame): while the vehicle rests
-on the ground (landed) or the motors are disabled, the rotors are commanded to zero and the
-controllers are *held*: the Delta-u memory of both MPCs (previous inputs, attitude references)
-is reset every frame, so nothing integrates against the ground, and the estimator is told
-(``set_ground_contact``: zero-velocity update, no disturbance learning). When a takeoff starts
-the controllers start from hover thrust (spool-up); until lift-off (``LIFTOFF_HEIGHT_M`` above
-the ground or climbing faster than ``LIFTOFF_SPEED_M_S``) the disturbance estimate is neither
-learnt nor compensated (the ground reaction is not a disturbance). ``thrust_ratio`` (the
-commanded U1 over the hover thrust learnt in flight) feeds the commander's land detector.
+Ownership: this core is the only writer of its commands (``u``, ``omega_rad_s``), of its
+controllers' state (resets, Delta-u memory), of the spool-up thrust and of the hints the
+estimator gets (the :class:`~autopilot.nav_state.StateEstimator` protocol). The commander
+decides -- armed, motors enabled, resting on the ground, land suspected, touchdown expected
+(:class:`~autopilot.commander.types.VehicleStatus`, given with :meth:`FlightCore.set_status`)
+-- and the core acts on it; :meth:`FlightCore.cut_motors` stops the commanded thrust at once
+(a disarm decided after this frame's step: the estimator sees no thrust from then on).
+
+Ground contact (``set_status`` / ``set_vehicle_state``, from the commander every frame): while
+the vehicle rests on the ground (landed) or the motors are disabled, the rotors are commanded to
+zero and the controllers are *held*: the Delta-u memory of both MPCs (previous inputs, attitude
+references) is reset every frame, so nothing integrates against the ground, and the estimator is
+told (``set_ground_contact``: zero-velocity update, no disturbance learning).
+
+Spool-up (one owner, one value): when the controllers are released (a takeoff from the ground,
+or motors enabled in the air) they start from the spool-up thrust :attr:`FlightCore.spool_thrust_n`
+= the hover thrust of the nominal model over the estimated thrust gain (``m g / thrust_gain``,
+:meth:`FlightCore.spool_thrust`): it is the collective thrust the estimator is told for the
+first frame and the outer MPC's previous input (its Delta-u starts there); from then on the
+outer MPC commands the thrust. A takeoff from the ground is *spooling* until lift-off
+(``LIFTOFF_HEIGHT_M`` above the ground or climbing faster than ``LIFTOFF_SPEED_M_S``, at most
+``SPOOL_MAX_S``): meanwhile the disturbance estimate is neither learnt nor compensated (the
+ground reaction is not a disturbance), the attitude references are level and the attitude loop
+commands no torque (U2 = U3 = U4 = 0: the four rotors turn equally, as PX4's spool-up and
+ArduPilot's ground idle do) -- an attitude loop acting against the ground would store torque
+that rolls the vehicle as it leaves the ground. ``thrust_ratio`` (the commanded U1 over the
+hover thrust learnt in flight) feeds the commander's land detector.
 
 Failures (``docs/failures.md``): the estimator's :class:`~autopilot.estimation.health.AidingStatus`
 and the control limits are summarised for the commander by :meth:`FlightCore.sensor_health`.
@@ -56,7 +74,7 @@ from autopilot.navigation.reference import HelixReference, HoverReference, Refer
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 if TYPE_CHECKING:
-    from autopilot.commander.types import SensorHealth
+    from autopilot.commander.types import SensorHealth, VehicleStatus
 
 
 @dataclass
@@ -191,6 +209,7 @@ class FlightCore:
         self.last_inner_result = None
         self.last_outer_result = None
         self.hover_thrust_n = self._hover_u1  # learnt in flight (low-pass of U1)
+        self.spool_thrust_n = self._hover_u1  # the spool-up thrust of the last release (N)
         self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
         self.held = False  # controllers held (landed or motors disabled) at the last step
         self.spooling = False  # takeoff from the ground in progress, not lifted off yet
@@ -202,6 +221,12 @@ class FlightCore:
         self.outer_saturated = False  # the outer MPC at its tilt or thrust limit at its last step
         self.level_flight = False  # flying level on the altitude only (position lost / IMU failed)
 
+    def set_status(self, status: "VehicleStatus") -> None:
+        """The commander's :class:`~autopilot.commander.types.VehicleStatus` for the next step
+        (see :meth:`set_vehicle_state`)."""
+        self.set_vehicle_state(status.ground_contact, status.motors_enabled, status.land_suspected,
+                               status.touchdown_expected)
+
     def set_vehicle_state(self, on_ground: bool, motors_enabled: bool = True, land_suspected: bool = False,
                           touchdown_expected: bool = False) -> None:
         """The commander's view for the next step: landed on the ground (armed, ON_GROUND);
@@ -212,9 +237,7 @@ class FlightCore:
         if land_suspected and not self._land_suspected:
             self._land_u1_cap_n = float(self.u[0])  # from now on thrust may only go down
         self._land_suspected = bool(land_suspected)
-        fn = getattr(self.estimator, "set_touchdown_expected", None)
-        if fn is not None:
-            fn(bool(touchdown_expected) and not self._land_suspected)
+        self.estimator.set_touchdown_expected(bool(touchdown_expected) and not self._land_suspected)
         on_ground, motors_enabled = bool(on_ground), bool(motors_enabled)
         if self._on_ground and not on_ground and motors_enabled:
             self.spooling = True
@@ -222,18 +245,36 @@ class FlightCore:
         self._on_ground = on_ground
         self._motors_enabled = motors_enabled
 
+    def cut_motors(self) -> None:
+        """The motors stop now (disarmed, or a new core installed before arming): no thrust, no
+        torque, rotors at zero -- what the estimator is told as commanded from now on (also for
+        the estimate-only frames before the next step). The next step holds the controllers as
+        long as the commander keeps the motors disabled."""
+        self.u = np.zeros(4)
+        self.omega_rad_s = np.zeros(4)
+
+    def spool_thrust(self) -> float:
+        """The spool-up thrust (N): the nominal model's hover thrust over the estimated thrust
+        gain, ``m g / thrust_gain`` (the thrust that carries the vehicle's weight)."""
+        return self._hover_u1 / self._thrust_gain()
+
+    def restart_controllers(self) -> None:
+        """Release from held: both MPCs forget their Delta-u memory and start from the spool-up
+        thrust (:meth:`spool_thrust`), level and without torque."""
+        spool = self.spool_thrust_n = self.spool_thrust()
+        self.outer.reset(np.array([spool, 0.0, 0.0]))
+        self.inner.reset()
+        self.u[0] = spool
+
     def note_skipped_frames(self, skipped: int) -> None:
         """The loop skipped ``skipped`` frames before this one (``autopilot.loop_timing``): the
         rotors ran late or held commands meanwhile, so the estimator must not learn a
         disturbance from the mismatch for a while."""
-        fn = getattr(self.estimator, "note_late_commands", None)
-        if skipped > 0 and fn is not None:
-            fn()
+        if skipped > 0:
+            self.estimator.note_late_commands()
 
     def _ground_contact(self, resting: bool, touching: bool) -> None:
-        fn = getattr(self.estimator, "set_ground_contact", None)
-        if fn is not None:
-            fn(resting, touching)
+        self.estimator.set_ground_contact(resting, touching)
 
     def _hold(self, frame: SensorFrame, truth: TruthState | None) -> RotorCommand:
         """On the ground / motors off: zero rotors, controllers reset (no Delta-u memory)."""
@@ -280,8 +321,7 @@ class FlightCore:
             self._ground_contact(False, self.spooling)
             u1 = float(self.u[0])
         self.nav = nav = self.estimator.update(frame, u1, truth)
-        fn = getattr(self.estimator, "aiding", None)
-        self.aiding = fn() if fn is not None else None
+        self.aiding = self.estimator.aiding()
         return nav
 
     @property
@@ -321,11 +361,9 @@ class FlightCore:
         self._last_t_us = t_us
         if self._on_ground or not self._motors_enabled:
             return self._hold(frame, truth)
-        if self.held:  # released: spool-up from hover thrust, no Delta-u memory
+        if self.held:  # released: spool-up thrust, no Delta-u memory
             self.held = False
-            self.outer.reset()
-            self.inner.reset()
-            self.u[0] = self._hover_u1 / self._thrust_gain()
+            self.restart_controllers()
         nav = self._estimate(frame, truth, held=False)
         if self.spooling and (float(nav.pos_m[2]) > self._ground_z + LIFTOFF_HEIGHT_M
                               or float(nav.vel_m_s[2]) > LIFTOFF_SPEED_M_S
@@ -416,9 +454,11 @@ class FlightCore:
         clock = self.clock
         t0 = clock() if clock else 0.0
         e = nav.euler_rad
-        if self.imu_failed:
+        if self.imu_failed or self.spooling:
             # no attitude or rate measurement: any torque would be open loop, so none (the
-            # rotors turn equally, the vehicle keeps the attitude it had); thrust only
+            # rotors turn equally, the vehicle keeps the attitude it had); thrust only.
+            # Spooling (on the ground, not lifted off): no torque either -- against the ground
+            # the attitude loop would only store torque that rolls the vehicle at lift-off
             self.inner.reset()
             self.counters.inner_steps += 1
             self.u[1:] = 0.0

@@ -19,11 +19,14 @@ The outer MPC flies on both when ``controller.disturbance_compensation`` is true
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from autopilot.samples import SensorFrame, TruthState
+
+if TYPE_CHECKING:  # autopilot.estimation imports this module (its package builds the EKF)
+    from autopilot.estimation.health import AidingStatus
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,11 +48,16 @@ class NavState:
 
 
 class StateEstimator(Protocol):
-    """Anything that turns sensor frames into navigation states.
+    """Anything that turns sensor frames into navigation states, and the hints the flight core
+    gives it (:class:`~autopilot.flight_core.FlightCore` is the only caller).
 
     ``collective_thrust_n`` is U1 as last commanded by the controller (N, nominal model); the
     estimator uses it to separate the disturbance from the commanded thrust. ``truth`` is only
     given to (and only read by) the truth pass-through.
+
+    Every estimator implements every method explicitly; one that has no use for a hint (the
+    truth pass-through) says so with a documented no-op, and one that reports no aiding returns
+    None from :meth:`aiding`.
     """
 
     def update(
@@ -57,3 +65,22 @@ class StateEstimator(Protocol):
     ) -> NavState: ...
 
     def reset(self) -> None: ...
+
+    def set_ground_contact(self, resting: bool, touching: bool | None = None) -> None:
+        """Ground contact from the land detector, before each update: ``resting`` (landed:
+        zero-velocity update, no disturbance learning) or only ``touching`` (a spool-up before
+        lift-off: no disturbance learning)."""
+        ...
+
+    def set_touchdown_expected(self, expected: bool) -> None:
+        """A landing close to the ground: the vertical velocity may stop at any moment."""
+        ...
+
+    def note_late_commands(self) -> None:
+        """The loop skipped frames: the rotors ran late or held older commands, so the commanded
+        thrust does not explain the motion for a while (no disturbance learning)."""
+        ...
+
+    def aiding(self) -> "AidingStatus | None":
+        """Which inputs the estimator works with now (None: it reports none)."""
+        ...

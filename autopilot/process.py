@@ -218,7 +218,7 @@ class AutopilotProcess:
         # later, deferred parameter change asks for)
         self.estimator_kind: str = core.config.estimator.kind
         self._ekf_gaps_reported = self._ekf_gap_resets_reported = 0
-        self.core.u[0] = 0.0  # motors off until armed (the estimator sees the real thrust)
+        self.core.cut_motors()  # motors off until armed (the estimator sees the real thrust)
 
     def _build_core(self) -> None:
         """A fresh flight core on the current configuration (plant restart, deferred change)."""
@@ -309,7 +309,7 @@ class AutopilotProcess:
             self.commander.say(f"Controller/estimator change not applied ({type(exc).__name__}): "
                                f"{', '.join(changed)} parameters restored"[:200], Severity.CRITICAL)
             self.core.reset()  # the old core, started afresh as a new one would be
-            self.core.u[0] = 0.0
+            self.core.cut_motors()
             return
         if pending:
             self.commander.say("Controller/estimator parameters applied", Severity.INFO)
@@ -540,7 +540,7 @@ class AutopilotProcess:
         truth = self._decode_truth(truth_raw) if self.estimator_kind == "truth" else None
         c = self.commander
         self.core.reference = c.reference
-        self.core.set_vehicle_state(c.ground_contact, c.motors_enabled, c.land_suspected, c.touchdown_expected)
+        self.core.set_status(c.vehicle_status)  # the commander decides, the core acts
         self.core.note_skipped_frames(skipped)
         try:
             self.core.step(frame, truth)
@@ -550,11 +550,8 @@ class AutopilotProcess:
         # while the plant integrates the next frame (in lockstep they were on the critical path).
         # A commander decision of this frame (e.g. a disarm) so reaches the rotors one frame (one
         # inner period) later, as an asynchronous commander's does on a real autopilot.
-        if c.motors_enabled:
-            omega = np.asarray(self.core.omega_rad_s, float)
-        else:
-            omega = np.zeros(4)
-            self.core.u[0] = 0.0
+        # motors disabled: the core held (zero command); zeros also when its step could not run
+        omega = np.asarray(self.core.omega_rad_s, float) if c.motors_enabled else np.zeros(4)
         link.send_command(msg, omega)
         self._last_answer = (msg.epoch, frame.frame, omega)
         self.stats.frames += 1
@@ -564,16 +561,13 @@ class AutopilotProcess:
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
         self._report_estimator_gaps()
         self._check_speedup()
-        if c.armed and not self._was_armed:
-            self.core.inner.reset()
-            self.core.outer.reset()
-            v = self.core_config.vehicle
-            self.core.u[0] = v.mass_kg * v.gravity_m_s2 * 0.5
+        # (arming needs nothing here: the core restarts its controllers from the spool-up thrust
+        # when the motors are released, FlightCore.restart_controllers)
         if not c.armed and self._was_armed and self._rebuild_pending:
             self._rebuild_core()
         self._was_armed = c.armed
         if not c.motors_enabled:
-            self.core.u[0] = 0.0  # what the estimator will see as commanded from the next frame on
+            self.core.cut_motors()  # what the estimator will see as commanded from the next frame on
         # the snapshot is built only if a message arrived or telemetry is due (most frames: not)
         self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
                                                    self._decode_truth(truth_raw)),

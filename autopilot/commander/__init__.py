@@ -51,6 +51,7 @@ from autopilot.commander.types import (
     TrajectoryEvent,
     TrajectoryEventKind,
     TrajectoryKind,
+    VehicleStatus,
 )
 
 __all__ = [
@@ -59,5 +60,5 @@ __all__ = [
     "EventKind", "FailsafeAction", "FailsafeLatch", "Failsafes", "LandDetector", "LandInputs", "LandUpdate",
     "LandedState", "LinkStatus", "MissionSource", "MissionState", "NavTrajectory", "NavigationPlanner", "Planner",
     "Result", "Say", "SensorHealth", "Severity", "SystemState", "Trajectory", "TrajectoryEvent",
-    "TrajectoryEventKind", "TrajectoryKind", "fence_breached", "first_failed_check",
+    "TrajectoryEventKind", "TrajectoryKind", "VehicleStatus", "fence_breached", "first_failed_check",
 ]

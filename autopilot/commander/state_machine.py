@@ -54,7 +54,8 @@ from autopilot.commander.mission_run import MissionRun, mission_valid
 from autopilot.commander.planner import LevelTrajectory
 from autopilot.commander.types import (ACCEPT, FLYING_STATES, Decision, DisarmReason, Event, EventKind, LandedState,
                                        LinkStatus, MissionSource, MissionState, Planner, Result, SensorHealth, Severity,
-                                       SystemState, Trajectory, TrajectoryEvent, TrajectoryEventKind)
+                                       SystemState, Trajectory, TrajectoryEvent, TrajectoryEventKind,
+                                       VehicleStatus)
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.loop_timing import OverrunStatus
 from autopilot.modes import (BOOT_MODE, MODE_ACTION, REFUSAL_REASON, SUPPORTED_MODES, FlightMode, ModeAction, ModeRequest,
@@ -136,6 +137,12 @@ class Commander:
         """Armed and resting on the ground (before a takeoff, or landed): the flight core holds
         its controllers with the rotors stopped and the estimator applies its ground model."""
         return self.armed and self.landed_state == LandedState.ON_GROUND
+
+    @property
+    def vehicle_status(self) -> VehicleStatus:
+        """This step's decisions for the flight core (:meth:`FlightCore.set_status`)."""
+        return VehicleStatus(self.armed, self.motors_enabled, self.ground_contact, self.land_suspected,
+                             self.touchdown_expected)
 
     @property
     def touchdown_expected(self) -> bool:

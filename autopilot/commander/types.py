@@ -160,6 +160,24 @@ class LinkStatus:
 
 
 @dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """What the commander decided for the flight core at a control step (as PX4's commander
+    publishes ``vehicle_status``; the controllers own their outputs).
+
+    ``ground_contact``: armed and resting on the ground (the core holds its controllers with the
+    rotors stopped; leaving it with the motors running starts a spool-up); ``motors_enabled``:
+    the rotors may turn; ``land_suspected``: the land detector's first stage (attitude level,
+    thrust non-increasing); ``touchdown_expected``: descending close to the ground (told to the
+    estimator)."""
+
+    armed: bool = False
+    motors_enabled: bool = False
+    ground_contact: bool = False
+    land_suspected: bool = False
+    touchdown_expected: bool = False
+
+
+@dataclass(frozen=True, slots=True)
 class SensorHealth:
     """What the vehicle knows of its sensors and actuators at a control step (True = ok).
 

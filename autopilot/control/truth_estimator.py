@@ -3,7 +3,10 @@
 Implements the :class:`autopilot.nav_state.StateEstimator` protocol. Position, velocity,
 attitude and body rates are copied from truth; ``disturbance_accel_m_s2`` is NOT read from the
 plant but estimated by the small :class:`DisturbanceObserver` from the true velocity and the
-commanded collective thrust, the way an estimator on board would have to.
+commanded collective thrust, the way an estimator on board would have to. The flight core's
+hints (ground contact, touchdown expected, late commands) are no-ops here: truth needs no ground
+model, and the observer is not told (as before the protocol named them); :meth:`aiding` reports
+nothing (None), so the commander sees the process's view of the sensors only.
 """
 
 from __future__ import annotations
@@ -34,6 +37,19 @@ class TruthEstimator:
 
     def reset(self) -> None:
         self.observer.reset()
+
+    def set_ground_contact(self, resting: bool, touching: bool | None = None) -> None:
+        """No-op: the true state needs no ground model."""
+
+    def set_touchdown_expected(self, expected: bool) -> None:
+        """No-op: the true vertical velocity needs no warning of a touchdown."""
+
+    def note_late_commands(self) -> None:
+        """No-op: the disturbance observer is not held after skipped frames."""
+
+    def aiding(self) -> None:
+        """None: the truth pass-through reports no aiding status."""
+        return None
 
     def update(self, frame: SensorFrame, collective_thrust_n: float,
                truth: TruthState | None = None) -> NavState:

@@ -64,7 +64,10 @@ __all__ = [
 
 
 class ErrorStateEkf(Supervision, DisturbanceFusion, SensorFusion, FilterCore):
-    """The flight controller's state estimator (implements ``StateEstimator``).
+    """The flight controller's state estimator (implements ``StateEstimator``: ``update`` and
+    ``reset`` here, the flight core's hints in the mixins -- ``set_ground_contact`` and
+    ``set_touchdown_expected`` in :class:`SensorFusion`, ``note_late_commands`` and ``aiding``
+    in :class:`Supervision`).
 
     Args:
         config: the run's configuration (``estimator``, ``sensors``, nominal ``vehicle``).

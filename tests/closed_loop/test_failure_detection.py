@@ -77,7 +77,7 @@ class FailureRig:
         self.commander = Commander(cfg.failsafe, self.planner, self.store, initial_pos_m=ini.position_m,
                                    initial_yaw_rad=ini.euler_rad[2])
         self.core = FlightCore(cfg, make_estimator(cfg), self.commander.reference)
-        self.core.u[0] = 0.0
+        self.core.cut_motors()
         self.frame = self.plant.initial_frame()
         self.fail_at_s = math.inf
         self.frame_hook: Callable[[float, SensorFrame], SensorFrame] | None = None
@@ -113,25 +113,16 @@ class FailureRig:
         if failing and self.frame_hook is not None:
             frame = self.frame_hook(t_s, frame)
         core.reference = c.reference
-        core.set_vehicle_state(c.ground_contact, c.motors_enabled, c.land_suspected, c.touchdown_expected)
+        core.set_status(c.vehicle_status)
         core.step(frame)
-        if c.motors_enabled:
-            omega = np.asarray(core.omega_rad_s, float).copy()
-        else:
-            omega = np.zeros(4)
-            core.u[0] = 0.0
+        omega = np.asarray(core.omega_rad_s, float).copy() if c.motors_enabled else np.zeros(4)
         base = self._process_view(frame)
         health = core.sensor_health(base)
         c.step(frame.t_us, core.nav, LinkStatus(0.0, None), health, thrust_ratio=core.thrust_ratio)
         self.health.append((t_s, health))
-        if c.armed and not self._was_armed:
-            core.inner.reset()
-            core.outer.reset()
-            v = self.cfg.vehicle
-            core.u[0] = v.mass_kg * v.gravity_m_s2 * 0.5
         self._was_armed = c.armed
         if not c.motors_enabled:
-            core.u[0] = 0.0
+            core.cut_motors()
         for ev in c.drain_events():
             self.events.append((t_s, ev))
         self.max_command_rad_s = max(self.max_command_rad_s, float(np.max(np.abs(omega))))
