@@ -99,10 +99,12 @@ class Rig:
     Args:
         overrides: ``--set`` style configuration overrides.
         publish_truth: deliver the plant's truth payloads (as ``link.publish_truth``).
+        scenario: the scenario to load (default: the configuration's default one).
     """
 
-    def __init__(self, overrides: list[str] | None = None, publish_truth: bool = True) -> None:
-        self.config = load_config(None, overrides or [])
+    def __init__(self, overrides: list[str] | None = None, publish_truth: bool = True,
+                 scenario: str | None = None) -> None:
+        self.config = load_config(scenario, overrides or [])
         self.ep = FakeEndpoint()
         self.proc = AutopilotProcess(self.config, endpoint=self.ep)
         self.link = FakePlantLink()
