@@ -40,7 +40,7 @@ hover thrust learnt in flight) feeds the commander's land detector.
 
 Failures (``docs/failures.md``): the estimator's :class:`~autopilot.estimation.health.AidingStatus`
 and the control limits are summarised for the commander by :meth:`FlightCore.sensor_health`.
-A reference that says ``level_attitude`` (the commander's position-loss failsafe: no position,
+A :class:`~autopilot.navigation.reference.LevelReference` (the commander's position-loss failsafe: no position,
 so no horizontal reference may be chased) is flown on its altitude only: the outer MPC sees no
 horizontal error or velocity, so its attitude references are the trim that cancels the estimated
 disturbance (level in truth: the disturbance estimate carries the attitude estimate's own tilt
@@ -70,7 +70,7 @@ from autopilot.control.attitude_mpc import AttitudeMpc
 from autopilot.control.mixer import Mixer
 from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
-from autopilot.navigation.reference import HelixReference, HoverReference, ReferenceSource
+from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceSource
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 if TYPE_CHECKING:
@@ -386,7 +386,8 @@ class FlightCore:
         ref = self.reference.preview(t_s + self.outer_dt_s, self.outer_dt_s, o.hp)
         d = None if self.spooling else nav.disturbance_accel_m_s2  # not compensated on the ground
         pos, vel = nav.pos_m, nav.vel_m_s
-        level = self.imu_failed or bool(getattr(self.reference, "level_attitude", False))
+        level_ref = self.reference if isinstance(self.reference, LevelReference) else None
+        level = self.imu_failed or (level_ref is not None and bool(level_ref.level_attitude))
         self.level_flight = level
         if level:
             # altitude only: no horizontal error or velocity to act on, so the MPC plans only
@@ -399,7 +400,7 @@ class FlightCore:
             ref[:, 0] = float(pos[0])
             ref[:, 1] = float(pos[1])
             vel = np.array([0.0, 0.0, float(vel[2])])
-            if d is not None and (self.imu_failed or not getattr(self.reference, "trim_disturbance", True)):
+            if d is not None and (self.imu_failed or (level_ref is not None and not level_ref.trim_disturbance)):
                 # told not to fight the wind (beyond the limits): fly estimated-level, drift
                 d = np.array([0.0, 0.0, float(d[2])])
         res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2], nav.thrust_gain)

@@ -64,7 +64,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -81,8 +81,13 @@ from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
+from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
 from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
+
+if TYPE_CHECKING:  # imported where used at run time (the flight core and the link load late)
+    from autopilot.flight_core import FlightCore
+    from autopilot.plant_link import ClockStatus, SensorMessage, TruthMessage
 
 log = logging.getLogger("autopilot")
 
@@ -96,6 +101,20 @@ def build_estimator(config: Config, kind: str | None = None) -> Any:
     from autopilot.estimation import make_estimator
 
     return make_estimator(config, kind or config.estimator.kind)
+
+
+class PlantLink(Protocol):
+    """What the loop asks of its plant link (``autopilot.plant_link.PlantLinkClient``; the unit
+    tests' in-process rig gives a fake one)."""
+
+    @property
+    def plant_gone(self) -> bool:
+        """The plant's liveliness token went while its frames were arriving (gone, not paused)."""
+        ...
+
+    def send_command(self, answering: "SensorMessage", omega_rad_s: Sequence[float]) -> None: ...
+
+    def decode_truth_payload(self, data: bytes) -> "TruthMessage | None": ...
 
 
 @dataclass
@@ -168,15 +187,15 @@ class AutopilotProcess:
         self._last_pass_s = 0.0
         self._last_gap_text_s = -math.inf
         self.speedup = SpeedupMonitor()
-        self._clock: Any = None  # the plant's last clock status (set in a zenoh thread)
-        self._clock_seen: Any = None
+        self._clock: ClockStatus | None = None  # the plant's last clock status (set in a zenoh thread)
+        self._clock_seen: ClockStatus | None = None
         self._plant_stopping_said = False  # "Plant stopping" sent for the current stop
         self._frame_period_said: int | None = None  # the plant frame period last checked (us)
         self.load_fraction = 0.0  # SYS_STATUS.load: loop pass time over the frame's wall budget
         self._stop = threading.Event()
         self._mark_requested = False
         self._window_start = 0  # index into stats.step_s of the current measurement window
-        self._candidate: tuple[Config, Any] | None = None  # a flight core checked for a parameter change
+        self._candidate: tuple[Config, FlightCore] | None = None  # a flight core checked for a parameter change
         self._restoring = False  # registry.restore of sections the core already has
         self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
         self._plant_epoch: int | None = None
@@ -187,7 +206,7 @@ class AutopilotProcess:
         self._last_pos_fix: np.ndarray | None = None
         self._truth_raw: dict[int, bytes] = {}  # frame -> undecoded truth payload (zenoh thread)
         self._decoded: tuple[bytes | None, Any] = (None, None)  # (payload, TruthState) last decoded
-        self._link: Any = None
+        self._link: PlantLink | None = None
         self._was_armed = False
         self._csv = None
 
@@ -203,15 +222,15 @@ class AutopilotProcess:
         """The home geodesy in force (shared by the MAVLink server and the mission store)."""
         return self.server.frame
 
-    def _new_core(self, config: Config) -> Any:
+    def _new_core(self, config: Config) -> FlightCore:
         """A flight core (estimator, MPCs, mixer) for ``config``; raises if it cannot be built."""
         from autopilot.flight_core import FlightCore
 
         return FlightCore(config, build_estimator(config), self.commander.reference)
 
-    def _install_core(self, core: Any) -> None:
+    def _install_core(self, core: FlightCore) -> None:
         self._rebuild_pending = False
-        self.core = core
+        self.core: FlightCore = core
         self.core_config: Config = core.config
         self.estimator = core.estimator
         # the kind the running estimator was built for: truth is decoded for it (not the kind a
@@ -612,12 +631,12 @@ class AutopilotProcess:
         target = None
         ref = c.reference
         t = t_us * 1e-6
-        try:
-            st = ref.state(t) if hasattr(ref, "state") else None
+        if isinstance(ref, ReferenceWithState):  # a trajectory: position, velocity, acceleration
+            st = ref.state(t)
             if st is not None:
                 target = TargetSnapshot(st.pos_enu_m, st.vel_enu_m_s, st.acc_enu_m_s2, st.yaw_rad,
                                         np.asarray(self.core.attitude_ref_rad, float), float(self.core.u[0]))
-        except Exception:  # a reference without state(): position only
+        else:  # a plain reference source: position only
             target = TargetSnapshot(np.asarray(ref.preview(t, 0.0, 1)[0]), yaw_rad=ref.yaw_rad(t))
         v = self.core_config.vehicle
         if truth is None:

@@ -53,7 +53,9 @@ class LevelTrajectory:
     """A trajectory flown on its altitude only, with level attitude (the position-loss failsafe:
     without position fixes the horizontal estimate drifts, and chasing it would be a fly-away).
 
-    The flight core reads :attr:`level_attitude`; everything else is the wrapped trajectory's.
+    The flight core reads :attr:`level_attitude` and :attr:`trim_disturbance` (it is a
+    :class:`~autopilot.navigation.reference.LevelReference`); everything else is the wrapped
+    trajectory's.
     Its progress is fed with the vehicle on the reference horizontally (the horizontal estimate
     means nothing here), so a landing descends where it is instead of waiting to arrive."""
 

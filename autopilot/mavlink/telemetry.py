@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Any, Callable, ClassVar, Iterable
 
 import numpy as np
 
@@ -435,11 +435,12 @@ class TelemetryBuilder:
         self.mav = mav or mavlink.MAVLink(None)
 
     def build(self, name: str, s: VehicleSnapshot, wall_unix_s: float = 0.0) -> Any | None:
-        """The message ``name`` for snapshot ``s``, or None if the snapshot lacks its data."""
-        fn = getattr(self, "_" + name.lower(), None)
+        """The message ``name`` for snapshot ``s``, or None if the snapshot lacks its data (or
+        this vehicle does not build ``name``: not in :attr:`BUILDERS`)."""
+        fn = self.BUILDERS.get(name)
         if fn is None:
             return None
-        return fn(s, wall_unix_s)
+        return fn(self, s, wall_unix_s)
 
     # -- status ------------------------------------------------------------------------------
     def _heartbeat(self, s: VehicleSnapshot, _w: float) -> Any:
@@ -644,6 +645,26 @@ class TelemetryBuilder:
             float(g.lat_deg), float(g.lon_deg), float(g.alt_amsl_m), 0.0, 0.0, vn, ve, vd,
             int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)),
         )
+
+    #: message name -> its builder (builder, snapshot, wall clock in Unix seconds) -> message or
+    #: None: every message this vehicle builds from a snapshot, and only those
+    BUILDERS: ClassVar[dict[str, Callable[..., Any]]] = {
+        "HEARTBEAT": _heartbeat,
+        "SYS_STATUS": _sys_status,
+        "EXTENDED_SYS_STATE": _extended_sys_state,
+        "SYSTEM_TIME": _system_time,
+        "MISSION_CURRENT": _mission_current,
+        "HOME_POSITION": _home_position,
+        "ATTITUDE": _attitude,
+        "ATTITUDE_QUATERNION": _attitude_quaternion,
+        "LOCAL_POSITION_NED": _local_position_ned,
+        "GLOBAL_POSITION_INT": _global_position_int,
+        "GPS_RAW_INT": _gps_raw_int,
+        "ESTIMATOR_STATUS": _estimator_status,
+        "POSITION_TARGET_LOCAL_NED": _position_target_local_ned,
+        "ATTITUDE_TARGET": _attitude_target,
+        "SIM_STATE": _sim_state,
+    }
 
 
 # ------------------------------------------------------------------------------------------

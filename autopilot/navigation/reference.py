@@ -11,9 +11,12 @@ sample timestamps). Frames: world ENU, yaw psi about z (rad).
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from typing import TYPE_CHECKING, Protocol, Sequence, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from autopilot.navigation.trajectory import RefState
 
 
 class ReferenceSource(Protocol):
@@ -26,6 +29,30 @@ class ReferenceSource(Protocol):
     def yaw_rad(self, t_s: float) -> float:
         """Yaw reference psi_r(t_s) (rad)."""
         ...
+
+
+@runtime_checkable
+class ReferenceWithState(Protocol):
+    """A reference source that also gives its full state (position, velocity, acceleration,
+    yaw) at a time: the trajectories of ``autopilot.navigation.trajectory`` and the commander's
+    wrappers (telemetry reports it as the position target)."""
+
+    def preview(self, t_s: float, dt_s: float, n: int) -> np.ndarray: ...
+
+    def yaw_rad(self, t_s: float) -> float: ...
+
+    def state(self, t_s: float) -> "RefState": ...
+
+
+@runtime_checkable
+class LevelReference(Protocol):
+    """A reference flown on its altitude only with the attitude level (the commander's
+    position-loss failsafe, ``autopilot.commander.planner.LevelTrajectory``): the flight core
+    holds no horizontal position; ``trim_disturbance`` False: it does not cancel the estimated
+    horizontal disturbance either (flies estimated-level, drifts with the wind)."""
+
+    level_attitude: bool
+    trim_disturbance: bool
 
 
 class HelixReference:
