@@ -166,3 +166,21 @@ def test_ekf_disturbance_is_defined_against_the_gain_and_reset_restores_it() -> 
     assert nav_off.thrust_gain == 1.0
     # d = (gain - 1) U1 / m_nom along body z ~ g (1 - 0.6) = 3.9 m/s^2 up
     assert float(nav_off.disturbance_accel_m_s2[2]) == pytest.approx(G * 0.4, abs=0.4)
+
+
+def test_a_new_plant_epoch_starts_from_the_prior() -> None:
+    """The autopilot process rebuilds its estimator on a new plant epoch (a restarted plant may
+    be another vehicle): a gain learnt on the old plant is not carried over."""
+    from autopilot.plant_link import SensorMessage
+    from param_rig import EPOCH, Rig
+
+    rig = Rig()
+    rig.step(5)
+    old = rig.proc.core.estimator
+    old.thrust_gain._reinitialise(1.7)  # as if learnt in flight on the old plant
+    rig.plant = Plant(rig.config, seed=1)
+    rig.frame = rig.plant.initial_frame()
+    rig.proc._serve(rig.link, [SensorMessage(EPOCH + 1, 0, rig.frame)])
+    assert rig.proc.stats.plant_restarts == 1
+    est = rig.proc.core.estimator
+    assert est is not old and est.thrust_gain.gain == 1.0 and est.thrust_gain.updates == 0
