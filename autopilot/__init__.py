@@ -1,8 +1,6 @@
 """The flight-controller software: control, estimation, navigation, commander, MAVLink.
 
-The configuration package is imported first: section dataclasses of some subpackages
-(``navigation.config``, ``failsafe_config``) are part of the schema, and importing them before the
-schema would otherwise be an import cycle.
+This package's ``__init__`` imports nothing: ``autopilot.plant_link`` and the other modules of the
+common layer (``docs/architecture.md`` "Layers") are imported by the plant (``sitl``) too, and
+importing them must not load the flight software.
 """
-
-import autopilot.configuration  # noqa: F401  (import order, see above)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot.configuration.loader import param
+from autopilot.config_loader import param
 
 #: Values of ``gcs_action`` (REAL32 parameter FS_GCS_ACT).
 GCS_ACTION_NONE = 0

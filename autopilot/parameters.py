@@ -67,7 +67,7 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
-from autopilot.configuration.loader import ConfigError, iter_leaves
+from autopilot.config_loader import ConfigError, iter_leaves
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig

@@ -75,11 +75,12 @@ from autopilot.commander import Commander, LinkStatus, NavigationPlanner, Sensor
 from autopilot.configuration import add_config_arguments, config_from_args  # noqa: E402
 from autopilot.configuration.schema import Config  # noqa: E402
 from autopilot.loop_timing import OverrunMonitor, SpeedupMonitor, plan_backlog  # noqa: E402
-from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints  # noqa: E402
+from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
+from autopilot.ports import default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
-from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402

@@ -15,7 +15,7 @@ import logging
 from typing import TYPE_CHECKING, Any
 
 from autopilot.configuration import Config
-from autopilot.configuration.loader import param
+from autopilot.config_loader import param
 from autopilot.plant_link import sim_settings
 from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
 

@@ -84,7 +84,7 @@ def main() -> int:
     from autopilot.mavlink.endpoint import MavlinkEndpoint
     from autopilot.mavlink.server import MavlinkServer, make_snapshot
     from autopilot.nav_state import NavState
-    from autopilot.navigation.geodesy import LocalFrame
+    from autopilot.geodesy import LocalFrame
     from autopilot.navigation.mission import MissionStore
     from autopilot.parameters import ParameterRegistry
 

@@ -50,7 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
-from autopilot.configuration.schema import DragConfig, GustConfig, TurbulenceConfig, WindConfig
+from sitl.plant_config import DragConfig, GustConfig, TurbulenceConfig, WindConfig
 
 SQRT3 = math.sqrt(3.0)
 

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from autopilot.configuration import DEFAULT_CONFIG_DIR, ConfigError, load_config
-from autopilot.configuration.loader import apply_overrides, build_section, param, read_toml, section_list
+from autopilot.config_loader import apply_overrides, build_section, param, read_toml, section_list
 
 CAMPAIGN_DIR_NAME = "campaigns"
 

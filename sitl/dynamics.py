@@ -58,7 +58,6 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from autopilot.configuration.schema import PlantModelConfig, VehicleParams
 from autopilot.frames import (
     body_rates_to_euler_rates_s,
     euler_rates_to_body_rates_s,
@@ -72,6 +71,8 @@ from autopilot.frames import (
     rotate_inverse_s,
     wrap_pi,
 )
+from autopilot.vehicle_params import VehicleParams
+from sitl.plant_config import PlantModelConfig
 
 State = tuple  # tuple of floats, layout given by the model
 

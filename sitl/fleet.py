@@ -24,7 +24,7 @@ vehicle only (its scenario values, weather, failures; applied after the command 
 
 Homes: the offset is a local east/north displacement from the base home (bearing in degrees
 clockwise from true north, distance in metres), mapped to latitude/longitude with the autopilot's
-own local-frame map (:class:`autopilot.navigation.geodesy.LocalFrame`), so vehicle ``k``'s home
+own local-frame map (:class:`autopilot.geodesy.LocalFrame`), so vehicle ``k``'s home
 is exactly at ENU ``(k d sin b, k d cos b, 0)`` in vehicle 0's frame. All homes share the base
 altitude (the simulated ground is flat).
 """
@@ -34,13 +34,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.configuration import ConfigError
-from autopilot.mavlink.endpoint import default_endpoints, parse_endpoint
-from autopilot.navigation.geodesy import GeoPoint, LocalFrame
+from autopilot.config_loader import ConfigError
+from autopilot.geodesy import GeoPoint, LocalFrame
 from autopilot.plant_link.schema import link_keys
+from autopilot.ports import default_endpoints, parse_endpoint
 
 #: Explicit ``--mavlink`` endpoints of a fleet: vehicle k adds 10 * k to each port (ArduPilot's
-#: per-instance step; the defaults follow ``autopilot.mavlink.endpoint.default_endpoints``).
+#: per-instance step; the defaults follow ``autopilot.ports.default_endpoints``).
 MAVLINK_PORT_STEP = 10
 #: Instances the processes accept (``sitl --instance`` range).
 MAX_INSTANCE = 1000
@@ -181,7 +181,7 @@ def shift_endpoint(url: str, k: int) -> str:
 
 def default_mavlink_endpoints(instance: int) -> list[str]:
     """The autopilot's default MAVLink endpoints for ``instance`` (the autopilot owns the rule:
-    :func:`autopilot.mavlink.endpoint.default_endpoints`; docs/mavlink.md "Connecting")."""
+    :func:`autopilot.ports.default_endpoints`; docs/mavlink.md "Connecting")."""
     return default_endpoints(instance)
 
 

@@ -64,12 +64,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from autopilot.configuration.schema import Config, UncertaintyScale, VehicleParams
+from autopilot.configuration import Config
 from autopilot.plant_link import sim_settings
 from autopilot.samples import SensorFrame, TruthState
+from autopilot.vehicle_params import VehicleParams
 from sitl import kernels
 from sitl.atmosphere import Atmosphere
 from sitl.dynamics import QuadrotorDynamics, RigidBodyModel, make_model
+from sitl.plant_config import UncertaintyScale
 from sitl.sensors import BaroSensor, HeadingSensor, ImuSensor, PositionSensor
 
 _rb_frame = kernels.rb_frame

@@ -32,9 +32,9 @@ from typing import Sequence
 
 import numpy as np
 
-from autopilot.configuration.schema import BaroConfig, HeadingSensorConfig, ImuConfig, PositionSensorConfig
 from autopilot.frames import wrap_pi
 from autopilot.samples import BaroSample, HeadingSample, ImuSample, PositionSample
+from sitl.plant_config import BaroConfig, HeadingSensorConfig, ImuConfig, PositionSensorConfig
 
 
 def divider_for(rate_hz: float, plant_rate_hz: float) -> int:

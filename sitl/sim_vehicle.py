@@ -42,8 +42,8 @@ import time
 from pathlib import Path
 
 from autopilot.configuration import ConfigError, add_config_arguments, config_from_args, load_config
-from autopilot.configuration.loader import read_toml
-from autopilot.navigation.geodesy import GeoPoint
+from autopilot.config_loader import read_toml
+from autopilot.geodesy import GeoPoint
 from sitl.fleet import (  # noqa: F401  (MAVLINK_PORT_STEP, default_mavlink_endpoints: public names of this module)
     DEFAULT_OFFSET_LINE,
     MAVLINK_PORT_STEP,

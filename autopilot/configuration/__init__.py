@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from autopilot.configuration.loader import (
+from autopilot.config_loader import (
     ConfigError,
     apply_overrides,
     build_section,

@@ -1,16 +1,25 @@
-"""Configuration schema: every section of the project's TOML configuration.
+"""Configuration schema: the composition point of every section of the project's TOML configuration.
 
-One frozen dataclass per section. Units are SI and carried in the field names. Files:
+One frozen dataclass per section. Units are SI and carried in the field names. Each section is
+declared by the side that owns it (``docs/architecture.md`` "Layers"); :class:`Config` composes
+them, and every section class is importable from here:
 
-- ``config/vehicle.toml``    -> ``[vehicle]``     (Table 1 of the paper)
-- ``config/sensors.toml``    -> ``[sensors.*]``   (IMU, position, heading, barometer)
-- ``config/controller.toml`` -> ``[controller]``  (cascade MPC rates, horizons, weights)
-- ``config/estimator.toml``  -> ``[estimator]``   (EKF noise and gates)
-- ``config/link.toml``       -> ``[link]``        (zenoh plant link)
-- ``config/failsafe.toml``   -> ``[failsafe]``, ``[failure]`` (failsafes; failure injection)
-- ``config/mavlink.toml``    -> ``[mavlink.signing]`` (MAVLink 2 signing of the vehicle)
+- ``config/vehicle.toml``    -> ``[vehicle]``     (Table 1 of the paper; common:
+  :mod:`autopilot.vehicle_params`)
+- ``config/sensors.toml``    -> ``[sensors.*]``   (IMU, position, heading, barometer; the plant:
+  :mod:`sitl.plant_config`)
+- ``config/controller.toml`` -> ``[controller]``  (cascade MPC rates, horizons, weights; here)
+- ``config/estimator.toml``  -> ``[estimator]``   (EKF noise and gates; here)
+- ``config/link.toml``       -> ``[link]``        (zenoh plant link; common:
+  :mod:`autopilot.plant_link.config`)
+- ``config/home.toml``       -> ``[home]``        (common: :mod:`autopilot.geodesy`)
+- ``config/navigation.toml`` -> ``[navigation]``  (:mod:`autopilot.navigation.config`)
+- ``config/failsafe.toml``   -> ``[failsafe]`` (:mod:`autopilot.failsafe_config`), ``[failure]``
+  (failure injection; here)
+- ``config/mavlink.toml``    -> ``[mavlink.signing]`` (MAVLink 2 signing of the vehicle; here)
 - ``config/scenarios/NAME.toml`` -> ``[scenario]`` (plant model, initial state, wind,
-  parameter uncertainty); a scenario file may also override keys of any other section.
+  parameter uncertainty; the plant: :mod:`sitl.plant_config`); a scenario file may also
+  override keys of any other section.
 
 Ownership: the plant (``sitl``) reads ``vehicle``, ``sensors``, ``scenario`` and ``link``; the
 controller keeps the nominal ``vehicle`` values and never reads ``scenario.uncertainty``.
@@ -21,223 +30,33 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from autopilot.configuration.loader import ConfigError, param, section_list
+from autopilot.config_loader import ConfigError, param
 from autopilot.failsafe_config import FailsafeConfig
+from autopilot.geodesy import HomeConfig
+from autopilot.mavlink.signing_keys import parse_allow_unsigned, parse_hex_key, passphrase_to_key
 from autopilot.navigation.config import NavigationConfig
+from autopilot.plant_link.config import LinkAccessConfig, LinkConfig, LinkTlsConfig
+from autopilot.vehicle_params import VehicleParams
+from sitl.plant_config import (
+    BaroConfig,
+    DragConfig,
+    GustConfig,
+    HeadingSensorConfig,
+    ImuConfig,
+    InitialStateConfig,
+    PlantModelConfig,
+    PositionSensorConfig,
+    ScenarioConfig,
+    SensorsConfig,
+    TurbulenceConfig,
+    UncertaintyConfig,
+    UncertaintyScale,
+    WindConfig,
+)
 
 # --------------------------------------------------------------------------------------------
-# Vehicle (paper Table 1)
+# Failure injection
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class VehicleParams:
-    """Nominal quadrotor parameters (paper Table 1 and Section 4 input limits)."""
-
-    mass_kg: float = param(0.65, unit="kg", lo=0.01, hi=100.0, doc="mass m")
-    arm_length_m: float = param(0.23, unit="m", lo=0.01, hi=5.0, doc="half wingspan l")
-    thrust_coeff_n_s2: float = param(3.1e-5, unit="N s^2", lo=1e-9, hi=1.0, doc="thrust coefficient b")
-    drag_coeff_nm_s2: float = param(7.5e-7, unit="N m s^2", lo=1e-12, hi=1.0, doc="rotor drag coefficient d")
-    ixx_kg_m2: float = param(7.5e-3, unit="kg m^2", lo=1e-6, hi=100.0, doc="x-axis inertia Ixx")
-    iyy_kg_m2: float = param(7.5e-3, unit="kg m^2", lo=1e-6, hi=100.0, doc="y-axis inertia Iyy")
-    izz_kg_m2: float = param(1.3e-2, unit="kg m^2", lo=1e-6, hi=100.0, doc="z-axis inertia Izz")
-    rotor_inertia_kg_m2: float = param(6.0e-5, unit="kg m^2", lo=0.0, hi=1.0, doc="rotor inertia J")
-    gravity_m_s2: float = param(9.81, unit="m/s^2", lo=0.0, hi=100.0, doc="gravitational acceleration g")
-    max_total_thrust_n: float = param(125.0, unit="N", lo=0.1, hi=1e4, doc="U1 upper limit (Section 4)")
-    max_roll_torque_nm: float = param(7.2, unit="N m", lo=0.0, hi=1e3, doc="|U2| limit (Section 4)")
-    max_pitch_torque_nm: float = param(7.2, unit="N m", lo=0.0, hi=1e3, doc="|U3| limit (Section 4)")
-    max_yaw_torque_nm: float = param(1.5, unit="N m", lo=0.0, hi=1e3, doc="|U4| limit (Section 4)")
-
-    @property
-    def omega_max_rad_s(self) -> float:
-        """Rotor speed limit from U1 <= max_total_thrust_n with four equal rotors (~1004 rad/s)."""
-        return math.sqrt(self.max_total_thrust_n / (4.0 * self.thrust_coeff_n_s2))
-
-    @property
-    def omega_hover_rad_s(self) -> float:
-        """Rotor speed at which four rotors carry the weight m g."""
-        return math.sqrt(self.mass_kg * self.gravity_m_s2 / (4.0 * self.thrust_coeff_n_s2))
-
-    @property
-    def inertia_diag_kg_m2(self) -> tuple[float, float, float]:
-        return (self.ixx_kg_m2, self.iyy_kg_m2, self.izz_kg_m2)
-
-    def scaled(self, factors: "UncertaintyScale") -> "VehicleParams":
-        """The same vehicle with m, l, b, d, Ixx, Iyy, Izz, J multiplied by ``factors``."""
-        from dataclasses import replace
-
-        return replace(
-            self,
-            mass_kg=self.mass_kg * factors.mass,
-            arm_length_m=self.arm_length_m * factors.arm_length,
-            thrust_coeff_n_s2=self.thrust_coeff_n_s2 * factors.thrust_coeff,
-            drag_coeff_nm_s2=self.drag_coeff_nm_s2 * factors.drag_coeff,
-            ixx_kg_m2=self.ixx_kg_m2 * factors.ixx,
-            iyy_kg_m2=self.iyy_kg_m2 * factors.iyy,
-            izz_kg_m2=self.izz_kg_m2 * factors.izz,
-            rotor_inertia_kg_m2=self.rotor_inertia_kg_m2 * factors.rotor_inertia,
-        )
-
-
-# --------------------------------------------------------------------------------------------
-# Sensors
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class ImuConfig:
-    """Body-frame gyro and accelerometer (specific force), sampled at ``rate_hz``."""
-
-    rate_hz: float = param(250.0, unit="Hz", lo=1.0, hi=10000.0, doc="IMU sample rate")
-    gyro_noise_rad_s: float = param(0.003, unit="rad/s", lo=0.0, hi=10.0, doc="gyro white noise sigma per sample")
-    gyro_bias_initial_rad_s: float = param(0.005, unit="rad/s", lo=0.0, hi=10.0, doc="sigma of the initial gyro bias per axis")
-    gyro_bias_walk_rad_s_sqrt_s: float = param(1e-4, unit="rad/s/sqrt(s)", lo=0.0, hi=1.0, doc="gyro bias random walk")
-    gyro_range_rad_s: float = param(34.9, unit="rad/s", lo=0.1, hi=1000.0, doc="gyro saturation (2000 deg/s)")
-    accel_noise_m_s2: float = param(0.03, unit="m/s^2", lo=0.0, hi=100.0, doc="accelerometer white noise sigma per sample")
-    accel_bias_initial_m_s2: float = param(0.05, unit="m/s^2", lo=0.0, hi=100.0, doc="sigma of the initial accel bias per axis")
-    accel_bias_walk_m_s2_sqrt_s: float = param(5e-4, unit="m/s^2/sqrt(s)", lo=0.0, hi=10.0, doc="accel bias random walk")
-    accel_range_m_s2: float = param(156.9, unit="m/s^2", lo=1.0, hi=10000.0, doc="accelerometer saturation (16 g)")
-
-
-@dataclass(frozen=True)
-class PositionSensorConfig:
-    """World-frame position fix (the paper's "position data"; motion capture or RTK style)."""
-
-    rate_hz: float = param(50.0, unit="Hz", lo=0.1, hi=10000.0, doc="position sample rate")
-    noise_m: float = param(0.02, unit="m", lo=0.0, hi=100.0, doc="white noise sigma per axis")
-    latency_s: float = param(0.0, unit="s", lo=0.0, hi=1.0, doc="delay between measurement and delivery")
-
-
-@dataclass(frozen=True)
-class HeadingSensorConfig:
-    """Magnetometer-style heading (yaw angle psi, world frame)."""
-
-    rate_hz: float = param(50.0, unit="Hz", lo=0.1, hi=10000.0, doc="heading sample rate")
-    noise_rad: float = param(0.02, unit="rad", lo=0.0, hi=3.0, doc="white noise sigma")
-
-
-@dataclass(frozen=True)
-class BaroConfig:
-    """Optional barometric altitude (z up, relative to the ground at start)."""
-
-    enabled: bool = param(False, doc="simulate a barometer")
-    rate_hz: float = param(20.0, unit="Hz", lo=0.1, hi=10000.0, doc="barometer sample rate")
-    noise_m: float = param(0.1, unit="m", lo=0.0, hi=100.0, doc="white noise sigma")
-    bias_walk_m_sqrt_s: float = param(0.005, unit="m/sqrt(s)", lo=0.0, hi=10.0, doc="bias random walk")
-
-
-@dataclass(frozen=True)
-class SensorsConfig:
-    imu: ImuConfig = ImuConfig()
-    position: PositionSensorConfig = PositionSensorConfig()
-    heading: HeadingSensorConfig = HeadingSensorConfig()
-    baro: BaroConfig = BaroConfig()
-
-
-# --------------------------------------------------------------------------------------------
-# Scenario (plant side only)
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PlantModelConfig:
-    model: str = param(
-        "rigid-body", choices=("rigid-body", "paper"),
-        doc="rigid-body: Newton-Euler with quaternion; paper: Eq. 2-4 exactly as printed",
-    )
-    integration_rate_hz: float = param(1000.0, unit="Hz", lo=10.0, hi=100000.0, doc="RK4 step rate")
-    motor_time_constant_s: float = param(0.02, unit="s", lo=0.0, hi=1.0, doc="first-order motor lag; 0 turns it off")
-    ground_enabled: bool = param(True, doc="ground plane at z = 0 (off: free flight from the start)")
-
-
-@dataclass(frozen=True)
-class InitialStateConfig:
-    position_m: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m", lo=-1e5, hi=1e5, doc="world ENU position")
-    euler_rad: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="rad", lo=-math.pi, hi=math.pi, doc="(phi, theta, psi)")
-    velocity_m_s: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m/s", lo=-100.0, hi=100.0, doc="world ENU velocity")
-    rotors_spinning: bool = param(False, doc="start with rotors at hover speed (free-flight starts)")
-
-
-@dataclass(frozen=True)
-class GustConfig:
-    """Discrete 1-cosine gust: v(t) = peak/2 (1 - cos(2 pi (t - start)/duration)) along direction."""
-
-    start_s: float = param(0.0, unit="s", lo=0.0, hi=1e6, doc="gust start time")
-    duration_s: float = param(1.0, unit="s", lo=1e-3, hi=1e4, doc="gust length")
-    peak_m_s: float = param(0.0, unit="m/s", lo=-100.0, hi=100.0, doc="peak gust speed")
-    direction: tuple[float, float, float] = param((1.0, 0.0, 0.0), lo=-1.0, hi=1.0, doc="world ENU direction (normalised)")
-
-    def validate(self) -> None:
-        if math.hypot(*self.direction) < 1e-6:
-            raise ConfigError("gust direction must be a non-zero vector")
-
-
-@dataclass(frozen=True)
-class TurbulenceConfig:
-    """Dryden turbulence (MIL-F-8785C form), driven by seeded white noise."""
-
-    sigma_m_s: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m/s", lo=0.0, hi=50.0, doc="intensity per world axis (u, v, w)")
-    length_scale_m: tuple[float, float, float] = param((200.0, 200.0, 50.0), unit="m", lo=0.1, hi=1e5, doc="scale lengths L_u, L_v, L_w")
-    min_airspeed_m_s: float = param(1.0, unit="m/s", lo=0.01, hi=100.0, doc="airspeed floor converting spatial to temporal frequency")
-
-
-@dataclass(frozen=True)
-class DragConfig:
-    """Aerodynamic drag on the air-relative velocity (world frame)."""
-
-    linear_n_s_m: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="N s/m", lo=0.0, hi=100.0, doc="linear drag per axis")
-    quadratic_n_s2_m2: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="N s^2/m^2", lo=0.0, hi=100.0, doc="quadratic drag per axis")
-
-
-@dataclass(frozen=True)
-class WindConfig:
-    mean_m_s: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m/s", lo=-100.0, hi=100.0, doc="mean wind, world ENU")
-    turbulence: TurbulenceConfig = TurbulenceConfig()
-    gusts: tuple[GustConfig, ...] = section_list(GustConfig, doc="discrete 1-cosine gusts")
-    drag: DragConfig = DragConfig()
-
-
-@dataclass(frozen=True)
-class UncertaintyScale:
-    """Multiplicative factors on the plant's parameters (controller keeps nominal values)."""
-
-    mass: float = param(1.0, lo=0.1, hi=10.0, doc="factor on m")
-    arm_length: float = param(1.0, lo=0.1, hi=10.0, doc="factor on l")
-    thrust_coeff: float = param(1.0, lo=0.1, hi=10.0, doc="factor on b")
-    drag_coeff: float = param(1.0, lo=0.1, hi=10.0, doc="factor on d")
-    ixx: float = param(1.0, lo=0.1, hi=10.0, doc="factor on Ixx")
-    iyy: float = param(1.0, lo=0.1, hi=10.0, doc="factor on Iyy")
-    izz: float = param(1.0, lo=0.1, hi=10.0, doc="factor on Izz")
-    rotor_inertia: float = param(1.0, lo=0.0, hi=10.0, doc="factor on J")
-
-
-@dataclass(frozen=True)
-class UncertaintyConfig:
-    mode: str = param("none", choices=("none", "scale", "random"),
-                      doc="none: nominal; scale: use 'scale'; random: uniform within +-random_percent from the seed")
-    scale: UncertaintyScale = UncertaintyScale()
-    random_percent: float = param(40.0, unit="%", lo=0.0, hi=90.0, doc="half-width of the uniform draw")
-
-
-@dataclass(frozen=True)
-class HomeConfig:
-    """Home: the origin of the local frame, for geodesy at the MAVLink boundary. Parameters
-    HOME_LAT, HOME_LON, HOME_ALT change it while disarmed only (``autopilot.process``)."""
-
-    lat_deg: float = param(47.397742, unit="deg", lo=-90.0, hi=90.0, doc="home latitude (WGS-84)")
-    lon_deg: float = param(8.545594, unit="deg", lo=-180.0, hi=180.0, doc="home longitude (WGS-84)")
-    alt_m: float = param(488.0, unit="m", lo=-1000.0, hi=10000.0, doc="home altitude AMSL")
-
-
-@dataclass(frozen=True)
-class ScenarioConfig:
-    name: str = param("", doc="scenario name (set by the loader from the file name)")
-    description: str = param("", doc="what the scenario reproduces")
-    duration_s: float = param(60.0, unit="s", lo=0.1, hi=1e6, doc="default length of an evaluation run")
-    plant: PlantModelConfig = PlantModelConfig()
-    initial: InitialStateConfig = InitialStateConfig()
-    wind: WindConfig = WindConfig()
-    uncertainty: UncertaintyConfig = UncertaintyConfig()
 
 
 @dataclass(frozen=True)
@@ -275,8 +94,6 @@ class MavlinkSigningConfig:
                                            doc="wall time between saves of the signing timestamp while it advances")
 
     def validate(self) -> None:
-        from autopilot.mavlink.signing import parse_allow_unsigned, parse_hex_key, passphrase_to_key
-
         given = [n for n in ("key", "passphrase", "key_file") if getattr(self, n)]
         if len(given) > 1:
             raise ConfigError(f"give only one of {given}", key=f"mavlink.signing.{given[1]}")
@@ -301,86 +118,6 @@ class MavlinkConfig:
     """The vehicle's MAVLink surface (endpoints are command-line options: ``--mavlink``)."""
 
     signing: MavlinkSigningConfig = MavlinkSigningConfig()
-
-
-# --------------------------------------------------------------------------------------------
-# Link
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LinkTlsConfig:
-    """zenoh TLS on the plant link (``docs/plant-link.md`` "Security"); off by default.
-
-    ``cert`` and ``key`` are path templates: ``{name}`` becomes the role's certificate common
-    name (``plant-<I>``, ``autopilot-<I>``, ``router``), ``{role}`` and ``{instance}`` its parts, so
-    one ``link.toml`` serves every process. Relative paths are relative to the working directory.
-    """
-
-    enabled: bool = param(False, doc="TLS on every plant-link endpoint (tls/HOST:PORT locators)")
-    root_ca: str = param("", doc="PEM file of the CA that signs every plant-link certificate (the only trusted root)")
-    cert: str = param("", doc="PEM certificate of this process; template with {name}, {role}, {instance}")
-    key: str = param("", doc="PEM (PKCS#8) private key of this process; template like cert")
-    mtls: bool = param(True, doc="mutual TLS: both ends show a certificate of the CA (needed by access control)")
-    verify_name: bool = param(True, doc="check that the listening side's certificate names the host connected to")
-
-    def validate(self) -> None:
-        import os
-
-        from autopilot.plant_link.security import template_error
-
-        if not self.enabled:
-            return
-        for key in ("root_ca", "cert", "key"):
-            value = getattr(self, key)
-            if not value.strip():
-                raise ConfigError(f"link.tls.enabled is true but link.tls.{key} is empty", key=f"link.tls.{key}")
-            why = template_error(value) if key != "root_ca" else None
-            if why:
-                raise ConfigError(f"{value!r}: {why}", key=f"link.tls.{key}")
-            # a template is checked for each process when its session opens (the role is known then)
-            if "{" not in value and not os.path.isfile(os.path.expanduser(value)):
-                raise ConfigError(f"file {value!r} does not exist", key=f"link.tls.{key}")
-
-
-@dataclass(frozen=True)
-class LinkAccessConfig:
-    """Access control by key expression (``docs/plant-link.md`` "Security"): a plant may only
-    publish sensors, truth and clock of its own instance and read its commands and SIM settings,
-    an autopilot the reverse; enforced by the router when routed, by both peers otherwise."""
-
-    enabled: bool = param(False, doc="enforce the per-role, per-instance policy (needs link.tls with mtls)")
-    instances: int = param(1, lo=1, hi=1000, doc="router: serve instances 0..instances-1 (sitl-router --instances)")
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    """zenoh plant link between ``sitl`` and ``autopilot``."""
-
-    listen_host: str = param("127.0.0.1", doc="host the plant listens on (loopback by default)")
-    base_port: int = param(7447, lo=1024, hi=65000, doc="zenoh TCP port of instance 0; instance I uses base_port + I")
-    key_prefix: str = param("quad", doc="key space root; keys are <key_prefix>/<instance>/...")
-    command_timeout_s: float = param(0.25, unit="s", lo=0.001, hi=60.0, doc="free-running mode only (never lockstep): cut motors after no command for this long")
-    lockstep_resend_s: float = param(0.2, unit="s", lo=0.001, hi=60.0, doc="lockstep: resend the sensor frame if unanswered this long")
-    publish_truth: bool = param(True, doc="publish ground truth on <prefix>/<i>/truth")
-    low_latency: bool = param(True, doc="zenoh low-latency unicast transport (both ends and any router must agree)")
-    router: str = param("", doc="zenoh router endpoint both ends connect to as clients, e.g. tcp/10.0.0.1:7446 "
-                                "(empty: direct peer link, the plant listens)")
-    tls: LinkTlsConfig = LinkTlsConfig()
-    access: LinkAccessConfig = LinkAccessConfig()
-
-    def validate(self) -> None:
-        import re
-
-        router = self.router.strip()
-        if router and not re.fullmatch(r"(tcp|tls)/[^/\s]+:\d{1,5}", router):
-            raise ConfigError(f"{router!r} is not a zenoh endpoint tcp/HOST:PORT or tls/HOST:PORT", key="link.router")
-        if router and (router.startswith("tls/") != self.tls.enabled):
-            raise ConfigError(f"{router!r}: use a tls/ endpoint exactly when link.tls.enabled is true",
-                              key="link.router")
-        if self.access.enabled and not (self.tls.enabled and self.tls.mtls):
-            raise ConfigError("access control identifies peers by their certificate: it needs "
-                              "link.tls.enabled = true and link.tls.mtls = true", key="link.access.enabled")
 
 
 # --------------------------------------------------------------------------------------------
@@ -615,3 +352,13 @@ class Config:
                 "(one sensor frame per inner control period)",
                 key="controller.inner_rate_hz",
             )
+
+
+__all__ = [
+    "BaroConfig", "Config", "ConfigError", "ControllerConfig", "DragConfig", "EstimatorConfig",
+    "FailsafeConfig", "FailureConfig", "GustConfig", "HeadingSensorConfig", "HomeConfig", "ImuConfig",
+    "InitialStateConfig", "InnerMpcConfig", "LinkAccessConfig", "LinkConfig", "LinkTlsConfig",
+    "MavlinkConfig", "MavlinkSigningConfig", "NavigationConfig", "ObserverConfig", "OuterMpcConfig",
+    "PlantModelConfig", "PositionSensorConfig", "ScenarioConfig", "SensorsConfig", "SolverConfig",
+    "TurbulenceConfig", "UncertaintyConfig", "UncertaintyScale", "VehicleParams", "WindConfig",
+]

@@ -10,10 +10,9 @@ Endpoint strings (pymavlink style):
   ``tcpin`` takes one); each client is a channel. Port 0 picks a free port (``bound_address``).
 * ``tcp:HOST:PORT`` a TCP client, reconnecting every second while the server is away.
 
-Defaults (``default_endpoints``): ``udpout:127.0.0.1:14550``, ``udpout:127.0.0.1:14540``,
-``tcpin:127.0.0.1:5760`` for instance 0; instance I adds ``10 * I`` to the ground-station and TCP
-ports and ``I`` to the API port (:data:`DEFAULT_PORT_STEPS`: 14560, 14541, 5770 for instance 1),
-the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are used as given.
+Defaults and the port rule per instance: :mod:`autopilot.ports` (``default_endpoints``; the
+launcher uses the same rule); the system id is ``1 + I``. Explicit ``--mavlink`` endpoints are
+used as given.
 
 Framing is pymavlink's: every channel owns a ``MAVLink`` parser object (``parse_buffer``, robust
 parsing) used only by the I/O thread, and a separate ``MAVLink`` packer object (its own sequence
@@ -72,14 +71,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from autopilot.mavlink.signing import VehicleSigning, Verdict  # noqa: E402
+from autopilot.ports import parse_endpoint  # noqa: E402
 
-DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
-#: Port step per instance of each default endpoint: ArduPilot's + 10 for the ground-station port
-#: and the TCP port, PX4's + 1 for the API port (14540 + I, MAVSDK's ``udp://:14540+I``). A
-#: uniform + 10 made instance I's API port 14540 + 10 I the GCS port of instance I - 1, so two
-#: vehicles streamed into one UDP port (a client assuming one vehicle per port answered the wrong
-#: one). 14540 + I stays clear of every GCS port 14550 + 10 J up to instance 9.
-DEFAULT_PORT_STEPS = (10, 1, 10)
 MAX_UDP_PEERS = 16
 MAX_TCP_CLIENTS = 32
 #: Received messages waiting per channel (the oldest is dropped when full): 12 service calls of
@@ -95,33 +88,6 @@ RX_BYTES_PER_S_TOTAL = 256_000
 RX_CHUNK = 8192
 TCP_BACKLOG_MAX_BYTES = 512 * 1024
 TCP_RECONNECT_S = 1.0
-
-
-def default_endpoints(instance: int = 0) -> list[str]:
-    """The default endpoints of vehicle ``instance``: GCS ``udpout`` 14550 + 10 I, API ``udpout``
-    14540 + I, ``tcpin`` 5760 + 10 I (:data:`DEFAULT_PORT_STEPS`)."""
-    out = []
-    for url, step in zip(DEFAULT_ENDPOINTS, DEFAULT_PORT_STEPS):
-        kind, host, port = parse_endpoint(url)
-        out.append(f"{kind}:{host}:{port + step * instance}")
-    return out
-
-
-def parse_endpoint(url: str) -> tuple[str, str, int]:
-    """``"tcpin:127.0.0.1:5760"`` -> ("tcpin", "127.0.0.1", 5760); ValueError if malformed."""
-    parts = url.strip().split(":")
-    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcpin", "tcp", "udp"):
-        raise ValueError(f"bad MAVLink endpoint {url!r}: expected udpout|udpin|tcpin|tcp:HOST:PORT")
-    kind, host, port_s = parts
-    if kind == "udp":
-        kind = "udpin"
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"bad MAVLink endpoint {url!r}: port {port_s!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"bad MAVLink endpoint {url!r}: port out of range")
-    return kind, host, port
 
 
 @dataclass

@@ -73,7 +73,7 @@ from autopilot.mavlink.telemetry import (  # noqa: E402
     statustext_messages,
 )
 from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  # noqa: E402
-from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
 

@@ -58,7 +58,6 @@ import json
 import logging
 import math
 import os
-import re
 import struct
 import tempfile
 import threading
@@ -66,6 +65,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
+
+from autopilot.mavlink.signing_keys import parse_allow_unsigned, parse_hex_key, passphrase_to_key
 
 log = logging.getLogger("autopilot.mavlink.signing")
 
@@ -101,28 +102,6 @@ def unix_to_timestamp(unix_s: float) -> int:
 def timestamp_to_unix(ts: int) -> float:
     """Unix time (s) of a signing timestamp."""
     return EPOCH_2015_UNIX_S + ts / TS_PER_S
-
-
-def passphrase_to_key(passphrase: str) -> bytes:
-    """The 32-byte key of a passphrase: SHA-256 of its ASCII bytes, exactly MAVProxy's
-    ``signing setup PASSPHRASE`` (ValueError for non-ASCII text, which MAVProxy cannot hash)."""
-    try:
-        raw = passphrase.encode("ascii")
-    except UnicodeEncodeError:
-        raise ValueError("signing passphrase must be ASCII (MAVProxy hashes its ASCII bytes)") from None
-    if not raw:
-        raise ValueError("signing passphrase is empty")
-    return hashlib.sha256(raw).digest()
-
-
-def parse_hex_key(text: str) -> bytes:
-    """A key written as 64 hex digits (``0x`` prefix, spaces and colons allowed) -> 32 bytes."""
-    s = re.sub(r"[\s:]", "", text.strip())
-    if s.lower().startswith("0x"):
-        s = s[2:]
-    if not re.fullmatch(r"[0-9a-fA-F]{64}", s):
-        raise ValueError("signing key must be 64 hex digits (32 bytes)")
-    return bytes.fromhex(s)
 
 
 def is_zero_key(key: bytes | Iterable[int]) -> bool:
@@ -339,21 +318,6 @@ def setup_signing_decision(secret_key: bytes | Iterable[int], initial_timestamp:
 
 
 # ---- endpoints allowed unsigned -----------------------------------------------------------------
-def parse_allow_unsigned(text: str) -> tuple[str, ...]:
-    """``allow_unsigned`` configuration: comma-separated items, each ``loopback`` (every link
-    whose peer is a 127.0.0.0/8 or ::1 address), ``all`` or an endpoint exactly as given to
-    ``--mavlink`` (``tcpin:127.0.0.1:5760``). ValueError on a malformed item."""
-    items = tuple(s.strip() for s in text.split(",") if s.strip())
-    for it in items:
-        if it in ("loopback", "all"):
-            continue
-        parts = it.split(":")
-        if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "tcpin", "tcp", "udp") or not parts[2].isdigit():
-            raise ValueError(f"allow_unsigned item {it!r}: expected loopback, all or KIND:HOST:PORT "
-                             "(an endpoint as given to --mavlink)")
-    return items
-
-
 def _is_loopback(host: str) -> bool:
     if host == "localhost":
         return True

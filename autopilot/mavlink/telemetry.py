@@ -2,7 +2,7 @@
 
 The flight-controller side publishes a :class:`VehicleSnapshot` (project frames: world ENU,
 body FLU); :class:`TelemetryBuilder` turns it into MAVLink messages (NED/FRD through
-``autopilot.frames``, global positions through ``autopilot.navigation.geodesy``);
+``autopilot.frames``, global positions through ``autopilot.geodesy``);
 :class:`StreamScheduler` decides which message is due on which link.
 
 Clocks: link-level status messages (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, SYSTEM_TIME,
@@ -46,7 +46,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from autopilot import frames  # noqa: E402
 from autopilot.modes import FlightMode  # noqa: E402
 from autopilot.nav_state import NavState  # noqa: E402
-from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.samples import TruthState  # noqa: E402
 
 def _boot_ms(s: "VehicleSnapshot") -> int:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from autopilot.configuration.loader import ConfigError, param
+from autopilot.config_loader import ConfigError, param
 
 
 @dataclass(frozen=True)

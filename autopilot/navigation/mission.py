@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission_items import *  # noqa: F401,F403
 from autopilot.navigation.mission_plan import *  # noqa: F401,F403
 from autopilot.navigation.mission_items import MissionItem, result_name  # noqa: F401

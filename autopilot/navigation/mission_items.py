@@ -19,7 +19,7 @@ Supported frames: MAV_FRAME_GLOBAL (0, altitude AMSL), GLOBAL_RELATIVE_ALT (3, a
 home), GLOBAL_INT (5, AMSL), GLOBAL_RELATIVE_ALT_INT (6, above home), LOCAL_NED (1) and LOCAL_ENU
 (4) with the origin at home, and MISSION (2) for items without a position (DO_CHANGE_SPEED,
 NAV_RETURN_TO_LAUNCH). Global frames convert to the local ENU frame around home
-(:mod:`autopilot.navigation.geodesy`; home may change while disarmed, see "Store semantics").
+(:mod:`autopilot.geodesy`; home may change while disarmed, see "Store semantics").
 
 Supported commands and the parameters read:
 
@@ -47,7 +47,7 @@ from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.navigation.geodesy import DEG_E7
+from autopilot.geodesy import DEG_E7
 
 
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from autopilot.frames import wrap_pi
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission_items import *  # noqa: F401,F403  (constants and MissionItem)
 from autopilot.navigation.mission_items import MissionItem
 

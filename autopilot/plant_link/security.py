@@ -44,10 +44,10 @@ import os
 import re
 from typing import TYPE_CHECKING, Iterable, Sequence
 
-from autopilot.configuration.loader import ConfigError
+from autopilot.config_loader import ConfigError
 
 if TYPE_CHECKING:
-    from autopilot.configuration.schema import LinkConfig, LinkTlsConfig
+    from autopilot.plant_link.config import LinkConfig, LinkTlsConfig
 
 ROLES = ("plant", "autopilot", "router")
 PLANT_PUBLISHES = ("sensors", "truth", "clock")

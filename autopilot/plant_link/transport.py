@@ -55,7 +55,7 @@ from autopilot.samples import RotorCommand
 if TYPE_CHECKING:  # zenoh is imported only when used
     import zenoh
 
-    from autopilot.configuration.schema import LinkConfig
+    from autopilot.plant_link.config import LinkConfig
 
 __all__ = ["LinkSecurityError", "PlantLinkClient", "autopilot_endpoints", "autopilot_zenoh_config",
            "check_link_files", "open_link_session", "plant_endpoint", "plant_endpoints", "plant_zenoh_config"]

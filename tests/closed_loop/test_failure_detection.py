@@ -40,7 +40,7 @@ from autopilot.commander.types import Event, EventKind, LandedState
 from autopilot.configuration import load_config
 from autopilot.estimation import make_estimator
 from autopilot.flight_core import FlightCore
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 from autopilot.samples import ImuSample, SensorFrame
 from sitl.plant import Plant

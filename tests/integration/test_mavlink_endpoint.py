@@ -22,11 +22,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.commander import Commander, NavigationPlanner, LinkStatus
 from autopilot.configuration import load_config
 from autopilot.mavlink import endpoint as endpoint_mod
-from autopilot.mavlink.endpoint import MavlinkEndpoint, default_endpoints
+from autopilot.mavlink.endpoint import MavlinkEndpoint
 from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
 from autopilot.mavlink.telemetry import TargetSnapshot
 from autopilot.nav_state import NavState
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
+from autopilot.ports import default_endpoints
 from autopilot.navigation.mission import MissionStore
 from autopilot.parameters import ParameterRegistry
 from helpers.mavlink_verbs import download_items, upload_items

@@ -20,7 +20,7 @@ from autopilot.failsafe_config import GCS_ACTION_RTL, FailsafeConfig
 from autopilot.modes import MODE_ACTION, FlightMode, ModeAction, decode_do_set_mode
 from autopilot.nav_state import NavState
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionItem, MissionStore
 
 DT_US = 20_000

@@ -114,7 +114,7 @@ def _server():
     from autopilot.commander import Commander, NavigationPlanner
     from autopilot.configuration import load_config
     from autopilot.mavlink.server import MavlinkServer
-    from autopilot.navigation.geodesy import LocalFrame
+    from autopilot.geodesy import LocalFrame
     from autopilot.navigation.mission import MissionStore
     from autopilot.parameters import ParameterRegistry
 

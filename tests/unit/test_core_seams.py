@@ -16,7 +16,7 @@ from autopilot.control.truth_estimator import TruthEstimator
 from autopilot.estimation.ekf import ErrorStateEkf
 from autopilot.mavlink.telemetry import DEFAULT_RATES_HZ, TelemetryBuilder
 from autopilot.nav_state import StateEstimator
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceWithState
 
 ROOT = Path(__file__).resolve().parents[2]

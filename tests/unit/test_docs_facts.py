@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 from autopilot.configuration.schema import LinkConfig
-from autopilot.mavlink.endpoint import DEFAULT_ENDPOINTS, DEFAULT_PORT_STEPS, default_endpoints
+from autopilot.ports import DEFAULT_ENDPOINTS, DEFAULT_PORT_STEPS, default_endpoints
 from autopilot.plant_link.schema import LinkKeys, link_keys
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,7 +63,7 @@ def test_documented_default_mavlink_ports_are_the_endpoint_constants() -> None:
     assert "udpout 14550 + 14540, tcpin 5760; +10 I, the API port +I" in arch
     readme = (ROOT / "README.md").read_text()
     assert "GCS 14550 + 10 I, API 14540 + I, TCP 5760 + 10 I" in readme
-    endpoint_doc = (ROOT / "autopilot" / "mavlink" / "endpoint.py").read_text()
+    endpoint_doc = (ROOT / "autopilot" / "ports.py").read_text()  # the port rule (used by endpoint.py)
     assert "14560, 14541, 5770 for instance 1" in endpoint_doc
 
 

@@ -18,7 +18,7 @@ from autopilot.failsafe_config import POS_ACTION_ALT_HOLD, POS_ACTION_REPORT, WI
 from autopilot.modes import FlightMode
 from autopilot.nav_state import NavState
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.navigation.geodesy import GeoPoint, LocalFrame
+from autopilot.geodesy import GeoPoint, LocalFrame
 from gcs_tools.api import Home
 from gcs_tools.fleet import common_offsets_m, connect_strings, phases_deg
 from gcs_tools.fleet import parser as fleet_parser

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from gcs_tools.geodesy import enu_to_latlon, latlon_to_enu
 
 HOMES = [(47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0), (0.0, 179.999, 0.0), (69.6, 18.9, 1200.0)]

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.navigation.geodesy import (
+from autopilot.geodesy import (
     WGS84_A_M,
     WGS84_E2,
     LocalFrame,

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.mission_protocol import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT_S, MissionProtocol
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 
 HOME = (47.397742, 8.545594, 488.0)

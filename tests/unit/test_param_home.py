@@ -13,7 +13,7 @@ import pytest
 from param_rig import Rig
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, MissionItem
 
 DLAT = 0.001  # ~111 m north

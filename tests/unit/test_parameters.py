@@ -8,7 +8,7 @@ import math
 import pytest
 
 from autopilot.configuration import load_config
-from autopilot.configuration.loader import iter_leaves
+from autopilot.config_loader import iter_leaves
 from autopilot.parameters import (
     PARAM_ID_MAX_LEN,
     PARAM_ID_OVERRIDES,

@@ -34,7 +34,7 @@ from autopilot.mavlink.telemetry import (
     StreamScheduler,
 )
 from autopilot.nav_state import NavState
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
 from autopilot.parameters import ParameterRegistry
 from helpers.processes import wait_until

@@ -11,7 +11,7 @@ from hypothesis import example, given, HealthCheck, settings
 from hypothesis import strategies as st
 
 from autopilot.navigation.config import NavigationConfig
-from autopilot.navigation.geodesy import LocalFrame
+from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_TAKEOFF,
@@ -484,7 +484,7 @@ def test_yaw_ramps_at_the_yaw_rate() -> None:
 def test_config_defaults_are_consistent() -> None:
     cfg = NavigationConfig()
     cfg.validate()
-    from autopilot.configuration.loader import ConfigError, build_section, read_toml
+    from autopilot.config_loader import ConfigError, build_section, read_toml
     from autopilot.configuration import DEFAULT_CONFIG_DIR
 
     raw = read_toml(DEFAULT_CONFIG_DIR / "navigation.toml")

@@ -24,7 +24,9 @@ Quantisation: MISSION_ITEM_INT and GLOBAL_POSITION_INT carry lat/lon as int32 de
 errs by at most ~0.8 cm horizontally. The float MISSION_ITEM carries lat/lon as float32 degrees,
 whose resolution is ~0.4 m at mid latitudes: prefer the INT message.
 
-Pure math: no I/O, no clock reads.
+Pure math: no I/O, no clock reads. Common layer (``docs/architecture.md`` "Layers"): the launcher
+(``sitl.fleet``, ``sitl.sim_vehicle``) places homes with it, the flight software maps missions and
+telemetry with it; the ``[home]`` section (:class:`HomeConfig`) is declared here.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.config_loader import param
+
 # WGS-84 ellipsoid
 WGS84_A_M = 6378137.0
 WGS84_F = 1.0 / 298.257223563
@@ -42,6 +46,16 @@ WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 WGS84_EP2 = WGS84_E2 / (1.0 - WGS84_E2)  # second eccentricity squared
 
 DEG_E7 = 1.0e7  # MAVLink int lat/lon scale
+
+
+@dataclass(frozen=True)
+class HomeConfig:
+    """Home: the origin of the local frame, for geodesy at the MAVLink boundary. Parameters
+    HOME_LAT, HOME_LON, HOME_ALT change it while disarmed only (``autopilot.process``)."""
+
+    lat_deg: float = param(47.397742, unit="deg", lo=-90.0, hi=90.0, doc="home latitude (WGS-84)")
+    lon_deg: float = param(8.545594, unit="deg", lo=-180.0, hi=180.0, doc="home longitude (WGS-84)")
+    alt_m: float = param(488.0, unit="m", lo=-1000.0, hi=10000.0, doc="home altitude AMSL")
 
 
 @dataclass(frozen=True)
