@@ -68,6 +68,7 @@ from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 from autopilot.config_loader import ConfigError, iter_leaves
+from autopilot.configuration import load_config
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig
@@ -676,8 +677,6 @@ def naming_table(specs: list[ParamSpec]) -> str:
 def main(argv: list[str] | None = None) -> None:  # pragma: no cover - documentation helper
     """Print the parameter table: ``python -m autopilot.parameters [--names]``."""
     import argparse
-
-    from autopilot.configuration import load_config
 
     p = argparse.ArgumentParser(prog="python -m autopilot.parameters", description=main.__doc__)
     p.add_argument("--names", action="store_true", help="how each id is formed (rule or explicit name)")

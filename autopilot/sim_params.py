@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from typing import TYPE_CHECKING, Any
+from typing import Any, Callable, Protocol
 
 from autopilot.configuration import Config
 from autopilot.config_loader import param
 from autopilot.plant_link import sim_settings
 from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
-
-if TYPE_CHECKING:
-    from autopilot.parameters import ParameterRegistry
 
 log = logging.getLogger("autopilot")
 
@@ -66,6 +63,19 @@ def sim_values(section: Any) -> dict[str, float]:
 SIM_EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
 
 
+class SectionRegistry(Protocol):
+    """What :class:`SimForwarder` needs of the parameter registry (``autopilot.parameters``
+    imports this module, so the registry is described here, not imported)."""
+
+    @property
+    def config(self) -> Config: ...
+
+    def section(self, name: str) -> Any: ...
+
+    def subscribe(self, section: str, apply: Callable[[Any], None], *,
+                  check: Callable[[Any], str | None] | None = None, owner: str = "") -> None: ...
+
+
 class SimForwarder:
     """Owner of the registry's ``sim`` section (the SIM_ parameters): the plant's settings.
 
@@ -78,7 +88,7 @@ class SimForwarder:
     to the next plant epoch.
     """
 
-    def __init__(self, registry: "ParameterRegistry") -> None:
+    def __init__(self, registry: SectionRegistry) -> None:
         self.scenario: dict[str, float] = sim_values(sim_section(registry.config))
         self.values: dict[str, float] = sim_values(registry.section("sim"))
         self.link: Any = None  # the plant link, from the first sensor frame on

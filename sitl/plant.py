@@ -61,10 +61,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from autopilot.configuration import Config
 from autopilot.plant_link import sim_settings
 from autopilot.samples import SensorFrame, TruthState
 from autopilot.vehicle_params import VehicleParams
@@ -73,6 +73,9 @@ from sitl.atmosphere import Atmosphere
 from sitl.dynamics import QuadrotorDynamics, RigidBodyModel, make_model
 from sitl.plant_config import UncertaintyScale
 from sitl.sensors import BaroSensor, HeadingSensor, ImuSensor, PositionSensor
+
+if TYPE_CHECKING:  # the composed configuration (autopilot/configuration): its type only
+    from autopilot.configuration import Config
 
 _rb_frame = kernels.rb_frame
 _UNCERTAINTY_FIELDS = ("mass", "arm_length", "thrust_coeff", "drag_coeff", "ixx", "iyy", "izz", "rotor_inertia")

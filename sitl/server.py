@@ -55,14 +55,17 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from autopilot import plant_link as pl
-from autopilot.configuration import Config
 from autopilot.plant_link import codec
 from autopilot.plant_link.security import plant_endpoints, session_config
 from autopilot.plant_link.transport import open_link_session
+
+if TYPE_CHECKING:  # the composed configuration (autopilot/configuration): its type only
+    from autopilot.configuration import Config
 
 log = logging.getLogger("sitl")
 

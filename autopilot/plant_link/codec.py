@@ -64,6 +64,7 @@ from autopilot.plant_link.schema import (
     WrongMessageType,
     WrongSize,
 )
+from autopilot.plant_link import sim_settings
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 _isfinite = math.isfinite
@@ -663,9 +664,7 @@ def encode_sim(name: str, value: float, *, instance: int, epoch: int) -> bytes:
         ValueError: unknown name, value not finite, not whole for an integer setting, or out of
         range (the reason in the message).
     """
-    from autopilot.plant_link.sim_settings import validate
-
-    reason = validate(name, value)
+    reason = sim_settings.validate(name, value)
     if reason is not None:
         raise ValueError(reason)
     return _encode_sim_setting(SimValue(name, float(value)), instance=instance, epoch=epoch)

@@ -6,14 +6,15 @@
    inside functions are edges too; imports under ``if TYPE_CHECKING:`` are not. Importing
    ``a.b.c`` also runs ``a/__init__`` and ``a/b/__init__``: those are edges as well, except into
    the importing module's own packages (they are always initialised first).
-3. The common layer imports nothing else of the project; the plant and the launcher import from
-   ``autopilot`` only the common layer and the configuration composition point, and importing
-   them loads no flight-software module beyond the configuration sections.
+3. The common layer imports nothing else of the project; the plant imports from ``autopilot``
+   only the common layer, the launcher also the configuration composition point, and importing
+   the launcher loads no flight-software module beyond the configuration sections.
 """
 
 from __future__ import annotations
 
 import ast
+import functools
 import json
 import os
 import subprocess
@@ -46,13 +47,18 @@ COMPOSITION = ("autopilot.configuration", "autopilot.configuration.*")
 #: ``__init__`` modules on the way are listed too; they import nothing.)
 SECTIONS = ("autopilot.failsafe_config", "autopilot.navigation", "autopilot.navigation.config",
             "autopilot.mavlink", "autopilot.mavlink.signing_keys", "sitl.plant_config")
-#: The plant and the launcher: they must not stand on flight-software internals. (The in-process
-#: closed loops of sitl, evaluate / campaign* / starved_loop, run the flight software on purpose.)
-PLANT_AND_LAUNCHER = (
-    "sitl", "sitl.__main__", "sitl.plant", "sitl.plant_config", "sitl.dynamics", "sitl.kernels",
-    "sitl.atmosphere", "sitl.sensors", "sitl.server", "sitl.truth_log", "sitl.sim_vehicle",
-    "sitl.fleet", "sitl.router", "sitl.certs", "sitl.process_group",
+#: The plant: it imports from autopilot only the common layer (the configuration it is given
+#: is the composed one, a type only).
+PLANT = (
+    "sitl.plant", "sitl.plant_config", "sitl.dynamics", "sitl.kernels", "sitl.atmosphere",
+    "sitl.sensors", "sitl.server", "sitl.truth_log",
 )
+#: The launcher and the plant's entry points: they load the configuration, so they may import the
+#: composition point too. (The in-process closed loops of sitl, evaluate / campaign* /
+#: starved_loop, run the flight software on purpose and are in neither list.)
+LAUNCHER = ("sitl", "sitl.__main__", "sitl.sim_vehicle", "sitl.fleet", "sitl.router", "sitl.certs",
+            "sitl.process_group")
+PLANT_AND_LAUNCHER = PLANT + LAUNCHER
 
 
 def _within(name: str, patterns: tuple[str, ...]) -> bool:
@@ -60,6 +66,7 @@ def _within(name: str, patterns: tuple[str, ...]) -> bool:
     return name in patterns or any(p.endswith(".*") and name.startswith(p[:-1]) for p in patterns)
 
 
+@functools.cache
 def project_modules() -> dict[str, Path]:
     out = {}
     for pkg in PACKAGES:
@@ -92,13 +99,19 @@ def _imports(tree: ast.AST):
 
 def direct_imports(modules: dict[str, Path]) -> dict[str, set[str]]:
     """Project module -> the project modules its import statements name (resolved to modules)."""
+    return {m: set(ts) for m, ts in _direct_imports(tuple(sorted(modules.items()))).items()}
+
+
+@functools.cache
+def _direct_imports(items: tuple[tuple[str, Path], ...]) -> dict[str, frozenset[str]]:
+    modules = dict(items)
 
     def resolve(name: str) -> str | None:
         while name and name not in modules:
             name = name.rpartition(".")[0]
         return name or None
 
-    graph: dict[str, set[str]] = {}
+    graph: dict[str, frozenset[str]] = {}
     for mod, path in modules.items():
         is_pkg = path.name == "__init__.py"
         targets: set[str] = set()
@@ -116,7 +129,7 @@ def direct_imports(modules: dict[str, Path]) -> dict[str, set[str]]:
             for name in names:
                 if name.split(".")[0] in PACKAGES and (target := resolve(name)) and target != mod:
                     targets.add(target)
-        graph[mod] = targets
+        graph[mod] = frozenset(targets)
     return graph
 
 
@@ -188,7 +201,7 @@ def test_plant_and_launcher_import_only_the_common_layer():
     graph = direct_imports(modules)
     assert set(PLANT_AND_LAUNCHER) <= set(modules)
     bad = {m: sorted(t for t in graph[m]
-                     if t.startswith("autopilot") and not _within(t, COMMON + COMPOSITION))
+                     if t.startswith("autopilot") and not _within(t, COMMON + (() if m in PLANT else COMPOSITION)))
            for m in PLANT_AND_LAUNCHER}
     bad = {m: ts for m, ts in bad.items() if ts}
     assert not bad, f"plant / launcher modules import flight-software internals: {bad}"
@@ -232,9 +245,10 @@ def test_every_module_imports_alone():
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert not result["failures"], "modules that fail to import alone:\n" + "\n".join(
         f"{name}:\n{tb}" for name, tb in result["failures"].items())
-    # the plant and the launcher load no flight-software module beyond the configuration sections
-    allowed = COMMON + COMPOSITION + SECTIONS
-    leaks = {name: [m for m in result["loaded"][name] if m.startswith("autopilot") and not _within(m, allowed)]
+    # the plant loads nothing of autopilot but the common layer; the launcher nothing of the
+    # flight software beyond the configuration sections
+    leaks = {name: [m for m in result["loaded"][name] if m.startswith("autopilot") and not _within(
+                 m, COMMON if name in PLANT else COMMON + COMPOSITION + SECTIONS)]
              for name in PLANT_AND_LAUNCHER}
     leaks = {name: mods for name, mods in leaks.items() if mods}
     assert not leaks, f"importing the plant / launcher loads flight-software modules: {leaks}"
