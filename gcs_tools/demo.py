@@ -68,6 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="configuration override passed to the stack (repeatable)")
     p.add_argument("--timeout-s", type=float, default=900.0, help="wall-clock limit of the flight")
+    p.add_argument("--helix-duration", type=float, default=None, metavar="S",
+                   help="helix time span in s (gcs-helix --duration; default 60, the paper's; 15 flies it 4x as fast)")
     return p
 
 
@@ -86,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     tcp_port = 5760 + 10 * args.instance
     helix_cmd = [sys.executable, "-m", "gcs_tools.helix", "--connect", f"tcp:127.0.0.1:{tcp_port}",
                  "--out", str(out), "--timeout-s", str(args.timeout_s), "--connect-timeout-s", "60"]
+    if args.helix_duration is not None:
+        helix_cmd += ["--duration", repr(float(args.helix_duration))]
 
     print(f"demo: starting the stack ({scenario}, speedup {args.speedup}, seed {args.seed})", flush=True)
     t_wall0 = time.monotonic()
