@@ -28,7 +28,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from autopilot.mavlink.signing import SigningState, VehicleSigning, passphrase_to_key  # noqa: E402
+from autopilot.mavlink.signature import passphrase_to_key  # noqa: E402
+from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
+from autopilot.mavlink.signing_policy import SigningState  # noqa: E402
 
 KEY = passphrase_to_key("benchmark")
 

@@ -45,7 +45,7 @@ that arrives (and every one still queued) is dropped and counted in ``rx_muted``
 heartbeat tracking, so :meth:`~MavlinkEndpoint.gcs_seen` stops advancing and the GCS-loss failsafe
 runs as on a real link loss. Sending is unaffected (telemetry still goes out).
 
-MAVLink 2 signing (``autopilot/mavlink/signing.py``, ``signing=`` a
+MAVLink 2 signing (``autopilot/mavlink/signing.py`` and its parts, ``signing=`` a
 :class:`~autopilot.mavlink.signing.VehicleSigning`): with a key active every frame sent is
 signed (each channel its own link id, the channel's ``link_id`` modulo 256) and every frame
 received is checked in the I/O thread, right after the mute and before anything else looks at
@@ -71,7 +71,8 @@ from typing import Any, Callable
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from autopilot.mavlink.signing import VehicleSigning, Verdict  # noqa: E402
+from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
+from autopilot.mavlink.signing_policy import Verdict  # noqa: E402
 
 DEFAULT_ENDPOINTS = ("udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540", "tcpin:127.0.0.1:5760")
 #: Port step per instance of each default endpoint: ArduPilot's + 10 for the ground-station port

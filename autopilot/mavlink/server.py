@@ -59,7 +59,7 @@ from autopilot.mavlink.commands import (  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
-from autopilot.mavlink.signing import SIGNATURE_BLOCK_LEN  # noqa: E402
+from autopilot.mavlink.signature import SIGNATURE_BLOCK_LEN  # noqa: E402
 from autopilot.mavlink.telemetry import (  # noqa: E402
     MIN_INTERVAL_US,
     STREAM_FRAME_BYTES,
