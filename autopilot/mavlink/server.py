@@ -18,7 +18,7 @@ custom_mode), REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_N
 LOCAL_OFFSET_NED, position targets) and SET_POSITION_TARGET_GLOBAL_INT (GLOBAL_INT,
 GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` and dropped.
 
-MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.commands.FailureInjector` (its SIM_
+MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.failure_injection.FailureInjector` (its SIM_
 settings are set through the parameter protocol, :meth:`ParamProtocol.set_values`; the
 MAVLink-signal failure mutes the endpoint's receive side, :meth:`MavlinkEndpoint.mute_rx`).
 
@@ -53,10 +53,10 @@ from autopilot.mavlink.commands import (  # noqa: E402
     UNSUPPORTED,
     Command,
     CommandDispatcher,
-    FailureInjector,
     Outcome,
 )
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
+from autopilot.mavlink.failure_injection import FailureInjector  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
 from autopilot.mavlink.signature import SIGNATURE_BLOCK_LEN  # noqa: E402
