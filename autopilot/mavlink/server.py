@@ -36,7 +36,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
@@ -537,96 +537,146 @@ class MavlinkServer:
         return self.builder.build(name, snapshot, self.unix_clock())
 
     def execute(self, cmd: Command, now_s: float) -> Outcome:
+        """Run one command (:class:`~autopilot.mavlink.commands.CommandTarget`): its handler in
+        :attr:`COMMAND_HANDLERS`; a command without one is UNSUPPORTED."""
+        handler = self.COMMAND_HANDLERS.get(cmd.command)
+        if handler is None:
+            return Outcome(UNSUPPORTED)
+        return handler(self, cmd, now_s)
+
+    def _cmd_component_arm_disarm(self, cmd: Command, now_s: float) -> Outcome:
         c = self.commander
-        n = cmd.command
-        if n == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = _int(round(cmd.param2) if math.isfinite(cmd.param2) else cmd.param2) == FORCE_MAGIC
-            if cmd.param1 == 1.0:
-                return self._decision(c.arm(force))
-            if cmd.param1 == 0.0:
-                return self._decision(c.disarm(force))
-            return Outcome(mavlink.MAV_RESULT_DENIED, "ARM_DISARM param1 must be 0 or 1")
-        if n == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt = cmd.z
-            if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-                alt = cmd.z - self.frame.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
-            return self._decision(c.takeoff(alt))
-        if n == mavlink.MAV_CMD_NAV_LAND:
-            return self._decision(c.land())
-        if n == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return self._decision(c.rtl())
-        if n == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
-            return self._decision(c.set_mode(FlightMode.LOITER))
-        if n == mavlink.MAV_CMD_MISSION_START:
-            return self._decision(c.mission_start(max(0, _int(cmd.param1, 0))))
-        if n == mavlink.MAV_CMD_DO_SET_MODE:
-            return self._decision(c.set_mode(decode_do_set_mode(cmd.param1, cmd.param2, cmd.param3)))
-        if n == mavlink.MAV_CMD_DO_PAUSE_CONTINUE:
-            return self._decision(c.set_mode(FlightMode.AUTO if cmd.param1 == 1.0 else FlightMode.LOITER))
-        if n == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            kind = {0: "cruise", 1: "cruise", 2: "climb", 3: "descent"}.get(_int(cmd.param1))
-            if kind is None:
-                return Outcome(DENIED, f"DO_CHANGE_SPEED speed type {cmd.param1:g} not supported")
-            return self._decision(c.change_speed(kind, cmd.param2))
-        if n == mavlink.MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = _int(cmd.param1)
-            if seq < 0:
-                return Outcome(DENIED, "DO_SET_MISSION_CURRENT: bad seq")
-            if not self.missions.set_current(seq):
-                return Outcome(DENIED, f"no mission item {seq}")
-            self._post(self.mav.mission_current_encode(*self._mc_fields()), None)
-            return Outcome(ACCEPTED)
-        if n == mavlink.MAV_CMD_DO_REPOSITION:
-            if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
-                return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
-            rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-            alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.frame.home.alt_amsl_m)
-            target = (self.frame.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.frame.global_to_enu(cmd.x, cmd.y, alt))
-            if c.mode != FlightMode.GUIDED and c.flying:
-                c.set_mode(FlightMode.GUIDED)
-            yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))
-            return self._decision(c.guided_target(target, yaw))
-        if n == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            mid = _int(cmd.param1)
-            ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, mid, cmd.param2)
-            if ok and 0 < cmd.param2 < MIN_INTERVAL_US:
-                # capped at MAX_RATE_HZ: accepted, and the interval in effect follows the ACK
-                self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)),
-                           cmd.link_id)
-            return Outcome(ACCEPTED if ok else UNSUPPORTED)
-        if n == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
-            mid = _int(cmd.param1)
-            self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)), cmd.link_id)
-            return Outcome(ACCEPTED)
-        if n == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            m = self._message_by_id(_int(cmd.param1))
-            if m is None:
-                return Outcome(UNSUPPORTED)
+        force = _int(round(cmd.param2) if math.isfinite(cmd.param2) else cmd.param2) == FORCE_MAGIC
+        if cmd.param1 == 1.0:
+            return self._decision(c.arm(force))
+        if cmd.param1 == 0.0:
+            return self._decision(c.disarm(force))
+        return Outcome(mavlink.MAV_RESULT_DENIED, "ARM_DISARM param1 must be 0 or 1")
+
+    def _cmd_nav_takeoff(self, cmd: Command, now_s: float) -> Outcome:
+        c = self.commander
+        alt = cmd.z
+        if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+            alt = cmd.z - self.frame.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
+        return self._decision(c.takeoff(alt))
+
+    def _cmd_nav_land(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.land())
+
+    def _cmd_nav_return_to_launch(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.rtl())
+
+    def _cmd_nav_loiter_unlim(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.set_mode(FlightMode.LOITER))
+
+    def _cmd_mission_start(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.mission_start(max(0, _int(cmd.param1, 0))))
+
+    def _cmd_do_set_mode(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.set_mode(decode_do_set_mode(cmd.param1, cmd.param2, cmd.param3)))
+
+    def _cmd_do_pause_continue(self, cmd: Command, now_s: float) -> Outcome:
+        return self._decision(self.commander.set_mode(FlightMode.AUTO if cmd.param1 == 1.0 else FlightMode.LOITER))
+
+    def _cmd_do_change_speed(self, cmd: Command, now_s: float) -> Outcome:
+        c = self.commander
+        kind = {0: "cruise", 1: "cruise", 2: "climb", 3: "descent"}.get(_int(cmd.param1))
+        if kind is None:
+            return Outcome(DENIED, f"DO_CHANGE_SPEED speed type {cmd.param1:g} not supported")
+        return self._decision(c.change_speed(kind, cmd.param2))
+
+    def _cmd_do_set_mission_current(self, cmd: Command, now_s: float) -> Outcome:
+        seq = _int(cmd.param1)
+        if seq < 0:
+            return Outcome(DENIED, "DO_SET_MISSION_CURRENT: bad seq")
+        if not self.missions.set_current(seq):
+            return Outcome(DENIED, f"no mission item {seq}")
+        self._post(self.mav.mission_current_encode(*self._mc_fields()), None)
+        return Outcome(ACCEPTED)
+
+    def _cmd_do_reposition(self, cmd: Command, now_s: float) -> Outcome:
+        c = self.commander
+        if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
+            return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
+        rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.frame.home.alt_amsl_m)
+        target = (self.frame.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.frame.global_to_enu(cmd.x, cmd.y, alt))
+        if c.mode != FlightMode.GUIDED and c.flying:
+            c.set_mode(FlightMode.GUIDED)
+        yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))
+        return self._decision(c.guided_target(target, yaw))
+
+    def _cmd_set_message_interval(self, cmd: Command, now_s: float) -> Outcome:
+        mid = _int(cmd.param1)
+        ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, mid, cmd.param2)
+        if ok and 0 < cmd.param2 < MIN_INTERVAL_US:
+            # capped at MAX_RATE_HZ: accepted, and the interval in effect follows the ACK
+            self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)),
+                       cmd.link_id)
+        return Outcome(ACCEPTED if ok else UNSUPPORTED)
+
+    def _cmd_get_message_interval(self, cmd: Command, now_s: float) -> Outcome:
+        mid = _int(cmd.param1)
+        self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)), cmd.link_id)
+        return Outcome(ACCEPTED)
+
+    def _cmd_request_message(self, cmd: Command, now_s: float) -> Outcome:
+        m = self._message_by_id(_int(cmd.param1))
+        if m is None:
+            return Outcome(UNSUPPORTED)
+        self._post(m, cmd.link_id)
+        return Outcome(ACCEPTED)
+
+    def _cmd_request_autopilot_capabilities(self, cmd: Command, now_s: float) -> Outcome:
+        self._post(self.autopilot_version_msg(), cmd.link_id)
+        return Outcome(ACCEPTED)
+
+    def _cmd_get_home_position(self, cmd: Command, now_s: float) -> Outcome:
+        m = self._message_by_id(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+        if m is not None:
             self._post(m, cmd.link_id)
-            return Outcome(ACCEPTED)
-        if n == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._post(self.autopilot_version_msg(), cmd.link_id)
-            return Outcome(ACCEPTED)
-        if n == mavlink.MAV_CMD_GET_HOME_POSITION:
-            m = self._message_by_id(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
-            if m is not None:
-                self._post(m, cmd.link_id)
-            return Outcome(ACCEPTED)
-        if n == mavlink.MAV_CMD_DO_SET_HOME:
-            # home is the origin of the local frame: it moves only by parameter, disarmed
-            return Outcome(DENIED, "DO_SET_HOME not supported: set HOME_LAT, HOME_LON, HOME_ALT (disarmed)",
-                           mavlink.MAV_SEVERITY_WARNING)
-        if n == mavlink.MAV_CMD_INJECT_FAILURE:
-            return self.failures.execute(cmd)
-        if n == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
-            if self.on_calibrate is None:
-                return Outcome(UNSUPPORTED)
-            if c.armed:
-                return Outcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Calibration refused: armed")
-            self.on_calibrate()
-            nav_ok = lambda: c.nav is not None and c.nav.converged and c.nav.healthy  # noqa: E731
-            return Outcome(IN_PROGRESS, "Estimator re-alignment started", running=_Calibration(nav_ok, now_s))
-        return Outcome(UNSUPPORTED)
+        return Outcome(ACCEPTED)
+
+    def _cmd_do_set_home(self, cmd: Command, now_s: float) -> Outcome:
+        # home is the origin of the local frame: it moves only by parameter, disarmed
+        return Outcome(DENIED, "DO_SET_HOME not supported: set HOME_LAT, HOME_LON, HOME_ALT (disarmed)",
+                       mavlink.MAV_SEVERITY_WARNING)
+
+    def _cmd_inject_failure(self, cmd: Command, now_s: float) -> Outcome:
+        return self.failures.execute(cmd)
+
+    def _cmd_preflight_calibration(self, cmd: Command, now_s: float) -> Outcome:
+        c = self.commander
+        if self.on_calibrate is None:
+            return Outcome(UNSUPPORTED)
+        if c.armed:
+            return Outcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Calibration refused: armed")
+        self.on_calibrate()
+        nav_ok = lambda: c.nav is not None and c.nav.converged and c.nav.healthy  # noqa: E731
+        return Outcome(IN_PROGRESS, "Estimator re-alignment started", running=_Calibration(nav_ok, now_s))
+
+    #: MAV_CMD id -> handler: every command the vehicle executes (any other is UNSUPPORTED).
+    COMMAND_HANDLERS: ClassVar[dict[int, Callable[["MavlinkServer", Command, float], Outcome]]] = {
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_component_arm_disarm,
+        mavlink.MAV_CMD_NAV_TAKEOFF: _cmd_nav_takeoff,
+        mavlink.MAV_CMD_NAV_LAND: _cmd_nav_land,
+        mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _cmd_nav_return_to_launch,
+        mavlink.MAV_CMD_NAV_LOITER_UNLIM: _cmd_nav_loiter_unlim,
+        mavlink.MAV_CMD_MISSION_START: _cmd_mission_start,
+        mavlink.MAV_CMD_DO_SET_MODE: _cmd_do_set_mode,
+        mavlink.MAV_CMD_DO_PAUSE_CONTINUE: _cmd_do_pause_continue,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED: _cmd_do_change_speed,
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _cmd_do_set_mission_current,
+        mavlink.MAV_CMD_DO_REPOSITION: _cmd_do_reposition,
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
+        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
+        mavlink.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
+        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_autopilot_capabilities,
+        mavlink.MAV_CMD_GET_HOME_POSITION: _cmd_get_home_position,
+        mavlink.MAV_CMD_DO_SET_HOME: _cmd_do_set_home,
+        mavlink.MAV_CMD_INJECT_FAILURE: _cmd_inject_failure,
+        mavlink.MAV_CMD_PREFLIGHT_CALIBRATION: _cmd_preflight_calibration,
+    }
 
     def _mc_fields(self) -> tuple[int, int, int, int]:
         seq, total, state = self.commander.mission_progress()
