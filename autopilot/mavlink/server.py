@@ -9,7 +9,7 @@ per-link queues, which drop the oldest), runs protocol timers, forwards the comm
 (STATUSTEXT, MISSION_ITEM_REACHED, MISSION_CURRENT) and then sends the telemetry that is due.
 
 Send priority: protocol replies (COMMAND_ACK, MISSION_*, PARAM_VALUE, STATUSTEXT, MESSAGE_INTERVAL,
-...) are sent at once, are charged to the link's :class:`~autopilot.mavlink.telemetry.SendBudget`
+...) are sent at once, are charged to the link's :class:`~autopilot.mavlink.stream_scheduler.SendBudget`
 and are never refused; streams come last in the call and get what the budget leaves (the rest
 is skipped and counted per link: :meth:`MavlinkServer.telemetry_dropped`).
 
@@ -60,18 +60,17 @@ from autopilot.mavlink.failure_injection import FailureInjector  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
 from autopilot.mavlink.signature import SIGNATURE_BLOCK_LEN  # noqa: E402
-from autopilot.mavlink.telemetry import (  # noqa: E402
+from autopilot.mavlink.stream_scheduler import (  # noqa: E402
     MIN_INTERVAL_US,
     STREAM_FRAME_BYTES,
     STREAM_MSGS_PER_CALL,
+    STREAMABLE,
     SendBudget,
     StreamScheduler,
     WALL_CLOCK_MESSAGES,
-    TelemetryBuilder,
-    VehicleSnapshot,
     frame_bytes,
-    statustext_messages,
 )
+from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleSnapshot, statustext_messages  # noqa: E402
 from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
@@ -528,8 +527,6 @@ class MavlinkServer:
             seq, total, state = self.commander.mission_progress()
             return self.mav.mission_current_encode(seq, total, int(state),
                                                    1 if self.commander.mode == FlightMode.AUTO else 0)
-        from autopilot.mavlink.telemetry import STREAMABLE
-
         name = STREAMABLE.get(msg_id)
         snapshot = self.current_snapshot()
         if name is None or snapshot is None:

@@ -41,7 +41,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.mavlink.telemetry import DEFAULT_RATES_HZ, WALL_CLOCK_MESSAGES
+from autopilot.mavlink.stream_scheduler import DEFAULT_RATES_HZ, WALL_CLOCK_MESSAGES
 from helpers.processes import ProcessManager
 
 from helpers.stack import SimVehicle  # noqa: E402  (one stack helper for the e2e set)

@@ -14,7 +14,8 @@ import pytest
 from autopilot.configuration import load_config
 from autopilot.control.truth_estimator import TruthEstimator
 from autopilot.estimation.ekf import ErrorStateEkf
-from autopilot.mavlink.telemetry import DEFAULT_RATES_HZ, TelemetryBuilder
+from autopilot.mavlink.stream_scheduler import DEFAULT_RATES_HZ
+from autopilot.mavlink.telemetry import TelemetryBuilder
 from autopilot.nav_state import StateEstimator
 from autopilot.navigation.geodesy import LocalFrame
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceWithState

@@ -22,7 +22,7 @@ from autopilot.configuration import load_config
 from autopilot.mavlink import endpoint as endpoint_mod
 from autopilot.mavlink.endpoint import MavlinkEndpoint, Received
 from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
-from autopilot.mavlink.telemetry import (
+from autopilot.mavlink.stream_scheduler import (
     DATA_STREAM_GROUPS,
     DEFAULT_RATES_HZ,
     MAX_RATE_HZ,
