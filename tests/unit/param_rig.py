@@ -19,7 +19,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.configuration import load_config
-from autopilot.mavlink.endpoint import Received
+from autopilot.mavlink.links import Received
 from autopilot.plant_link import SensorMessage, decode_truth, encode_truth
 from autopilot.process import AutopilotProcess
 from sitl.plant import Plant

@@ -20,7 +20,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.commander import Commander, LinkStatus, NavigationPlanner
 from autopilot.configuration import load_config
 from autopilot.mavlink import endpoint as endpoint_mod
-from autopilot.mavlink.endpoint import MavlinkEndpoint, Received
+from autopilot.mavlink.endpoint import MavlinkEndpoint
+from autopilot.mavlink.links import Received
 from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
 from autopilot.mavlink.stream_scheduler import (
     DATA_STREAM_GROUPS,
