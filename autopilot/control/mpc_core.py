@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import osqp
@@ -143,6 +143,16 @@ class MpcResult:
     iterations: int = 0
 
 
+class _StepLayout(NamedTuple):
+    """Offsets of the parts of the per-step data vector w of :class:`CondensedMpc`."""
+
+    u: int  # u(k-1)
+    c: int  # the model's constant term
+    lo: int  # polytope lower bounds
+    hi: int  # polytope upper bounds
+    n: int  # length of w
+
+
 class CondensedMpc:
     """Delta-u condensed MPC with a fixed-sparsity OSQP problem (see module docstring).
 
@@ -190,10 +200,42 @@ class CondensedMpc:
         if not (1 <= hu <= hp):
             raise ValueError(f"need 1 <= hu <= hp, got hu={hu}, hp={hp}")
         self.nx, self.nu, self.ny, self.hp, self.hu = nx, nu, ny, hp, hu
+        self._store_weights(q_weight, r_weight)
+        self._store_input_limits(u_min, u_max, du_min, du_max)
+        self._store_polytope(poly_matrix)
+        self.soft = tuple(soft_outputs)
+        self.ns = len(self.soft)
+        self.ndu = hu * nu
+        self.nz = self.ndu + self.ns
+        self._select_soft_rows(soft_steps)
+        a_pattern = self._constraint_pattern()
+        p_pattern = self._hessian_pattern(slack_weight_quadratic, slack_weight_linear)
+        self._setup_solver(p_pattern, a_pattern, osqp_settings)
+        layout = self._layout_step_data(reference_map)
+        self._build_step_map(layout, slack_weight_linear)
+        self._prepare_kernel_arrays()
+        self._sigma = 1.0
+        self._last_plan: np.ndarray | None = None
+        self._have_model = False
+        self.inject_failure = False  # tests: force the fallback path
+        # Model products of the last model update.
+        self._psi = self._ups = self._theta = self._xi = None
+        self._H = None
+
+    # ---- construction steps (in the order __init__ runs them) --------------------------------
+    def _store_weights(self, q_weight: np.ndarray, r_weight: np.ndarray) -> None:
+        """Q and R as diagonals over the horizons (a per-output weight repeats every step)."""
+        hp, hu, ny, nu = self.hp, self.hu, self.ny, self.nu
         q = np.asarray(q_weight, float)
         self.q_diag = np.broadcast_to(q, (hp, ny)).reshape(hp * ny).copy()
         r = np.asarray(r_weight, float)
         self.r_diag = np.broadcast_to(r, (hu, nu)).reshape(hu * nu).copy()
+
+    def _store_input_limits(self, u_min: Sequence[float], u_max: Sequence[float],
+                            du_min: Sequence[float] | None, du_max: Sequence[float] | None) -> None:
+        """The input box and the Delta-u box (which must contain 0), and the cumulative-sum
+        matrix that maps Delta-u to inputs."""
+        nu, hu = self.nu, self.hu
         self.u_min = np.asarray(u_min, float).copy()
         self.u_max = np.asarray(u_max, float).copy()
         if np.any(self.u_min > self.u_max):
@@ -203,7 +245,15 @@ class CondensedMpc:
         self.du_max = np.full(nu, np.inf) if du_max is None else np.asarray(du_max, float).copy()
         if np.any(self.du_min > 0) or np.any(self.du_max < 0):
             raise ValueError("the Delta-u box must contain 0")
-        self.soft = tuple(soft_outputs)
+        # Cumulative-sum matrix: u(k+j) = u(k-1) + sum_{m<=j} du(k+m).
+        self._lcum = np.kron(np.tril(np.ones((hu, hu))), np.eye(nu))
+        # Rate rows are redundant (and omitted) when the rate box is wider than the input box.
+        span = self.u_max - self.u_min
+        self._has_du_rows = bool(np.any(-self.du_min < span) or np.any(self.du_max < span))
+
+    def _store_polytope(self, poly_matrix: np.ndarray | None) -> None:
+        """The optional input polytope F u in [lo, hi], with its rows normalised."""
+        nu = self.nu
         self.poly = None if poly_matrix is None else np.asarray(poly_matrix, float).copy()
         self.nf = 0 if self.poly is None else self.poly.shape[0]
         self._poly_t = None if self.poly is None else self.poly.T
@@ -211,20 +261,11 @@ class CondensedMpc:
         # Row scaling of the polytope (its rows can be ~1e5 for rotor-speed limits): the QP sees
         # F_k / ||F_k|| with bounds scaled alike.
         self._poly_scale = None if self.poly is None else 1.0 / np.maximum(np.linalg.norm(self.poly, axis=1), 1e-300)
-        ns = len(self.soft)
-        self.ns = ns
-        ndu = hu * nu
-        self.ndu = ndu
-        nz = ndu + ns
 
-        # Cumulative-sum matrix: u(k+j) = u(k-1) + sum_{m<=j} du(k+m).
-        self._lcum = np.kron(np.tril(np.ones((hu, hu))), np.eye(nu))
-        # Rate rows are redundant (and omitted) when the rate box is wider than the input box.
-        span = self.u_max - self.u_min
-        self._has_du_rows = bool(np.any(-self.du_min < span) or np.any(self.du_max < span))
-
-        # Rows of Y that are soft-constrained: output s.index at the prediction steps in
-        # soft_steps (0-based: step i means y(k+i+1); default every step of the horizon).
+    def _select_soft_rows(self, soft_steps: Sequence[int] | None) -> None:
+        """Rows of Y that are soft-constrained: output s.index at the prediction steps in
+        soft_steps (0-based: step i means y(k+i+1); default every step of the horizon)."""
+        hp, ny, ns = self.hp, self.ny, self.ns
         steps = np.arange(hp) if soft_steps is None else np.unique(np.asarray(soft_steps, dtype=int))
         if steps.size == 0 or steps.min() < 0 or steps.max() >= hp:
             raise ValueError(f"soft_steps must lie in [0, {hp - 1}]")
@@ -236,7 +277,13 @@ class CondensedMpc:
         self._soft_ymax = np.array([s.y_max for s in self.soft for _ in steps])
         self._soft_ymin = np.array([s.y_min for s in self.soft for _ in steps])
 
-        # ---- constraint matrix pattern (rows, cols, const values, theta source) -------------
+    def _constraint_pattern(self) -> sp.csc_matrix:
+        """The constraint matrix A with its final sparsity (rows: Delta-u box, input box,
+        polytope, soft output limits, slack >= 0); the row slices, the constant entries and
+        which entries Theta_c fills at each model update. Returns A with zeros for Theta_c."""
+        hu, nu, ns, ndu, nz = self.hu, self.nu, self.ns, self.ndu, self.nz
+        steps = self._soft_steps
+        nss = steps.size
         rows: list[np.ndarray] = []
         cols: list[np.ndarray] = []
         vals: list[np.ndarray] = []
@@ -300,9 +347,12 @@ class CondensedMpc:
         src_csc = src_a[perm]
         self._a_theta_pos = np.nonzero(src_csc >= 0)[0]
         self._a_theta_src = src_csc[self._a_theta_pos]
-        a_pattern = sp.csc_matrix((self._a_const.copy(), pat.indices.copy(), pat.indptr.copy()), shape=(self.m, nz))
+        return sp.csc_matrix((self._a_const.copy(), pat.indices.copy(), pat.indptr.copy()), shape=(self.m, nz))
 
-        # ---- P pattern: dense upper triangle of H, then the slack diagonal --------------------
+    def _hessian_pattern(self, slack_weight_quadratic: float, slack_weight_linear: float) -> sp.csc_matrix:
+        """P's sparsity: the dense upper triangle of H, then the slack diagonal (and the slack
+        penalty's linear term)."""
+        ndu, ns, nz = self.ndu, self.ns, self.nz
         pr, pc = [], []
         for j in range(ndu):
             pr.extend(range(j + 1))
@@ -316,7 +366,12 @@ class CondensedMpc:
         p_data = np.ones(indices.size)
         p_pattern = sp.csc_matrix((p_data, indices, indptr), shape=(nz, nz))
         self._q_slack = np.full(ns, float(slack_weight_linear))
+        return p_pattern
 
+    def _setup_solver(self, p_pattern: sp.csc_matrix, a_pattern: sp.csc_matrix, osqp_settings: dict | None) -> None:
+        """OSQP set up once with placeholder data of the final sparsity (a valid convex problem);
+        every later update only replaces values."""
+        nz = self.nz
         # Defaults = config/controller.toml [controller.solver] (measured there).
         settings = dict(
             verbose=False, warm_starting=True, polishing=False, eps_abs=3e-6, eps_rel=3e-6,
@@ -324,7 +379,6 @@ class CondensedMpc:
         )
         settings.update(osqp_settings or {})
         self._settings = settings
-        # Placeholder data: a valid convex problem with the final sparsity.
         p0 = p_pattern.copy()
         p0.data = np.concatenate([np.where(self._p_rows == self._p_cols, 1.0, 0.0), self._p_slack])
         self._solver = osqp.OSQP()
@@ -333,7 +387,10 @@ class CondensedMpc:
         self._solver.setup(p0, np.zeros(nz), a_pattern, lo0, hi0, **settings)
         self._raw = getattr(self._solver, "_solver", None)
 
-        # ---- per-step data w = (x, u(k-1), c, r, poly_lo, poly_hi) and (q, l, u) = k0 + K w ----
+    def _layout_step_data(self, reference_map: np.ndarray | None) -> _StepLayout:
+        """The per-step data vector w = (x, u(k-1), c, r, poly_lo, poly_hi) with a view of each
+        part, and the output vector (q, l, u) with its views; returns the offsets in w."""
+        nx, nu, ny, hp, nz = self.nx, self.nu, self.ny, self.hp, self.nz
         if reference_map is None:
             self._ref_map = None
             nr = hp * ny
@@ -358,12 +415,20 @@ class CondensedMpc:
         self.w_hi = self._w[ohi:nw]
         self._w_model = slice(ox, orr)  # (x, u(k-1), c): the columns of [Psi Upsilon Xi]
         self._w_ref = slice(orr, olo)
-        self.nz = nz
         n_out = nz + 2 * self.m
         self._out = np.empty(n_out)
         self._q_view = self._out[:nz]
         self._l_view = self._out[nz:nz + self.m]
         self._u_view = self._out[nz + self.m:]
+        return _StepLayout(u=ou, c=oc, lo=olo, hi=ohi, n=nw)
+
+    def _build_step_map(self, layout: _StepLayout, slack_weight_linear: float) -> None:
+        """The affine map (q, l, u) = k0 + K w of the parts that do not depend on the model:
+        the Delta-u and input boxes, the polytope and the slack rows (the model's columns are
+        filled by each model update)."""
+        nu, hu, ns, ndu, nz, nf = self.nu, self.hu, self.ns, self.ndu, self.nz, self.nf
+        ou, oc, olo, ohi, nw = layout
+        n_out = nz + 2 * self.m
         k0 = np.zeros(n_out)
         K = np.zeros((n_out, nw))
         lo_off, hi_off = nz, nz + self.m
@@ -400,25 +465,23 @@ class CondensedMpc:
             self._rows_soft_lo = lo_off + np.arange(self._row_soft_lo.start, self._row_soft_lo.stop)
             k0[self._rows_soft_hi] = self._soft_ymax
             k0[self._rows_soft_lo] = self._soft_ymin
+        self._k0 = k0
+        self._K = K
+
+    def _prepare_kernel_arrays(self) -> None:
+        """The index arrays the compiled kernels take (int64), the kernels compiled, and the P
+        and A value buffers that model updates fill."""
+        ns, ndu = self.ns, self.ndu
         self._soft_rows_flat = self._soft_rows.ravel().astype(np.int64)
         self._k_soft_hi = self._rows_soft_hi.astype(np.int64) if ns else np.zeros(0, dtype=np.int64)
         self._k_soft_lo = self._rows_soft_lo.astype(np.int64) if ns else np.zeros(0, dtype=np.int64)
         self._a_theta_pos = self._a_theta_pos.astype(np.int64)
         self._a_theta_src = self._a_theta_src.astype(np.int64)
         _k.warm_up()
-        self._k0 = k0
-        self._K = K
         self._p_flat = (self._p_rows * ndu + self._p_cols).astype(np.int64)  # P data = (2 sigma H).flat[_p_flat]
         self._px = np.empty(self._p_rows.size + ns)
         self._px[self._p_rows.size:] = self._p_slack
         self._ax = self._a_const.copy()
-        self._sigma = 1.0
-        self._last_plan: np.ndarray | None = None
-        self._have_model = False
-        self.inject_failure = False  # tests: force the fallback path
-        # Model products of the last model update.
-        self._psi = self._ups = self._theta = self._xi = None
-        self._H = None
 
     # ------------------------------------------------------------------------------------------
     def set_model(self, A: np.ndarray, B: np.ndarray, C: np.ndarray) -> None:
