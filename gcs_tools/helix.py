@@ -50,7 +50,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -333,13 +333,27 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
 
     Returns facts about the flight; raises :class:`ExitError` with the exit status on failure.
     """
-    off = 1 if home_item_sent else 0
-    home = mission.home
     t_deadline = time.monotonic() + timeout_s
 
     def left() -> float:
         return max(1.0, t_deadline - time.monotonic())
 
+    _upload_and_verify(vehicle, upload_items, home_item_sent, log)
+    _set_mission_speed(vehicle, mission.speed_m_s, log)
+    _arm(vehicle, left)
+    t_armed = time.time()
+    log(f"armed; taking off to {takeoff_alt_m:g} m")
+    t_start = _take_off_and_start(vehicle, takeoff_alt_m, left)
+    log("mission started")
+    watch = _MissionWatch(vehicle, mission, upload_items, 1 if home_item_sent else 0, t_start, disarm_wait_s,
+                          log, progress)
+    watch.wait(left)
+    return {"flight_wall_s": time.time() - t_armed, "max_live_distance_m": watch.max_err,
+            "position_source": watch.src}
+
+
+def _upload_and_verify(vehicle: Vehicle, upload_items: Sequence[MissionItem], home_item_sent: bool, log) -> None:
+    """Upload the mission and read it back (exit status 4 if refused or different)."""
     try:
         vehicle.mission.upload(upload_items)
         log(f"uploaded {len(upload_items)} items")
@@ -347,10 +361,19 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
         log("verified by download")
     except (MissionRejected, MissionVerifyFailed) as e:
         raise ExitError(4, str(e)) from None
+
+
+def _set_mission_speed(vehicle: Vehicle, speed_m_s: float, log) -> None:
+    """DO_CHANGE_SPEED before the flight (a refusal is only a warning: the mission sets it too)."""
     try:
-        vehicle.set_speed(mission.speed_m_s)
+        vehicle.set_speed(speed_m_s)
     except CommandFailed as e:
         log(f"warning: {e} (the mission's DO_CHANGE_SPEED still sets it)")
+
+
+def _arm(vehicle: Vehicle, left: Callable[[], float]) -> None:
+    """GUIDED (not on PX4) and arm as soon as the vehicle allows it (exit status 3 if arming is
+    refused, 5 if a command fails)."""
     try:
         if vehicle.autopilot != mavlink.MAV_AUTOPILOT_PX4:
             vehicle.set_mode("GUIDED")
@@ -359,88 +382,122 @@ def fly(vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionI
         raise ExitError(3, str(e)) from None
     except CommandFailed as e:
         raise ExitError(5, str(e)) from None
-    t_armed = time.time()
-    log(f"armed; taking off to {takeoff_alt_m:g} m")
+
+
+def _take_off_and_start(vehicle: Vehicle, takeoff_alt_m: float, left: Callable[[], float]) -> float:
+    """Take off, then start the mission; returns the wall time the takeoff ended (exit status 5
+    if a command fails)."""
     try:
         vehicle.takeoff(takeoff_alt_m, wait_s=min(60.0, left()))
         t_start = time.time()
         vehicle.mission_start()
     except CommandFailed as e:
         raise ExitError(5, str(e)) from None
-    log("mission started")
+    return t_start
 
-    first_h, last_h, end_seq = mission.first_helix_seq + off, mission.last_helix_seq + off, mission.end_seq + off
-    # the bar counts NAV items (vehicles send no MISSION_ITEM_REACHED for DO_ items)
-    nav_seqs = {seq for seq, it in enumerate(upload_items) if seq >= off and it.command <= mavlink.MAV_CMD_NAV_LAST}
-    bar = None
-    if progress:
-        from tqdm import tqdm
 
-        # On a terminal the bar redraws in place; into a log file it prints a line every 10 s.
-        interactive = sys.stderr.isatty()
-        bar = tqdm(total=len(nav_seqs), unit="wp", desc="waypoints", dynamic_ncols=True, file=sys.stderr,
-                   mininterval=0.1 if interactive else 10.0)
-    done = {"complete": False}
-    landed_since: dict[str, Any] = {"t": None, "disarm_sent": False}
-    max_err = 0.0
-    last_upd = 0.0
-    src = "none"
+class _MissionWatch:
+    """Follows a running mission until it is complete and the vehicle has landed and disarmed:
+    the progress bar, the largest live distance to the helix, and a disarm after
+    ``disarm_wait_s`` on the ground if the vehicle stays armed."""
 
-    def reached() -> set[int]:
-        return vehicle.reached_seqs(since_s=t_start)
+    def __init__(self, vehicle: Vehicle, mission: HelixMission, upload_items: Sequence[MissionItem], off: int,
+                 t_start: float, disarm_wait_s: float, log, progress: bool) -> None:
+        self.vehicle = vehicle
+        self.mission = mission
+        self.t_start = t_start
+        self.disarm_wait_s = disarm_wait_s
+        self.log = log
+        self.first_h, self.last_h = mission.first_helix_seq + off, mission.last_helix_seq + off
+        self.end_seq = mission.end_seq + off
+        # the bar counts NAV items (vehicles send no MISSION_ITEM_REACHED for DO_ items)
+        self.nav_seqs = {seq for seq, it in enumerate(upload_items)
+                         if seq >= off and it.command <= mavlink.MAV_CMD_NAV_LAST}
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
 
-    def mission_complete() -> bool:
-        r = reached()
+            # On a terminal the bar redraws in place; into a log file it prints a line every 10 s.
+            interactive = sys.stderr.isatty()
+            self.bar = tqdm(total=len(self.nav_seqs), unit="wp", desc="waypoints", dynamic_ncols=True,
+                            file=sys.stderr, mininterval=0.1 if interactive else 10.0)
+        self.complete = False
+        self.landed_since: float | None = None
+        self.disarm_sent = False
+        self.max_err = 0.0
+        self.last_upd = 0.0
+        self.src = "none"
+
+    def reached(self) -> set[int]:
+        return self.vehicle.reached_seqs(since_s=self.t_start)
+
+    def mission_complete(self) -> bool:
+        vehicle = self.vehicle
+        r = self.reached()
         mc = vehicle.mission_current()
-        if end_seq in r or (mc is not None and mc.mission_state == MISSION_STATE_COMPLETE):
+        if self.end_seq in r or (mc is not None and mc.mission_state == MISSION_STATE_COMPLETE):
             return True
         # ArduPilot reports no ITEM_REACHED for a final LAND; all helix points + on the ground
         # at the end item counts.
-        helix_done = all(s in r for s in range(first_h, last_h + 1))
-        return helix_done and mc is not None and mc.seq >= end_seq and _landed(vehicle)
+        helix_done = all(s in r for s in range(self.first_h, self.last_h + 1))
+        return helix_done and mc is not None and mc.seq >= self.end_seq and _landed(vehicle)
 
-    def step() -> bool:
-        nonlocal max_err, last_upd, src
-        now = time.monotonic()
-        if now - last_upd > 0.2:
-            last_upd = now
-            p, src = position_enu(vehicle, home)
-            r = reached()
-            if p is not None:
-                d, _ = distance_to_helix(p, mission.helix)
-                in_helix = first_h in r and last_h not in r
-                if in_helix:
-                    max_err = max(max_err, d)
-                if bar is not None:
-                    bar.n = len(r & nav_seqs)
-                    bar.set_postfix_str(
-                        f"dist {100 * d:5.1f} cm, max {100 * max_err:4.1f} cm, alt {p[2]:4.2f} m, "
-                        f"{vehicle.mode}{'' if vehicle.armed else ' disarmed'}", refresh=True)
-        if not done["complete"]:
-            done["complete"] = mission_complete()
-        landed = _landed(vehicle)
-        if done["complete"] and landed and vehicle.armed:
-            if landed_since["t"] is None:
-                landed_since["t"] = now
-            elif now - landed_since["t"] > disarm_wait_s and not landed_since["disarm_sent"]:
-                landed_since["disarm_sent"] = True
-                log(f"landed but still armed after {disarm_wait_s:g} s: disarming")
+    def _update_progress(self, now: float) -> None:
+        """At most every 0.2 s: the distance to the helix (its maximum while on the helix) and
+        the bar."""
+        if now - self.last_upd <= 0.2:
+            return
+        vehicle = self.vehicle
+        self.last_upd = now
+        p, self.src = position_enu(vehicle, self.mission.home)
+        r = self.reached()
+        if p is not None:
+            d, _ = distance_to_helix(p, self.mission.helix)
+            in_helix = self.first_h in r and self.last_h not in r
+            if in_helix:
+                self.max_err = max(self.max_err, d)
+            if self.bar is not None:
+                self.bar.n = len(r & self.nav_seqs)
+                self.bar.set_postfix_str(
+                    f"dist {100 * d:5.1f} cm, max {100 * self.max_err:4.1f} cm, alt {p[2]:4.2f} m, "
+                    f"{vehicle.mode}{'' if vehicle.armed else ' disarmed'}", refresh=True)
+
+    def _disarm_if_left_armed(self, now: float, landed: bool) -> None:
+        """Disarm a vehicle that sits on the ground armed for ``disarm_wait_s`` after the mission."""
+        vehicle = self.vehicle
+        if self.complete and landed and vehicle.armed:
+            if self.landed_since is None:
+                self.landed_since = now
+            elif now - self.landed_since > self.disarm_wait_s and not self.disarm_sent:
+                self.disarm_sent = True
+                self.log(f"landed but still armed after {self.disarm_wait_s:g} s: disarming")
                 vehicle.disarm()
-        return done["complete"] and landed and not vehicle.armed
 
-    try:
-        vehicle.wait_for(step, left(), "the mission to complete, the vehicle to land and disarm")
-    except NoHeartbeat as e:
-        raise ExitError(2, str(e)) from None
-    except GcsError as e:
-        r = reached()
-        raise ExitError(1, f"{e} (reached {len(r & nav_seqs)} of {len(nav_seqs)} waypoints, mode {vehicle.mode}, "
-                           f"{'armed' if vehicle.armed else 'disarmed'})") from None
-    finally:
-        if bar is not None:
-            bar.n = len(nav_seqs) if done["complete"] else len(reached() & nav_seqs)
-            bar.close()
-    return {"flight_wall_s": time.time() - t_armed, "max_live_distance_m": max_err, "position_source": src}
+    def step(self) -> bool:
+        """One poll: True once the mission is complete and the vehicle landed and disarmed."""
+        now = time.monotonic()
+        self._update_progress(now)
+        if not self.complete:
+            self.complete = self.mission_complete()
+        landed = _landed(self.vehicle)
+        self._disarm_if_left_armed(now, landed)
+        return self.complete and landed and not self.vehicle.armed
+
+    def wait(self, left: Callable[[], float]) -> None:
+        """Poll :meth:`step` until it holds (exit status 2 on a lost heartbeat, 1 on a timeout)."""
+        vehicle = self.vehicle
+        try:
+            vehicle.wait_for(self.step, left(), "the mission to complete, the vehicle to land and disarm")
+        except NoHeartbeat as e:
+            raise ExitError(2, str(e)) from None
+        except GcsError as e:
+            r = self.reached()
+            raise ExitError(1, f"{e} (reached {len(r & self.nav_seqs)} of {len(self.nav_seqs)} waypoints, mode "
+                               f"{vehicle.mode}, {'armed' if vehicle.armed else 'disarmed'})") from None
+        finally:
+            if self.bar is not None:
+                self.bar.n = len(self.nav_seqs) if self.complete else len(self.reached() & self.nav_seqs)
+                self.bar.close()
 
 
 def _landed(vehicle: Vehicle) -> bool:
