@@ -240,6 +240,108 @@ def _curvature_limited(speeds: Sequence[float], path: HermitePath, cfg: Navigati
 # ---- mission trajectory --------------------------------------------------------------------------
 
 
+class _LegBuilder:
+    """The legs of :meth:`MissionTrajectory._compile` as they are appended: where the reference
+    is at the end of them (``pos``, ``yaw``), whether the vehicle is still on the ground, and the
+    DO-item markers waiting for the next leg's start (``pending``).
+
+    Args:
+        cfg: navigation settings.
+        speed: the speed in effect of a kind (read at each use: DO_CHANGE_SPEED items change it
+            while the legs are built).
+        pos, yaw, on_ground: where the legs start.
+    """
+
+    def __init__(self, cfg: NavigationConfig, speed: Callable[[SpeedKind], float], pos: np.ndarray, yaw: float,
+                 on_ground: bool) -> None:
+        self.cfg = cfg
+        self.speed = speed
+        self.legs: list[Leg] = []
+        self.pending: list[Marker] = []  # DO items waiting for the next leg's start
+        self.pos = pos
+        self.yaw = yaw
+        self.on_ground = on_ground
+        self.yaw_rate = math.radians(cfg.yaw_rate_deg_s)
+
+    def push(self, leg: Leg) -> None:
+        """Append ``leg`` (with the pending markers at its start); the reference is now at its end."""
+        leg.markers[:0] = self.pending
+        self.pending = []
+        self.legs.append(leg)
+        self.pos = leg.end_pos.copy()
+        self.yaw = leg.yaw_end
+
+    def vertical(self, target_z: float, speed: float, seq: int | None, end_marker: bool, gate: str = GATE_ARRIVE,
+                 radius: float | None = None, yaw_target: float | None = None) -> None:
+        """A climb or descent to ``target_z`` above the current position (a hold if already there)."""
+        cfg, pos, yaw = self.cfg, self.pos, self.yaw
+        target = np.array([pos[0], pos[1], target_z])
+        r = cfg.acceptance_radius_m if radius is None else radius
+        if abs(target_z - pos[2]) > _EPS_M:
+            leg = path_leg(HermitePath.line(pos, target), [speed], cfg, yaw, gate=gate, radius=r)
+        else:
+            leg = hold_leg(target, 0.0, yaw, gate=gate if gate != GATE_ARRIVE else GATE_TIME)
+            leg.radius_m = r
+        leg.hold_seq = seq
+        if end_marker and seq is not None:
+            leg.markers.append(Marker(seq, "end"))
+        if yaw_target is not None:
+            leg.yaw_keys.append(yaw_key(0.0, yaw, yaw_target, self.yaw_rate))
+        self.push(leg)
+
+    def horizontal(self, target: np.ndarray, seq: int) -> None:
+        """A straight leg to ``target`` at cruise speed (nothing if already there)."""
+        cfg, pos = self.cfg, self.pos
+        if np.linalg.norm(target - pos) <= _EPS_M:
+            return
+        path = HermitePath.line(pos, target)
+        leg = path_leg(path, _curvature_limited([self.speed(SpeedKind.CRUISE)], path, cfg), cfg, self.yaw,
+                       gate=GATE_ARRIVE, radius=cfg.acceptance_radius_m)
+        leg.hold_seq = seq
+        self.push(leg)
+
+    def land_here(self, seq: int, yaw_target: float | None) -> None:
+        """Descend at landing speed until touchdown."""
+        self.vertical(self.cfg.land_floor_m, self.speed(SpeedKind.DESCENT), seq, True, gate=GATE_TOUCHDOWN,
+                      yaw_target=yaw_target)
+
+    def takeoff_to(self, z: float, seq: int, marker: bool, yaw_target: float | None = None) -> None:
+        """Climb to ``z`` (at least the minimum takeoff altitude from the ground or for a takeoff item)."""
+        cfg = self.cfg
+        self.vertical(max(z, cfg.takeoff_min_alt_m) if self.on_ground or marker else z,
+                      self.speed(SpeedKind.CLIMB), seq, marker, yaw_target=yaw_target)
+        self.on_ground = False
+
+    def takeoff_item(self, st: PlanStep) -> None:
+        """NAV_TAKEOFF: climb to its altitude, or reach it at once when already above."""
+        alt = max(st.pos_enu_m[2], self.cfg.takeoff_min_alt_m)  # type: ignore[index]
+        if alt > self.pos[2]:
+            self.takeoff_to(alt, st.seq, True, st.yaw_rad)
+        else:  # already above: reached at once
+            self.vertical(self.pos[2], self.speed(SpeedKind.CLIMB), st.seq, True, yaw_target=st.yaw_rad)
+        self.on_ground = False
+
+    def land_item(self, st: PlanStep) -> None:
+        """NAV_LAND: fly level to its position first if it has one (and it is not here), then land."""
+        pos = self.pos
+        if st.pos_enu_m is not None:
+            target = np.array([st.pos_enu_m[0], st.pos_enu_m[1], pos[2]])
+            if math.hypot(*(target - pos)[:2]) > self.cfg.acceptance_radius_m:
+                self.horizontal(target, st.seq)
+        self.land_here(st.seq, st.yaw_rad)
+
+    def rtl_item(self, st: PlanStep, home: np.ndarray) -> None:
+        """NAV_RETURN_TO_LAUNCH: climb to the RTL altitude if below it and away from home, fly
+        level to above home, land."""
+        cfg, pos = self.cfg, self.pos
+        far = math.hypot(*(home - pos)[:2]) > cfg.acceptance_radius_m
+        if far and pos[2] < home[2] + cfg.rtl_alt_m:
+            self.vertical(home[2] + cfg.rtl_alt_m, self.speed(SpeedKind.CLIMB), st.seq, False)
+        if far:
+            self.horizontal(np.array([home[0], home[1], self.pos[2]]), st.seq)
+        self.land_here(st.seq, None)
+
+
 class MissionTrajectory(_SourceBase):
     """The reference for flying mission ``steps`` (e.g. ``MissionStore.remaining_steps()``).
 
@@ -327,112 +429,55 @@ class MissionTrajectory(_SourceBase):
     # -- compilation --
     def _compile(self, pos: np.ndarray, yaw: float, on_ground: bool) -> list[Leg]:
         """Legs from step ``_next_step`` on, up to and including the first landing (or the end)."""
-        cfg = self.cfg
-        legs: list[Leg] = []
-        pending: list[Marker] = []  # DO items waiting for the next leg's start
-        yaw_rate = math.radians(cfg.yaw_rate_deg_s)
+        b = _LegBuilder(self.cfg, lambda kind: self._speed[kind], pos, yaw, on_ground)
         steps = self.steps
-
-        def push(leg: Leg) -> None:
-            nonlocal pending, pos, yaw
-            leg.markers[:0] = pending
-            pending = []
-            legs.append(leg)
-            pos = leg.end_pos.copy()
-            yaw = leg.yaw_end
-
-        def vertical(target_z: float, speed: float, seq: int | None, end_marker: bool, gate: str = GATE_ARRIVE,
-                     radius: float | None = None, yaw_target: float | None = None) -> None:
-            target = np.array([pos[0], pos[1], target_z])
-            r = cfg.acceptance_radius_m if radius is None else radius
-            if abs(target_z - pos[2]) > _EPS_M:
-                leg = path_leg(HermitePath.line(pos, target), [speed], cfg, yaw, gate=gate, radius=r)
-            else:
-                leg = hold_leg(target, 0.0, yaw, gate=gate if gate != GATE_ARRIVE else GATE_TIME)
-                leg.radius_m = r
-            leg.hold_seq = seq
-            if end_marker and seq is not None:
-                leg.markers.append(Marker(seq, "end"))
-            if yaw_target is not None:
-                leg.yaw_keys.append(yaw_key(0.0, yaw, yaw_target, yaw_rate))
-            push(leg)
-
-        def horizontal(target: np.ndarray, seq: int) -> None:
-            if np.linalg.norm(target - pos) <= _EPS_M:
-                return
-            path = HermitePath.line(pos, target)
-            leg = path_leg(path, _curvature_limited([self._speed[SpeedKind.CRUISE]], path, cfg), cfg, yaw,
-                            gate=GATE_ARRIVE, radius=cfg.acceptance_radius_m)
-            leg.hold_seq = seq
-            push(leg)
-
-        def land_here(seq: int, yaw_target: float | None) -> None:
-            vertical(cfg.land_floor_m, self._speed[SpeedKind.DESCENT], seq, True, gate=GATE_TOUCHDOWN,
-                     yaw_target=yaw_target)
-
-        def takeoff_to(z: float, seq: int, marker: bool, yaw_target: float | None = None) -> None:
-            nonlocal on_ground
-            vertical(max(z, cfg.takeoff_min_alt_m) if on_ground or marker else z,
-                     self._speed[SpeedKind.CLIMB], seq, marker, yaw_target=yaw_target)
-            on_ground = False
-
         i = self._next_step
         while i < len(steps):
             st = steps[i]
             if st.kind == StepKind.CHANGE_SPEED:
                 self._apply_speed(st)
-                pending.append(Marker(st.seq, "start"))
+                b.pending.append(Marker(st.seq, "start"))
                 i += 1
-                continue
-            if st.kind == StepKind.TAKEOFF:
-                alt = max(st.pos_enu_m[2], cfg.takeoff_min_alt_m)  # type: ignore[index]
-                if alt > pos[2]:
-                    takeoff_to(alt, st.seq, True, st.yaw_rad)
-                else:  # already above: reached at once
-                    vertical(pos[2], self._speed[SpeedKind.CLIMB], st.seq, True, yaw_target=st.yaw_rad)
-                on_ground = False
+            elif st.kind == StepKind.TAKEOFF:
+                b.takeoff_item(st)
                 i += 1
-                continue
-            if st.kind in (StepKind.WAYPOINT, StepKind.LOITER_TIME):
-                target = None if st.pos_enu_m is None else np.array(st.pos_enu_m)
-                if on_ground:
-                    takeoff_to(target[2] if target is not None else cfg.takeoff_min_alt_m, st.seq, False)
-                if target is None:  # loiter here
-                    leg = hold_leg(pos, st.hold_s, yaw)
-                    leg.markers.append(Marker(st.seq, "start"))
-                    leg.hold_seq = st.seq
-                    push(leg)
-                    i += 1
-                    continue
-                i = self._chain(i, pos, yaw, push)
-                last = steps[i - 1]  # the chain ends on a waypoint (trailing DO items are left)
-                if last.hold_s > 0.0:
-                    leg = hold_leg(pos, last.hold_s, yaw)
-                    leg.hold_seq = last.seq
-                    push(leg)
-                continue
-            if st.kind == StepKind.LAND:
-                if st.pos_enu_m is not None:
-                    target = np.array([st.pos_enu_m[0], st.pos_enu_m[1], pos[2]])
-                    if math.hypot(*(target - pos)[:2]) > cfg.acceptance_radius_m:
-                        horizontal(target, st.seq)
-                land_here(st.seq, st.yaw_rad)
+            elif st.kind in (StepKind.WAYPOINT, StepKind.LOITER_TIME):
+                i = self._waypoints(b, i)
+            elif st.kind == StepKind.LAND:
+                b.land_item(st)
                 self._next_step = i + 1
-                return legs
-            if st.kind == StepKind.RTL:
-                home = self.home_enu_m
-                far = math.hypot(*(home - pos)[:2]) > cfg.acceptance_radius_m
-                if far and pos[2] < home[2] + cfg.rtl_alt_m:
-                    vertical(home[2] + cfg.rtl_alt_m, self._speed[SpeedKind.CLIMB], st.seq, False)
-                if far:
-                    horizontal(np.array([home[0], home[1], pos[2]]), st.seq)
-                land_here(st.seq, None)
+                return b.legs
+            elif st.kind == StepKind.RTL:
+                b.rtl_item(st, self.home_enu_m)
                 self._next_step = i + 1
-                return legs
-            raise ValueError(f"unsupported plan step {st.kind}")  # pragma: no cover
+                return b.legs
+            else:
+                raise ValueError(f"unsupported plan step {st.kind}")  # pragma: no cover
         self._next_step = len(steps)
-        push(hold_leg(pos, math.inf, yaw, GATE_NEVER))
-        return legs
+        b.push(hold_leg(b.pos, math.inf, b.yaw, GATE_NEVER))
+        return b.legs
+
+    def _waypoints(self, b: "_LegBuilder", i: int) -> int:
+        """A waypoint or loiter item at step i (a takeoff first when on the ground): a hold for a
+        loiter without position, else one spline leg through the waypoints that chain from it
+        and its hold time. Returns the next step index."""
+        st = self.steps[i]
+        target = None if st.pos_enu_m is None else np.array(st.pos_enu_m)
+        if b.on_ground:
+            b.takeoff_to(target[2] if target is not None else self.cfg.takeoff_min_alt_m, st.seq, False)
+        if target is None:  # loiter here
+            leg = hold_leg(b.pos, st.hold_s, b.yaw)
+            leg.markers.append(Marker(st.seq, "start"))
+            leg.hold_seq = st.seq
+            b.push(leg)
+            return i + 1
+        i = self._chain(i, b.pos, b.yaw, b.push)
+        last = self.steps[i - 1]  # the chain ends on a waypoint (trailing DO items are left)
+        if last.hold_s > 0.0:
+            leg = hold_leg(b.pos, last.hold_s, b.yaw)
+            leg.hold_seq = last.seq
+            b.push(leg)
+        return i
 
     def _apply_speed(self, st: PlanStep) -> None:
         defaults = {SpeedKind.CRUISE: self.cfg.cruise_speed_m_s, SpeedKind.CLIMB: self.cfg.climb_speed_m_s,
