@@ -64,7 +64,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -101,6 +101,14 @@ def build_estimator(config: Config, kind: str | None = None) -> Any:
     from autopilot.estimation import make_estimator
 
     return make_estimator(config, kind or config.estimator.kind)
+
+
+class _Answer(NamedTuple):
+    """The rotor command last sent to the plant: a lockstep re-send of that frame gets it again."""
+
+    epoch: int  # plant epoch it answered
+    frame: int  # sensor frame number it answered
+    omega: np.ndarray  # rotor speeds sent (rad/s)
 
 
 class PlantLink(Protocol):
@@ -197,7 +205,7 @@ class AutopilotProcess:
         self._window_start = 0  # index into stats.step_s of the current measurement window
         self._candidate: tuple[Config, FlightCore] | None = None  # a flight core checked for a parameter change
         self._restoring = False  # registry.restore of sections the core already has
-        self._last_answer: tuple[int, int, np.ndarray] | None = None  # (epoch, frame, omega)
+        self._last_answer: _Answer | None = None
         self._plant_epoch: int | None = None
         self._last_frame_wall: float | None = None
         self._last_t_us = 0
@@ -482,9 +490,9 @@ class AutopilotProcess:
                 self._plant_epoch = msg.epoch
                 self.sim.plant_connected(link)
             last = self._last_answer
-            if last is not None and last[0] == msg.epoch and msg.frame.frame <= last[1]:
-                if msg.frame.frame == last[1]:
-                    link.send_command(msg, last[2])  # lockstep re-send: same answer
+            if last is not None and last.epoch == msg.epoch and msg.frame.frame <= last.frame:
+                if msg.frame.frame == last.frame:
+                    link.send_command(msg, last.omega)  # lockstep re-send: same answer
                 self.stats.resends += 1
                 continue
             if fresh and msg.frame.frame <= fresh[-1].frame.frame:
@@ -495,7 +503,7 @@ class AutopilotProcess:
         plan = plan_backlog(fresh)
         last = self._last_answer
         # frames that never reached this loop (queue overflow, a lossy link) are overruns too
-        lost = (fresh[0].frame.frame - last[1] - 1) if last is not None and last[0] == fresh[0].epoch else 0
+        lost = (fresh[0].frame.frame - last.frame - 1) if last is not None and last.epoch == fresh[0].epoch else 0
         skipped = plan.skipped + max(0, lost)
         if skipped:
             self.stats.skipped += skipped
@@ -572,7 +580,7 @@ class AutopilotProcess:
         # motors disabled: the core held (zero command); zeros also when its step could not run
         omega = np.asarray(self.core.omega_rad_s, float) if c.motors_enabled else np.zeros(4)
         link.send_command(msg, omega)
-        self._last_answer = (msg.epoch, frame.frame, omega)
+        self._last_answer = _Answer(msg.epoch, frame.frame, omega)
         self.stats.frames += 1
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
         sensors = self.core.sensor_health(self._sensor_health(frame.t_us))  # process view + EKF + limits
