@@ -18,6 +18,10 @@ custom_mode), REQUEST_DATA_STREAM, SET_POSITION_TARGET_LOCAL_NED (frames LOCAL_N
 LOCAL_OFFSET_NED, position targets) and SET_POSITION_TARGET_GLOBAL_INT (GLOBAL_INT,
 GLOBAL_RELATIVE_ALT_INT) in GUIDED. Everything else is counted in ``ignored`` and dropped.
 
+Commands (COMMAND_LONG / COMMAND_INT) go through the command protocol
+(:class:`~autopilot.mavlink.commands.CommandDispatcher`) to the handlers of
+:class:`~autopilot.mavlink.command_handlers.CommandHandlers` (the server's base class: one method
+per MAV_CMD, ``COMMAND_HANDLERS``); the server posts their replies after the ACK.
 MAV_CMD_INJECT_FAILURE goes to :class:`~autopilot.mavlink.failure_injection.FailureInjector` (its SIM_
 settings are set through the parameter protocol, :meth:`ParamProtocol.set_values`; the
 MAVLink-signal failure mutes the endpoint's receive side, :meth:`MavlinkEndpoint.mute_rx`).
@@ -36,7 +40,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable
 
 import numpy as np
 
@@ -44,24 +48,15 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from autopilot import frames  # noqa: E402
-from autopilot.commander import Commander, Decision, Result  # noqa: E402
-from autopilot.mavlink.commands import (  # noqa: E402
-    ACCEPTED,
-    DENIED,
-    FAILED,
-    IN_PROGRESS,
-    UNSUPPORTED,
-    Command,
-    CommandDispatcher,
-    Outcome,
-)
+from autopilot.commander import Commander, Result  # noqa: E402
+from autopilot.mavlink.command_handlers import CommandHandlers  # noqa: E402
+from autopilot.mavlink.commands import CommandDispatcher  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.failure_injection import FailureInjector  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from autopilot.mavlink.params import ParamProtocol  # noqa: E402
 from autopilot.mavlink.signature import SIGNATURE_BLOCK_LEN  # noqa: E402
 from autopilot.mavlink.stream_scheduler import (  # noqa: E402
-    MIN_INTERVAL_US,
     STREAM_FRAME_BYTES,
     STREAM_MSGS_PER_CALL,
     STREAMABLE,
@@ -71,7 +66,7 @@ from autopilot.mavlink.stream_scheduler import (  # noqa: E402
     frame_bytes,
 )
 from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleSnapshot, statustext_messages  # noqa: E402
-from autopilot.modes import decode_arducopter, decode_do_set_mode, FlightMode  # noqa: E402
+from autopilot.modes import decode_arducopter, FlightMode  # noqa: E402
 from autopilot.navigation.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
@@ -80,7 +75,6 @@ log = logging.getLogger("autopilot.mavlink")
 
 _SEVERITY_NAMES = {v: k[len("MAV_SEVERITY_"):] for k, v in vars(mavlink).items() if k.startswith("MAV_SEVERITY_")}
 
-FORCE_MAGIC = 21196
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -105,13 +99,6 @@ BUDGET_EXEMPT = frozenset({"HEARTBEAT"})
 STATUS_FLOOR = frozenset(WALL_CLOCK_MESSAGES) - BUDGET_EXEMPT
 STATUS_FLOOR_S = 1.0
 
-def _int(v: float, default: int = -1) -> int:
-    """A command parameter as an int; ``default`` for NaN, infinities and absurd sizes."""
-    if not math.isfinite(v) or abs(v) > 2**31:
-        return default
-    return int(v)
-
-
 _POS_IGNORE = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
                | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
 
@@ -126,26 +113,7 @@ class ServerCounters:
     telemetry_dropped: int = 0  # stream messages skipped for a link's send budget (all links)
 
 
-class _Calibration:
-    """MAV_CMD_PREFLIGHT_CALIBRATION as a long-running command: the estimator re-aligns."""
-
-    def __init__(self, converged: Callable[[], bool], started_s: float, expected_s: float = 2.0,
-                 timeout_s: float = 30.0) -> None:
-        self.converged = converged
-        self.t0 = started_s
-        self.expected_s = expected_s
-        self.timeout_s = timeout_s
-
-    def poll(self, now_s: float) -> tuple[bool, int, int]:
-        dt = now_s - self.t0
-        if dt > 0.2 and self.converged():
-            return True, ACCEPTED, 100
-        if dt > self.timeout_s:
-            return True, FAILED, 0
-        return False, IN_PROGRESS, int(min(95, 100 * dt / self.expected_s))
-
-
-class MavlinkServer:
+class MavlinkServer(CommandHandlers):
     """One vehicle's MAVLink surface (see the module docstring).
 
     Args:
@@ -508,9 +476,6 @@ class MavlinkServer:
             self._refuse_target(d.reason, wall)
 
     # ---- commands (CommandTarget) -----------------------------------------------------------
-    def _decision(self, d: Decision) -> Outcome:
-        return Outcome(int(d.result))
-
     def _post(self, msg: Any, link: int | None) -> None:
         self._after_ack.append((msg, link))
 
@@ -532,148 +497,6 @@ class MavlinkServer:
         if name is None or snapshot is None:
             return None
         return self.builder.build(name, snapshot, self.unix_clock())
-
-    def execute(self, cmd: Command, now_s: float) -> Outcome:
-        """Run one command (:class:`~autopilot.mavlink.commands.CommandTarget`): its handler in
-        :attr:`COMMAND_HANDLERS`; a command without one is UNSUPPORTED."""
-        handler = self.COMMAND_HANDLERS.get(cmd.command)
-        if handler is None:
-            return Outcome(UNSUPPORTED)
-        return handler(self, cmd, now_s)
-
-    def _cmd_component_arm_disarm(self, cmd: Command, now_s: float) -> Outcome:
-        c = self.commander
-        force = _int(round(cmd.param2) if math.isfinite(cmd.param2) else cmd.param2) == FORCE_MAGIC
-        if cmd.param1 == 1.0:
-            return self._decision(c.arm(force))
-        if cmd.param1 == 0.0:
-            return self._decision(c.disarm(force))
-        return Outcome(mavlink.MAV_RESULT_DENIED, "ARM_DISARM param1 must be 0 or 1")
-
-    def _cmd_nav_takeoff(self, cmd: Command, now_s: float) -> Outcome:
-        c = self.commander
-        alt = cmd.z
-        if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-            alt = cmd.z - self.frame.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
-        return self._decision(c.takeoff(alt))
-
-    def _cmd_nav_land(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.land())
-
-    def _cmd_nav_return_to_launch(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.rtl())
-
-    def _cmd_nav_loiter_unlim(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.set_mode(FlightMode.LOITER))
-
-    def _cmd_mission_start(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.mission_start(max(0, _int(cmd.param1, 0))))
-
-    def _cmd_do_set_mode(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.set_mode(decode_do_set_mode(cmd.param1, cmd.param2, cmd.param3)))
-
-    def _cmd_do_pause_continue(self, cmd: Command, now_s: float) -> Outcome:
-        return self._decision(self.commander.set_mode(FlightMode.AUTO if cmd.param1 == 1.0 else FlightMode.LOITER))
-
-    def _cmd_do_change_speed(self, cmd: Command, now_s: float) -> Outcome:
-        c = self.commander
-        kind = {0: "cruise", 1: "cruise", 2: "climb", 3: "descent"}.get(_int(cmd.param1))
-        if kind is None:
-            return Outcome(DENIED, f"DO_CHANGE_SPEED speed type {cmd.param1:g} not supported")
-        return self._decision(c.change_speed(kind, cmd.param2))
-
-    def _cmd_do_set_mission_current(self, cmd: Command, now_s: float) -> Outcome:
-        seq = _int(cmd.param1)
-        if seq < 0:
-            return Outcome(DENIED, "DO_SET_MISSION_CURRENT: bad seq")
-        if not self.missions.set_current(seq):
-            return Outcome(DENIED, f"no mission item {seq}")
-        self._post(self.mav.mission_current_encode(*self._mc_fields()), None)
-        return Outcome(ACCEPTED)
-
-    def _cmd_do_reposition(self, cmd: Command, now_s: float) -> Outcome:
-        c = self.commander
-        if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
-            return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
-        rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-        alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.frame.home.alt_amsl_m)
-        target = (self.frame.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.frame.global_to_enu(cmd.x, cmd.y, alt))
-        if c.mode != FlightMode.GUIDED and c.flying:
-            c.set_mode(FlightMode.GUIDED)
-        yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))
-        return self._decision(c.guided_target(target, yaw))
-
-    def _cmd_set_message_interval(self, cmd: Command, now_s: float) -> Outcome:
-        mid = _int(cmd.param1)
-        ok = math.isfinite(cmd.param2) and self.scheduler.set_interval_us(cmd.link_id, mid, cmd.param2)
-        if ok and 0 < cmd.param2 < MIN_INTERVAL_US:
-            # capped at MAX_RATE_HZ: accepted, and the interval in effect follows the ACK
-            self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)),
-                       cmd.link_id)
-        return Outcome(ACCEPTED if ok else UNSUPPORTED)
-
-    def _cmd_get_message_interval(self, cmd: Command, now_s: float) -> Outcome:
-        mid = _int(cmd.param1)
-        self._post(self.mav.message_interval_encode(mid, self.scheduler.interval_us(cmd.link_id, mid)), cmd.link_id)
-        return Outcome(ACCEPTED)
-
-    def _cmd_request_message(self, cmd: Command, now_s: float) -> Outcome:
-        m = self._message_by_id(_int(cmd.param1))
-        if m is None:
-            return Outcome(UNSUPPORTED)
-        self._post(m, cmd.link_id)
-        return Outcome(ACCEPTED)
-
-    def _cmd_request_autopilot_capabilities(self, cmd: Command, now_s: float) -> Outcome:
-        self._post(self.autopilot_version_msg(), cmd.link_id)
-        return Outcome(ACCEPTED)
-
-    def _cmd_get_home_position(self, cmd: Command, now_s: float) -> Outcome:
-        m = self._message_by_id(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
-        if m is not None:
-            self._post(m, cmd.link_id)
-        return Outcome(ACCEPTED)
-
-    def _cmd_do_set_home(self, cmd: Command, now_s: float) -> Outcome:
-        # home is the origin of the local frame: it moves only by parameter, disarmed
-        return Outcome(DENIED, "DO_SET_HOME not supported: set HOME_LAT, HOME_LON, HOME_ALT (disarmed)",
-                       mavlink.MAV_SEVERITY_WARNING)
-
-    def _cmd_inject_failure(self, cmd: Command, now_s: float) -> Outcome:
-        return self.failures.execute(cmd)
-
-    def _cmd_preflight_calibration(self, cmd: Command, now_s: float) -> Outcome:
-        c = self.commander
-        if self.on_calibrate is None:
-            return Outcome(UNSUPPORTED)
-        if c.armed:
-            return Outcome(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, "Calibration refused: armed")
-        self.on_calibrate()
-        nav_ok = lambda: c.nav is not None and c.nav.converged and c.nav.healthy  # noqa: E731
-        return Outcome(IN_PROGRESS, "Estimator re-alignment started", running=_Calibration(nav_ok, now_s))
-
-    #: MAV_CMD id -> handler: every command the vehicle executes (any other is UNSUPPORTED).
-    COMMAND_HANDLERS: ClassVar[dict[int, Callable[["MavlinkServer", Command, float], Outcome]]] = {
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_component_arm_disarm,
-        mavlink.MAV_CMD_NAV_TAKEOFF: _cmd_nav_takeoff,
-        mavlink.MAV_CMD_NAV_LAND: _cmd_nav_land,
-        mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: _cmd_nav_return_to_launch,
-        mavlink.MAV_CMD_NAV_LOITER_UNLIM: _cmd_nav_loiter_unlim,
-        mavlink.MAV_CMD_MISSION_START: _cmd_mission_start,
-        mavlink.MAV_CMD_DO_SET_MODE: _cmd_do_set_mode,
-        mavlink.MAV_CMD_DO_PAUSE_CONTINUE: _cmd_do_pause_continue,
-        mavlink.MAV_CMD_DO_CHANGE_SPEED: _cmd_do_change_speed,
-        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: _cmd_do_set_mission_current,
-        mavlink.MAV_CMD_DO_REPOSITION: _cmd_do_reposition,
-        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
-        mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
-        mavlink.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
-        mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_autopilot_capabilities,
-        mavlink.MAV_CMD_GET_HOME_POSITION: _cmd_get_home_position,
-        mavlink.MAV_CMD_DO_SET_HOME: _cmd_do_set_home,
-        mavlink.MAV_CMD_INJECT_FAILURE: _cmd_inject_failure,
-        mavlink.MAV_CMD_PREFLIGHT_CALIBRATION: _cmd_preflight_calibration,
-    }
 
     def _mc_fields(self) -> tuple[int, int, int, int]:
         seq, total, state = self.commander.mission_progress()

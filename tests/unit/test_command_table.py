@@ -1,4 +1,4 @@
-"""The command dispatch table of the MAVLink server (``MavlinkServer.COMMAND_HANDLERS``): every
+"""The command dispatch table of the MAVLink server (``COMMAND_HANDLERS``, ``command_handlers.py``): every
 MAV_CMD ``docs/mavlink.md`` lists as supported has a handler and every handler is documented;
 a command without one is answered UNSUPPORTED, through the whole command path (COMMAND_ACK)."""
 
