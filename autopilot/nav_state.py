@@ -47,6 +47,17 @@ class NavState:
     healthy: bool = True
 
 
+@dataclass(frozen=True, slots=True)
+class ImuGapCounts:
+    """IMU gaps an estimator bridged since its start: ``bridged`` (covariance inflated),
+    ``resets`` (too long: position and velocity re-initialised from the next fix) and the length
+    of the last one (s)."""
+
+    bridged: int = 0
+    resets: int = 0
+    last_gap_s: float = 0.0
+
+
 class StateEstimator(Protocol):
     """Anything that turns sensor frames into navigation states, and the hints the flight core
     gives it (:class:`~autopilot.flight_core.FlightCore` is the only caller).
@@ -83,4 +94,8 @@ class StateEstimator(Protocol):
 
     def aiding(self) -> "AidingStatus | None":
         """Which inputs the estimator works with now (None: it reports none)."""
+        ...
+
+    def imu_gap_counts(self) -> ImuGapCounts | None:
+        """The IMU gaps bridged so far (None: the estimator bridges none)."""
         ...

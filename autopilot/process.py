@@ -540,19 +540,20 @@ class AutopilotProcess:
 
     def _report_estimator_gaps(self) -> None:
         """STATUSTEXT when the estimator had to bridge an IMU gap (rate-limited)."""
-        est = self.estimator
-        gaps = int(getattr(est, "imu_gaps", 0))
-        resets = int(getattr(est, "imu_gap_resets", 0))
+        counts = self.estimator.imu_gap_counts()
+        if counts is None:
+            return
+        gaps, resets = counts.bridged, counts.resets
         if resets > self._ekf_gap_resets_reported:
             self._ekf_gap_resets_reported = resets
-            self.commander.say(f"EKF: IMU gap of {getattr(est, 'last_imu_gap_s', 0.0):.2f} s, position and velocity "
+            self.commander.say(f"EKF: IMU gap of {counts.last_gap_s:.2f} s, position and velocity "
                                f"re-initialised from the next fix", Severity.WARNING)
         if gaps > self._ekf_gaps_reported:
             t_s = self._last_t_us * 1e-6
             if t_s - self._last_gap_text_s >= 5.0:
                 self._last_gap_text_s = t_s
                 self.commander.say(f"EKF: {gaps - self._ekf_gaps_reported} IMU gap(s) bridged, last "
-                                   f"{getattr(est, 'last_imu_gap_s', 0.0) * 1e3:.0f} ms: covariance inflated",
+                                   f"{counts.last_gap_s * 1e3:.0f} ms: covariance inflated",
                                    Severity.NOTICE)
                 self._ekf_gaps_reported = gaps
 

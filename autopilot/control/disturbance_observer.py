@@ -51,10 +51,6 @@ class DisturbanceObserver:
     def d_hat(self) -> np.ndarray:
         return np.array(self._d)
 
-    @property
-    def estimate_m_s2(self) -> np.ndarray:
-        return np.array(self._d)
-
     def update(self, t_us: int, vel_m_s: np.ndarray, euler_rad: np.ndarray, thrust_n: float) -> np.ndarray:
         """Feed the velocity at ``t_us``; ``thrust_n`` and the attitude act from now on."""
         v0, v1, v2 = float(vel_m_s[0]), float(vel_m_s[1]), float(vel_m_s[2])

@@ -51,6 +51,10 @@ class TruthEstimator:
         """None: the truth pass-through reports no aiding status."""
         return None
 
+    def imu_gap_counts(self) -> None:
+        """None: the truth pass-through reads no IMU, so it bridges no gap."""
+        return None
+
     def update(self, frame: SensorFrame, collective_thrust_n: float,
                truth: TruthState | None = None) -> NavState:
         if truth is None:

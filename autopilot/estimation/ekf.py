@@ -53,7 +53,7 @@ from autopilot.estimation.supervision import (
     finite_vec,
 )
 from autopilot.frames import euler_to_quat, quat_to_euler
-from autopilot.nav_state import NavState
+from autopilot.nav_state import ImuGapCounts, NavState
 from autopilot.samples import SensorFrame, TruthState
 
 __all__ = [
@@ -140,6 +140,10 @@ class ErrorStateEkf(Supervision, DisturbanceFusion, SensorFusion, FilterCore):
         self._accumulate_specific_force(frame)
         self._check_divergence()
         return self._make_nav(frame)
+
+    def imu_gap_counts(self) -> ImuGapCounts:
+        """The IMU gaps bridged and the re-initialisations after too long a gap (Supervision)."""
+        return ImuGapCounts(self.imu_gaps, self.imu_gap_resets, self.last_imu_gap_s)
 
     # ---- initialisation --------------------------------------------------------------------
 

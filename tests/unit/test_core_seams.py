@@ -21,7 +21,8 @@ from autopilot.geodesy import LocalFrame
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceWithState
 
 ROOT = Path(__file__).resolve().parents[2]
-PROTOCOL_METHODS = ("update", "reset", "set_ground_contact", "set_touchdown_expected", "note_late_commands", "aiding")
+PROTOCOL_METHODS = ("update", "reset", "set_ground_contact", "set_touchdown_expected", "note_late_commands", "aiding",
+                    "imu_gap_counts")
 
 
 def test_the_protocol_names_every_method_the_core_calls() -> None:
@@ -42,7 +43,16 @@ def test_the_truth_estimator_hints_are_no_ops_and_it_reports_no_aiding() -> None
     est.set_ground_contact(True, True)
     est.set_touchdown_expected(True)
     est.note_late_commands()
-    assert est.aiding() is None
+    assert est.aiding() is None and est.imu_gap_counts() is None
+
+
+def test_the_ekf_reports_its_imu_gaps_typed() -> None:
+    from autopilot.nav_state import ImuGapCounts
+
+    ekf = ErrorStateEkf(load_config("paper-nominal"))
+    assert ekf.imu_gap_counts() == ImuGapCounts(0, 0, 0.0)
+    ekf.imu_gaps, ekf.imu_gap_resets, ekf.last_imu_gap_s = 3, 1, 0.25
+    assert ekf.imu_gap_counts() == ImuGapCounts(3, 1, 0.25)
 
 
 def test_the_telemetry_builder_builds_exactly_the_streamed_messages() -> None:
