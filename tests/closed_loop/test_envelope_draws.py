@@ -4,8 +4,9 @@ Light vehicles with strong rotors (thrust gain b/m >= 1.5 of Table 1's) were whe
 lost its margin: the additive disturbance estimate took the thrust error for a disturbance and
 the model's gain stayed Table 1's, so the loop gain rose by the gain and a ~1 Hz pitch
 oscillation set in (docs/paper.md, "Robustness across the envelope"). Before the thrust-gain
-estimate, envelope draw 53 tumbled (tilt 116 deg) and draw 18 flew 59.5 cm RMS; the corner
-"mass 0.6, b 1.4, inertias 1.4" flew 32 cm RMS. Each is flown for the campaign's 60 s helix on
+estimate, envelope draw 53 tumbled (tilt 116 deg) and draw 18 flew 59.5 cm RMS; corner 10
+(mass 0.6, b 1.4: thrust gain 2.33, with Ixx 1.4) tumbled (tilt 179 deg), as did all 15 corners
+of thrust gain 2.33 with their drawn weather. Each is flown for the campaign's 60 s helix on
 the EKF with its own wind, turbulence, gust and drag; figures as ``sitl.evaluate`` gives them
 (``python -m sitl.campaign envelope --draws 18,53`` flies the same runs).
 """
@@ -34,8 +35,8 @@ CASES = [
     pytest.param("envelope", 53, id="envelope-53-tumbled"),
     pytest.param("envelope", 18, id="envelope-18-59cm"),
     # corners draw k: bit j of k is scale j high (mass, b, d, Ixx, Iyy, Izz, J): mass 0.6, b 1.4,
-    # d 0.6, inertias 1.4, rotor inertia 0.6 -> 0b0111010 = 58
-    pytest.param("corners", 58, id="corner-light-strong-heavy-inertia"),
+    # d 0.6, Ixx 1.4, Iyy 0.6, Izz 0.6, rotor inertia 0.6 -> 0b0001010 = 10
+    pytest.param("corners", 10, id="corner-10-tumbled"),
 ]
 
 
@@ -49,5 +50,5 @@ def test_hard_draw_tracks_the_helix(campaign_name, draw_index) -> None:
     assert r.constraint_violations == 0 and r.solver_fallbacks == 0
     # the thrust gain is what the estimator learnt: the plant's b/m over Table 1's, up to the
     # body-z aerodynamic force it takes as thrust by design (the climbing helix's vertical drag,
-    # the gust's body-z part: 4 % on the corner, 2.43 against 2.33)
+    # the gust's body-z part: up to 4 % on a corner of gain 2.33)
     assert r.thrust_gain_estimate == pytest.approx(r.thrust_gain_true, rel=0.05)
