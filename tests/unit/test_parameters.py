@@ -9,18 +9,8 @@ import pytest
 
 from autopilot.configuration import load_config
 from autopilot.config_loader import iter_leaves
-from autopilot.parameters import (
-    PARAM_ID_MAX_LEN,
-    PARAM_ID_OVERRIDES,
-    SECTION_PREFIX,
-    ParameterError,
-    ParameterRegistry,
-    build_specs,
-    full_word_id,
-    generated_id,
-    param_id_for,
-    to_real32,
-)
+from autopilot.param_names import PARAM_ID_MAX_LEN, PARAM_ID_OVERRIDES, SECTION_PREFIX, full_word_id, generated_id, param_id_for
+from autopilot.parameters import ParameterError, ParameterRegistry, build_specs, to_real32
 
 
 @pytest.fixture(scope="module")
