@@ -171,26 +171,40 @@ def run(config: Config, estimator: str = "truth", duration_s: float | None = Non
     finally:
         if log is not None:
             log.close()
-    wall = time.perf_counter() - wall0
     cpu = time.thread_time() - cpu0
     if batch:
-        if not finite:
-            err = float("nan")
-        elif n_done:
-            t_s = t_log[:n_done] * 1e-6
-            steps = np.diff(t_log[:n_done])
-            if n_done == 1 or np.all(steps == steps[0]):
-                r = ref.preview(float(t_s[0]), float(steps[0]) * 1e-6 if n_done > 1 else 0.0, n_done)
-            else:  # pragma: no cover - the plant's frames are evenly spaced
-                r = np.array([ref.preview(float(t), 0.0, 1)[0] for t in t_s])
-            errs = np.linalg.norm(pos_log[:n_done] - r, axis=1)
-            err = float(errs[-1])
-            win = errs[t_s >= ERROR_WINDOW_START_S - 1e-9]
-            n_err = int(win.size)
-            if n_err:
-                sq_sum = float(np.dot(win, win))
-                max_err = float(win.max())
+        err, sq_sum, n_err, max_err = _batch_errors(ref, t_log[:n_done], pos_log[:n_done], finite)
     wall = time.perf_counter() - wall0
+    return _result(config, estimator, duration, seed, plant, core, timing_clock, wall, cpu,
+                   err, sq_sum, n_err, max_err, finite, min_z, min_cos_tilt)
+
+
+def _batch_errors(ref: ReferenceSource, t_us: np.ndarray, pos_m: np.ndarray, finite: bool
+                  ) -> tuple[float, float, int, float]:
+    """Tracking errors of a flight against a pure reference, in one vectorized evaluation: the
+    final error, the sum of squares, the count and the max over t >= ERROR_WINDOW_START_S."""
+    n_done = int(t_us.size)
+    if not finite:
+        return float("nan"), 0.0, 0, 0.0
+    if not n_done:
+        return float("nan"), 0.0, 0, 0.0
+    t_s = t_us * 1e-6
+    steps = np.diff(t_us)
+    if n_done == 1 or np.all(steps == steps[0]):
+        r = ref.preview(float(t_s[0]), float(steps[0]) * 1e-6 if n_done > 1 else 0.0, n_done)
+    else:  # pragma: no cover - the plant's frames are evenly spaced
+        r = np.array([ref.preview(float(t), 0.0, 1)[0] for t in t_s])
+    errs = np.linalg.norm(pos_m - r, axis=1)
+    win = errs[t_s >= ERROR_WINDOW_START_S - 1e-9]
+    if not win.size:
+        return float(errs[-1]), 0.0, 0, 0.0
+    return float(errs[-1]), float(np.dot(win, win)), int(win.size), float(win.max())
+
+
+def _result(config: Config, estimator: str, duration: float, seed: int, plant, core: FlightCore,
+            timing_clock: str, wall: float, cpu: float, err: float, sq_sum: float, n_err: int,
+            max_err: float, finite: bool, min_z: float, min_cos_tilt: float) -> EvaluationResult:
+    """The figures of a finished flight."""
     c = core.counters
     tstats = core.timing.summary()
     sim_s = plant.t_us * 1e-6
