@@ -46,7 +46,8 @@ COMPOSITION = ("autopilot.configuration", "autopilot.configuration.*")
 #: them, so importing it loads them and nothing else of the flight software. (Package
 #: ``__init__`` modules on the way are listed too; they import nothing.)
 SECTIONS = ("autopilot.failsafe_config", "autopilot.navigation", "autopilot.navigation.config",
-            "autopilot.mavlink", "autopilot.mavlink.signing_keys", "sitl.plant_config")
+            "autopilot.mavlink", "autopilot.mavlink.signing_keys", "autopilot.mavlink.config",
+            "autopilot.control", "autopilot.control.config", "sitl.plant_config")
 #: The plant: it imports from autopilot only the common layer (the configuration it is given
 #: is the composed one, a type only).
 PLANT = (
