@@ -13,7 +13,8 @@ from autopilot.geodesy import GeoPoint, LocalFrame
 from gcs_tools.api import Home
 from gcs_tools.fleet import common_offsets_m, connect_strings, phases_deg
 from gcs_tools.fleet import parser as fleet_parser
-from gcs_tools.helix import build_mission, instance_connect
+from gcs_tools.helix import instance_connect
+from gcs_tools.helix_mission import build_mission
 from gcs_tools.helix import parser as helix_parser
 from gcs_tools.helix_path import Helix, distance_to_helix
 from autopilot.configuration import ConfigError

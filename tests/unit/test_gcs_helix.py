@@ -14,7 +14,8 @@ from pymavlink import mavutil, mavwp
 
 from gcs_tools.api import MissionItem, items_equal
 from gcs_tools.geodesy import latlon_to_enu
-from gcs_tools.helix import DEFAULT_HOME, build_mission, load_waypoints, main, write_plan, write_waypoints
+from gcs_tools.helix import main
+from gcs_tools.helix_mission import DEFAULT_HOME, build_mission, load_waypoints, write_plan, write_waypoints
 from gcs_tools.helix_path import (
     HELIX_SPEED_M_S,
     Helix,
