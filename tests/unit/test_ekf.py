@@ -71,7 +71,9 @@ class PdPilot:
         psi = self.yaw0 + self.yaw_rate * t + 0.3 * math.sin(0.3 * t)
         return p, v, a, psi
 
-    def command(self, t, pos, vel, R, rates, d_est=None):
+    def command(self, t, pos, vel, R, rates, d_est=None, thrust_gain=1.0):
+        """Rotor speeds and U1; with ``d_est`` the estimated disturbance is cancelled and U1 is
+        scaled by the estimated thrust gain (NavState: a = gain R e3 U1 / m + d - g e3)."""
         p_r, v_r, a_r, psi = self.reference(t)
         a_d = a_r + 4.0 * (p_r - pos) + 2.8 * (v_r - vel) + self.v.gravity_m_s2 * E3
         if d_est is not None:
@@ -81,7 +83,7 @@ class PdPilot:
         yb = np.cross(zb, xc)
         yb /= np.linalg.norm(yb)
         Rd = np.column_stack([np.cross(yb, zb), yb, zb])
-        u1 = self.v.mass_kg * float(a_d @ R[:, 2])
+        u1 = self.v.mass_kg * float(a_d @ R[:, 2]) / thrust_gain
         E = Rd.T @ R - R.T @ Rd
         e_r = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
         tau = self.inertia * (-225.0 * e_r - 30.0 * rates)
@@ -144,7 +146,8 @@ def fly(scenario="paper-nominal", seed=0, duration=10.0, overrides=(), tamper=No
                    + tr.aero_force_n / pv.mass_kg)
         trk.append(np.linalg.norm(tr.pos_m - pilot.reference(tr.t_us * 1e-6)[0]))
         d = nav.disturbance_accel_m_s2 if compensate else None
-        omega, u1 = pilot.command(tr.t_us * 1e-6, tr.pos_m, tr.vel_m_s, Rt, tr.body_rates_rad_s, d)
+        gain = nav.thrust_gain if compensate else 1.0
+        omega, u1 = pilot.command(tr.t_us * 1e-6, tr.pos_m, tr.vel_m_s, Rt, tr.body_rates_rad_s, d, gain)
         if command_hook is not None:
             omega, u1 = command_hook(k, omega, u1)
         frame = plant.advance(omega)
@@ -470,11 +473,14 @@ def test_disturbance_follows_true_aerodynamic_force(scenario, bound) -> None:
     m = fl.t >= 5.0
     err = d_est[m] - fl.d_true[m]
     assert rms(err) < bound, f"RMS {rms(err):.3f} m/s^2, true RMS {rms(fl.d_true[m]):.2f}"
-    # wind: the mean wind's drag is what the estimate converges to (2 m/s * 0.25 N s/m / m)
+    # wind: the mean wind's drag is what the estimate converges to (2 m/s * 0.25 N s/m / m),
+    # horizontally; the vertical drag of the climb acts along body z, which the thrust gain
+    # carries by design (autopilot.estimation.thrust_gain), so d_z is checked by the definition
+    # above only
     if scenario == "paper-wind":
         calm = (fl.t > 8) & (fl.t < 19)
         aero = np.array([tr.aero_force_n for tr in fl.truths]) / fl.cfg.vehicle.mass_kg
-        np.testing.assert_allclose(d_est[calm].mean(0), aero[calm].mean(0), atol=0.06)
+        np.testing.assert_allclose(d_est[calm].mean(0)[:2], aero[calm].mean(0)[:2], atol=0.06)
         gust = (fl.t > 20) & (fl.t < 22)
         assert np.max(np.abs(d_est[gust, 0] - aero[gust, 0])) < 0.7  # measured 0.47: ~2 rad/s lag
     # compensation on the test pilot: tracking with the EKF's disturbance beats without
