@@ -32,12 +32,10 @@ first frame and the outer MPC's previous input (its Delta-u starts there); from 
 outer MPC commands the thrust. A takeoff from the ground is *spooling* until lift-off
 (``LIFTOFF_HEIGHT_M`` above the ground or climbing faster than ``LIFTOFF_SPEED_M_S``, at most
 ``SPOOL_MAX_S``): meanwhile the disturbance estimate is neither learnt nor compensated (the
-ground reaction is not a disturbance) and the attitude references are level. While it still
-rests on the ground (below ``GROUND_TORQUE_FREE_HEIGHT_M`` above it, climbing slower than
-``GROUND_TORQUE_FREE_CLIMB_M_S``) the attitude loop commands no torque (U2 = U3 = U4 = 0: the
-four rotors turn equally, as PX4's spool-up and ArduPilot's ground idle do) -- an attitude loop
-acting against the ground would store torque that rolls the vehicle as it leaves the ground;
-from the first centimetres in the air it holds the attitude again. ``thrust_ratio`` (the commanded U1 over the
+ground reaction is not a disturbance) and the attitude references are level; the attitude loop
+holds them against the ground (a torque-free spool-up until lift-off was tried and removed: it
+made the lift-off depend on the frame the switch flipped, 51 mm between two noise-free runs
+armed 96 frames apart). ``thrust_ratio`` (the commanded U1 over the
 hover thrust learnt in flight) feeds the commander's land detector.
 
 Failures (``docs/failures.md``): the estimator's :class:`~autopilot.estimation.health.AidingStatus`
@@ -125,12 +123,6 @@ _PURE_REFERENCES = frozenset({HelixReference, HoverReference})
 #: Lift-off detection after a takeoff from the ground (height above the ground, climb speed).
 LIFTOFF_HEIGHT_M = 0.1
 LIFTOFF_SPEED_M_S = 0.3
-#: While spooling the attitude loop commands no torque only as long as the vehicle still rests on
-#: the ground: below this height above it and slower in climb (m, m/s). Once it leaves the ground
-#: the attitude is held again at once (well before the lift-off above ends the spool-up), so a
-#: gust at lift-off is met by the attitude loop.
-GROUND_TORQUE_FREE_HEIGHT_M = 0.02
-GROUND_TORQUE_FREE_CLIMB_M_S = 0.1
 #: A spool-up that has not lifted off after this long ends anyway (s).
 SPOOL_MAX_S = 10.0
 #: Hover thrust learning: low-pass time constant (s), learnt above this height over the ground (m).
@@ -463,13 +455,9 @@ class FlightCore:
         clock = self.clock
         t0 = clock() if clock else 0.0
         e = nav.euler_rad
-        resting = (self.spooling and float(nav.pos_m[2]) < self._ground_z + GROUND_TORQUE_FREE_HEIGHT_M
-                   and float(nav.vel_m_s[2]) < GROUND_TORQUE_FREE_CLIMB_M_S)
-        if self.imu_failed or resting:
+        if self.imu_failed:
             # no attitude or rate measurement: any torque would be open loop, so none (the
-            # rotors turn equally, the vehicle keeps the attitude it had); thrust only.
-            # Spooling and still resting on the ground: no torque either -- against the ground
-            # the attitude loop would only store torque that rolls the vehicle at lift-off
+            # rotors turn equally, the vehicle keeps the attitude it had); thrust only
             self.inner.reset()
             self.counters.inner_steps += 1
             self.u[1:] = 0.0

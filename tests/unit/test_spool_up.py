@@ -4,15 +4,11 @@
 One owner and one value: the flight core releases its controllers at the spool-up thrust
 ``FlightCore.spool_thrust()`` = m g / thrust gain (the nominal hover thrust over the estimated
 gain); the process writes no thrust of its own (it used to set half the hover thrust at arming,
-which the next frame's hold zeroed). While the vehicle rests on the ground before lift-off the
-attitude loop commands no torque (U2..U4 = 0, the four rotors equal, as PX4's spool-up and
-ArduPilot's ground idle): an attitude loop acting against the ground stores torque that rolls
-the vehicle as it leaves (measured before this test on this plant: rotors up to 11.7 rad/s
-apart before lift-off, 0.45 deg of tilt 0.6 s after lift-off and 3.5 deg in the first 2 s of
-the takeoff; on a plant written from docs/plant-link.md 255 against 195 rad/s and 1.5 deg at
-lift-off). Measured with it (seed 0): spool-up thrust 6.362 N (m g = 6.377 N, estimated gain
-1.0023), rotors equal (226.5 rad/s at release), the vehicle leaves the ground level (0.000 deg)
-27 frames after the takeoff command, at most 2.2 deg of tilt in the first 2 s.
+which the next frame's hold zeroed). The attitude loop runs during the spool-up on level
+references (a torque-free spool-up until lift-off was tried and removed: it made the lift-off
+depend on the frame the switch flipped). Measured (seed 0): spool-up thrust 6.362 N (m g =
+6.377 N, estimated gain 1.0023); the vehicle leaves the ground level and stays within a few
+degrees while it climbs.
 """
 
 from __future__ import annotations
@@ -46,7 +42,7 @@ def _tilt_deg(rig: Rig) -> float:
     return math.degrees(max(abs(float(e[0])), abs(float(e[1]))))
 
 
-def test_ground_start_spools_up_at_one_thrust_with_equal_rotors_and_leaves_the_ground_level() -> None:
+def test_ground_start_spools_up_at_one_thrust_and_leaves_the_ground_level() -> None:
     rig = Rig(scenario="ground-start")
     proc = rig.proc
     c = proc.commander
@@ -95,11 +91,9 @@ def test_ground_start_spools_up_at_one_thrust_with_equal_rotors_and_leaves_the_g
     # ... and no other (no half hover): zero while held, from the spool-up thrust up after
     assert all(r[0] == 0.0 for r in rows[held:first])
     assert min(r[0] for r in rows[first:liftoff + 1]) >= 0.98 * spool
-    # on the ground before lift-off: no torque, the four rotors equal
+    # on the ground before lift-off: spooling, the commanded thrust never below the spool value
     for u1, u, om, on_ground, spooling in rows[first:liftoff]:
         assert on_ground and spooling
-        assert not u[1:].any(), u
-        assert float(np.ptp(om)) < 1e-6 * float(om.max()), om
 
     # the takeoff goes on: climbing, level within a few degrees, spool-up over at lift-off
     tilt = 0.0
