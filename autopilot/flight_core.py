@@ -213,6 +213,7 @@ class FlightCore:
         self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
         self.held = False  # controllers held (landed or motors disabled) at the last step
         self.spooling = False  # takeoff from the ground in progress, not lifted off yet
+        self._resting = False  # the last status: resting on the ground (a release spools up)
         self._spool_start_us = 0
         self._ground_z = 0.0
         self._last_t_us: int | None = None
@@ -225,10 +226,10 @@ class FlightCore:
         """The commander's :class:`~autopilot.commander.types.VehicleStatus` for the next step
         (see :meth:`set_vehicle_state`)."""
         self.set_vehicle_state(status.ground_contact, status.motors_enabled, status.land_suspected,
-                               status.touchdown_expected)
+                               status.touchdown_expected, status.landed)
 
     def set_vehicle_state(self, on_ground: bool, motors_enabled: bool = True, land_suspected: bool = False,
-                          touchdown_expected: bool = False) -> None:
+                          touchdown_expected: bool = False, landed: bool | None = None) -> None:
         """The commander's view for the next step: landed on the ground (armed, ON_GROUND);
         whether the motors may run; whether the land detector suspects ground contact (the
         attitude references are then held level, so the inner MPC does not wind up against the
@@ -239,11 +240,13 @@ class FlightCore:
         self._land_suspected = bool(land_suspected)
         self.estimator.set_touchdown_expected(bool(touchdown_expected) and not self._land_suspected)
         on_ground, motors_enabled = bool(on_ground), bool(motors_enabled)
-        if self._on_ground and not on_ground and motors_enabled:
+        if self._resting and not on_ground and motors_enabled:
             self.spooling = True
             self._spool_start_us = self._last_t_us or 0
         self._on_ground = on_ground
         self._motors_enabled = motors_enabled
+        # resting on the ground: held against it (armed, landed) or motors off while landed
+        self._resting = on_ground or (not motors_enabled and bool(on_ground if landed is None else landed))
 
     def cut_motors(self) -> None:
         """The motors stop now (disarmed, or a new core installed before arming): no thrust, no

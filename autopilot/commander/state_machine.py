@@ -142,7 +142,7 @@ class Commander:
     def vehicle_status(self) -> VehicleStatus:
         """This step's decisions for the flight core (:meth:`FlightCore.set_status`)."""
         return VehicleStatus(self.armed, self.motors_enabled, self.ground_contact, self.land_suspected,
-                             self.touchdown_expected)
+                             self.touchdown_expected, self.landed_state == LandedState.ON_GROUND)
 
     @property
     def touchdown_expected(self) -> bool:

@@ -165,16 +165,19 @@ class VehicleStatus:
     publishes ``vehicle_status``; the controllers own their outputs).
 
     ``ground_contact``: armed and resting on the ground (the core holds its controllers with the
-    rotors stopped; leaving it with the motors running starts a spool-up); ``motors_enabled``:
-    the rotors may turn; ``land_suspected``: the land detector's first stage (attitude level,
-    thrust non-increasing); ``touchdown_expected``: descending close to the ground (told to the
-    estimator)."""
+    rotors stopped); ``motors_enabled``: the rotors may turn; ``land_suspected``: the land
+    detector's first stage (attitude level, thrust non-increasing); ``touchdown_expected``:
+    descending close to the ground (told to the estimator); ``landed``: the landed state is
+    ON_GROUND, armed or not. A release from a rest on the ground (ground contact, or motors off
+    while landed) into running motors off the ground starts a spool-up: a takeoff command after
+    arming, and arming in AUTO, where the mission's takeoff begins in the arming step itself."""
 
     armed: bool = False
     motors_enabled: bool = False
     ground_contact: bool = False
     land_suspected: bool = False
     touchdown_expected: bool = False
+    landed: bool = False
 
 
 @dataclass(frozen=True, slots=True)
