@@ -68,6 +68,7 @@ import numpy as np
 from autopilot.configuration.schema import Config
 from autopilot.control.attitude_mpc import AttitudeMpc
 from autopilot.control.mixer import Mixer
+from autopilot.control.plan import ControllerPlan
 from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceSource
@@ -208,6 +209,9 @@ class FlightCore:
         self._last_outer_us: int | None = None
         self.last_inner_result = None
         self.last_outer_result = None
+        self._outer_step_ref: tuple[int, np.ndarray] | None = None
+        self._inner_step_us = 0
+        self._plan_cache: tuple[int, int, ControllerPlan] | None = None
         self.hover_thrust_n = self._hover_u1  # learnt in flight (low-pass of U1)
         self.spool_thrust_n = self._hover_u1  # the spool-up thrust of the last release (N)
         self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
@@ -302,6 +306,30 @@ class FlightCore:
         """The estimated thrust gain the outer MPC flies on (1.0: none, or not compensating)."""
         g = self.nav.thrust_gain if self.nav is not None else 1.0
         return g if self.outer.compensate and g > 0.0 else 1.0
+
+    def controller_plan(self) -> ControllerPlan | None:
+        """Both MPCs' predictions at their last steps (world ENU; see
+        :class:`~autopilot.control.plan.ControllerPlan`), or None while the controllers are held
+        (on the ground, motors off) or before their first steps. Computed from the MPCs' step
+        data on the first call after a step (read-only: the steps do not use it) and kept until
+        the next one, so any number of readers costs one prediction per step."""
+        outer_res, inner_res, step = self.last_outer_result, self.last_inner_result, self._outer_step_ref
+        if self.held or outer_res is None or inner_res is None or step is None:
+            return None
+        key = (step[0], self._inner_step_us)
+        cached = self._plan_cache
+        if cached is not None and cached[:2] == key:
+            return cached[2]
+        pos, vel = self.outer.predicted_path(outer_res)
+        y_inner = self.inner.mpc.predict(inner_res.plan)
+        plan = ControllerPlan(
+            outer_t_us=step[0], outer_dt_s=self.outer_dt_s, position_enu_m=pos, velocity_enu_m_s=vel,
+            reference_enu_m=np.array(step[1], dtype=float), outer_inputs=np.array(outer_res.plan, dtype=float),
+            yaw_rad=float(self.attitude_ref_rad[2]), inner_t_us=self._inner_step_us,
+            inner_dt_s=self.inner_period_us * 1e-6, attitude_rad=y_inner[:, :3].copy(),
+            body_rates_rad_s=y_inner[:, 3:6].copy(), inner_inputs=np.array(inner_res.plan, dtype=float))
+        self._plan_cache = (key[0], key[1], plan)
+        return plan
 
     # ------------------------------------------------------------------------------------------
     def _due(self, last: int | None, t_us: int, period_us: int) -> bool:
@@ -407,6 +435,7 @@ class FlightCore:
                 # told not to fight the wind (beyond the limits): fly estimated-level, drift
                 d = np.array([0.0, 0.0, float(d[2])])
         res = o.step(pos, vel, float(nav.euler_rad[2]), ref, d, nav.euler_rad[:2], nav.thrust_gain)
+        self._outer_step_ref = (int(t_s * 1e6 + 0.5), ref)  # (step time us, the reference it tracked)
         if clock:
             self.timing.outer_us.append((clock() - t0) * 1e6)
         self.counters.outer_steps += 1
@@ -478,6 +507,7 @@ class FlightCore:
         if res.fallback:
             self.counters.inner_fallbacks += 1
         self.last_inner_result = res
+        self._inner_step_us = self._last_t_us or 0
         self.u[1:] = cmd.torques_nm
         omega, saturated = self.mixer.mix(self.u)
         self.mixer_saturated = saturated

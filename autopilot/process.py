@@ -83,6 +83,7 @@ from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
+from autopilot.plan_publisher import PlanPublisher  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
 from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
 
@@ -124,6 +125,10 @@ class PlantLink(Protocol):
     def send_command(self, answering: "SensorMessage", omega_rad_s: Sequence[float]) -> None: ...
 
     def decode_truth_payload(self, data: bytes) -> "TruthMessage | None": ...
+
+    def publish_plan(self, payload: bytes) -> None:
+        """Publish an encoded controller plan on ``<prefix>/<I>/plan`` (dropped when congested)."""
+        ...
 
 
 @dataclass
@@ -196,6 +201,7 @@ class AutopilotProcess:
         self._last_pass_s = 0.0
         self._last_gap_text_s = -math.inf
         self.speedup = SpeedupMonitor()
+        self.plan_publisher = PlanPublisher(config.link.plan_rate_hz, instance)
         self._clock: ClockStatus | None = None  # the plant's last clock status (set in a zenoh thread)
         self._clock_seen: ClockStatus | None = None
         self._plant_stopping_said = False  # "Plant stopping" sent for the current stop
@@ -601,6 +607,7 @@ class AutopilotProcess:
         self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
                                                    self._decode_truth(truth_raw)),
                             sim_s=frame.t_us * 1e-6, wall_s=wall)
+        self.plan_publisher.maybe_publish(frame.t_us, self.core.controller_plan, link)
         end = time.perf_counter()
         self._last_pass_s = end - (t0 if pass_t0 is None else pass_t0)
         budget_s = self.core.inner_period_us * 1e-6 / max(self.speedup.requested or 1.0, 1e-3)
@@ -654,7 +661,8 @@ class AutopilotProcess:
         return make_snapshot(c, t_us, truth=truth, target=target,
                              position_fix_m=self._last_pos_fix, max_thrust_n=v.max_total_thrust_n,
                              comm_errors=self.endpoint.stats.bad_frames, load_fraction=self.load_fraction,
-                             baro_present=self.config.sensors.baro.enabled)
+                             baro_present=self.config.sensors.baro.enabled, plan=self.core.controller_plan(),
+                             rotor_speeds_rad_s=np.array(self.core.omega_rad_s, dtype=float))
 
 
 # ---- CLI ------------------------------------------------------------------------------------

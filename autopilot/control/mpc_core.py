@@ -607,6 +607,18 @@ class CondensedMpc:
         return MpcResult(u=uf, du=np.zeros((hu, nu)), plan=plan, status=status, fallback=True,
                          iterations=iters)
 
+    def predict(self, plan: np.ndarray) -> np.ndarray:
+        """The predicted outputs Y(k+1..k+hp), shape (hp, ny), of the last step's data (``w_x``,
+        ``w_u``, ``w_c``: valid until the next step) under the planned inputs ``plan`` (hu, nu)
+        (e.g. :attr:`MpcResult.plan`; held after the control horizon), by Eq. 11:
+        Y = Psi x + Upsilon u(k-1) + Theta dU + Xi c. Read-only (for telemetry); not used by the
+        step itself."""
+        if not self._have_model:
+            raise RuntimeError("set_model() must be called before predict()")
+        du = np.diff(np.vstack([self.w_u, np.asarray(plan, float).reshape(self.hu, self.nu)]), axis=0)
+        y = self._psi @ self.w_x + self._ups @ self.w_u + self._theta @ du.reshape(-1) + self._xi @ self.w_c
+        return y.reshape(self.hp, -1)
+
     def clamp(self, u: np.ndarray, u_prev: np.ndarray, poly_lo=None, poly_hi=None,
               safe_u: np.ndarray | None = None) -> np.ndarray:
         """Project ``u`` into the rate box around u_prev, the input box and the polytope.

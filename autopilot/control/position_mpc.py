@@ -210,6 +210,17 @@ class PositionMpc:
         self.u_prev = res.u.copy()
         return res
 
+    def predicted_path(self, res: MpcResult) -> tuple[np.ndarray, np.ndarray]:
+        """Predicted positions and velocities (hp, 3 each; world ENU, m and m/s) for steps
+        k+1..k+hp of the step that returned ``res`` (valid until the next step): the model's
+        own outputs (the velocity outputs with the attitude-lag model; without it the velocities
+        are differences of the predicted positions)."""
+        y = self.mpc.predict(res.plan)
+        if y.shape[1] >= 6:
+            return y[:, :3].copy(), y[:, 3:6].copy()
+        pos = y[:, :3].copy()
+        return pos, np.gradient(pos, self.dt, axis=0) if len(pos) > 1 else np.zeros_like(pos)
+
     def discrete_lag_model(self, u1_n: float, phi: float, theta: float, psi: float
                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, c, Gd) of the 8-state model linearized at (U1, phi, theta) and discretized (ZOH).

@@ -40,7 +40,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -70,6 +70,9 @@ from autopilot.modes import decode_arducopter, FlightMode  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
+
+if TYPE_CHECKING:
+    from autopilot.control.plan import ControllerPlan
 
 log = logging.getLogger("autopilot.mavlink")
 
@@ -505,7 +508,8 @@ class MavlinkServer(CommandHandlers):
 
 def make_snapshot(commander: Commander, t_us: int, *, truth: Any = None, target: Any = None,
                   position_fix_m: Any = None, max_thrust_n: float = 125.0, load_fraction: float = 0.0,
-                  comm_errors: int = 0, baro_present: bool = False) -> VehicleSnapshot:
+                  comm_errors: int = 0, baro_present: bool = False, plan: "ControllerPlan | None" = None,
+                  rotor_speeds_rad_s: "np.ndarray | None" = None) -> VehicleSnapshot:
     """The telemetry snapshot of the commander's view of the vehicle at ``t_us``."""
     from autopilot.mavlink.telemetry import HealthFlags, MissionProgress
 
@@ -525,7 +529,7 @@ def make_snapshot(commander: Commander, t_us: int, *, truth: Any = None, target:
         landed_state=int(c.landed_state), nav=nav, truth=truth, target=target, health=health,
         mission=MissionProgress(seq, total, int(state), c.mode == FlightMode.AUTO),
         position_fix_m=position_fix_m, max_thrust_n=max_thrust_n, load_fraction=load_fraction,
-        comm_errors=comm_errors,
+        comm_errors=comm_errors, plan=plan, rotor_speeds_rad_s=rotor_speeds_rad_s,
     )
 
 

@@ -58,6 +58,10 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "POSITION_TARGET_LOCAL_NED": 10.0,
     "ATTITUDE_TARGET": 10.0,
     "SIM_STATE": 10.0,
+    "TRAJECTORY_REPRESENTATION_WAYPOINTS": 10.0,  # the outer MPC's plan
+    "DEBUG_VECT": 10.0,  # DIST_ACC: the disturbance estimate
+    "NAMED_VALUE_FLOAT": 10.0,  # THR_GAIN: the thrust-gain estimate
+    "ACTUATOR_OUTPUT_STATUS": 10.0,  # commanded rotor speeds
 }
 
 #: Messages this vehicle can stream (by MAVLink id).
@@ -78,7 +82,8 @@ DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
     mavlink.MAV_DATA_STREAM_RAW_CONTROLLER: ("ATTITUDE_TARGET",),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION", "SIM_STATE"),
-    mavlink.MAV_DATA_STREAM_EXTRA2: (),
+    mavlink.MAV_DATA_STREAM_EXTRA2: ("TRAJECTORY_REPRESENTATION_WAYPOINTS", "DEBUG_VECT", "NAMED_VALUE_FLOAT",
+                                     "ACTUATOR_OUTPUT_STATUS"),
     mavlink.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "ESTIMATOR_STATUS", "HOME_POSITION"),
 }
 
@@ -86,12 +91,13 @@ DATA_STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 MAX_RATE_HZ = 50.0
 #: The smallest interval MAV_CMD_SET_MESSAGE_INTERVAL gets (a smaller one is capped to it).
 MIN_INTERVAL_US = int(round(1e6 / MAX_RATE_HZ))  # 20000
-#: Stream messages per link and service call (all 15 streams due at once take two calls).
+#: Stream messages per link and service call (all 19 streams due at once take three calls).
 STREAM_MSGS_PER_CALL = 8
-#: Telemetry bytes per link and second of wall time. Every stream at MAX_RATE_HZ is 37.4 kB/s
+#: Telemetry bytes per link and second of wall time. Every stream at MAX_RATE_HZ is 59.7 kB/s
 #: (upper bound: MAVLink 2 frames at their full payload length, unsigned); the default rates are
-#: 4.5 kB/s. 64 kB/s leaves 1.7x margin over the worst legal request at real time and lets the
-#: default streams run untouched up to ~14x real time in lockstep; on a 2-core machine it bounds
+#: 9.1 kB/s (4.5 kB/s before the plan streams, 4.6 kB/s of them). 64 kB/s still takes the worst
+#: legal request at real time (1.07x margin) and lets the default streams run untouched up to ~7x
+#: real time in lockstep (beyond, streams are skipped, never queued); on a 2-core machine it bounds
 #: the encode + pack work to ~1,300 messages/s/link (~30 ms of CPU per second per link).
 LINK_BUDGET_BYTES_PER_S = 64_000
 #: Bucket depth, seconds of budget (absorbs the burst when all streams fall due together).

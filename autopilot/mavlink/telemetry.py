@@ -23,6 +23,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from autopilot import frames  # noqa: E402
+from autopilot.control.plan import ControllerPlan  # noqa: E402
 from autopilot.modes import FlightMode  # noqa: E402
 from autopilot.nav_state import NavState  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
@@ -101,6 +102,8 @@ class VehicleSnapshot:
     max_thrust_n: float = 125.0  # normalises ATTITUDE_TARGET.thrust
     load_fraction: float = 0.0  # control loop busy fraction (SYS_STATUS.load)
     comm_errors: int = 0
+    plan: ControllerPlan | None = None  # the MPCs' predictions (None: controllers held)
+    rotor_speeds_rad_s: np.ndarray | None = None  # commanded rotor speeds, rotors 1..4 (rad/s)
 
 
 # ------------------------------------------------------------------------------------------
@@ -143,6 +146,20 @@ def heartbeat_base_mode(armed: bool, mode: FlightMode) -> int:
 def _ned_quat(euler_enu_flu: np.ndarray) -> list[float]:
     roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(euler_enu_flu)
     return [float(v) for v in frames.euler_to_quat(roll, pitch, yaw)]
+
+
+#: Points of TRAJECTORY_REPRESENTATION_WAYPOINTS (the message's array length).
+PLAN_POINTS = 5
+#: DEBUG_VECT / NAMED_VALUE_FLOAT names (at most 10 characters).
+DISTURBANCE_VECT_NAME = "DIST_ACC"
+THRUST_GAIN_NAME = "THR_GAIN"
+#: TRAJECTORY_REPRESENTATION_WAYPOINTS.command of a point that is not a mission item.
+_NO_COMMAND = 0xFFFF
+
+
+def _padded(values: np.ndarray, n: int) -> list[float]:
+    out = [float(v) for v in values[:n]]
+    return out + [math.nan] * (n - len(out))
 
 
 def _clamp_int(v: float, lo: int, hi: int) -> int:
@@ -371,6 +388,48 @@ class TelemetryBuilder:
             int(round(g.lat_deg * 1e7)), int(round(g.lon_deg * 1e7)),
         )
 
+    def _trajectory_representation_waypoints(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        """The outer MPC's plan: PLAN_POINTS predictions spread over its horizon (local NED of
+        home, m and m/s; yaw the reference, NED rad); time_usec is the planning step's
+        simulated time (docs/mavlink.md, "The controller's plan")."""
+        p = s.plan
+        if p is None:
+            return None
+        idx = p.decimated_indices(PLAN_POINTS)
+        n = PLAN_POINTS
+        pos = frames.enu_to_ned(p.position_enu_m[idx].T).T
+        vel = frames.enu_to_ned(p.velocity_enu_m_s[idx].T).T
+        nan = [math.nan] * n
+        yaw = frames.wrap_pi(math.pi / 2 - float(p.yaw_rad))
+        yaws = [yaw] * len(idx) + [math.nan] * (n - len(idx))
+        return self.mav.trajectory_representation_waypoints_encode(
+            int(p.outer_t_us), len(idx), _padded(pos[:, 0], n), _padded(pos[:, 1], n), _padded(pos[:, 2], n),
+            _padded(vel[:, 0], n), _padded(vel[:, 1], n), _padded(vel[:, 2], n), nan, nan, nan, yaws, nan,
+            [_NO_COMMAND] * n)
+
+    def _debug_vect(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        """The disturbance-acceleration estimate d (north, east, down; m/s^2) as DEBUG_VECT
+        ``DIST_ACC``."""
+        if s.nav is None:
+            return None
+        x, y, z = frames.enu_to_ned(s.nav.disturbance_accel_m_s2)
+        return self.mav.debug_vect_encode(DISTURBANCE_VECT_NAME.encode(), int(s.t_us), x, y, z)
+
+    def _named_value_float(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        """The thrust-gain estimate (dimensionless, 1 = the nominal thrust model) as
+        NAMED_VALUE_FLOAT ``THR_GAIN``."""
+        if s.nav is None:
+            return None
+        return self.mav.named_value_float_encode(_boot_ms(s), THRUST_GAIN_NAME.encode(), float(s.nav.thrust_gain))
+
+    def _actuator_output_status(self, s: VehicleSnapshot, _w: float) -> Any | None:
+        """The commanded rotor speeds (rad/s, rotors 1..4 of docs/plant-link.md) in actuator[0..3]."""
+        w = s.rotor_speeds_rad_s
+        if w is None:
+            return None
+        values = [float(v) for v in w[:4]] + [0.0] * 28
+        return self.mav.actuator_output_status_encode(int(s.t_us), 0b1111, values)
+
     #: message name -> its builder (builder, snapshot, wall clock in Unix seconds) -> message or
     #: None: every message this vehicle builds from a snapshot, and only those
     BUILDERS: ClassVar[dict[str, Callable[..., Any]]] = {
@@ -389,6 +448,10 @@ class TelemetryBuilder:
         "POSITION_TARGET_LOCAL_NED": _position_target_local_ned,
         "ATTITUDE_TARGET": _attitude_target,
         "SIM_STATE": _sim_state,
+        "TRAJECTORY_REPRESENTATION_WAYPOINTS": _trajectory_representation_waypoints,
+        "DEBUG_VECT": _debug_vect,
+        "NAMED_VALUE_FLOAT": _named_value_float,
+        "ACTUATOR_OUTPUT_STATUS": _actuator_output_status,
     }
 
 

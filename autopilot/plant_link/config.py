@@ -65,6 +65,7 @@ class LinkConfig:
     command_timeout_s: float = param(0.25, unit="s", lo=0.001, hi=60.0, doc="free-running mode only (never lockstep): cut motors after no command for this long")
     lockstep_resend_s: float = param(0.2, unit="s", lo=0.001, hi=60.0, doc="lockstep: resend the sensor frame if unanswered this long")
     publish_truth: bool = param(True, doc="publish ground truth on <prefix>/<i>/truth")
+    plan_rate_hz: float = param(10.0, unit="Hz", lo=0.0, hi=1000.0, doc="autopilot: publish the controller plan (both MPCs' horizons) on <prefix>/<i>/plan at this simulated rate, at most once per outer MPC step; 0: off")
     low_latency: bool = param(True, doc="zenoh low-latency unicast transport (both ends and any router must agree)")
     router: str = param("", doc="zenoh router endpoint both ends connect to as clients, e.g. tcp/10.0.0.1:7446 "
                                 "(empty: direct peer link, the plant listens)")

@@ -590,14 +590,18 @@ class LinkKeys:
     #: the plant's zenoh liveliness token (no samples: declared while the plant process lives,
     #: gone when its session ends; ``docs/plant-link.md`` "Plant liveliness")
     alive: str
+    #: the autopilot's controller plan (``autopilot.control.plan_codec``; not part of the
+    #: lockstep exchange: for tools on the zenoh side)
+    plan: str
 
 
 def link_keys(prefix: str = "quad", instance: int = 0) -> LinkKeys:
-    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock|sim``
-    and the plant's liveliness token ``<prefix>/<instance>/alive``."""
+    """Key names of one vehicle instance: ``<prefix>/<instance>/sensors|command|truth|clock|sim``,
+    the plant's liveliness token ``<prefix>/<instance>/alive`` and the autopilot's controller
+    plan ``<prefix>/<instance>/plan``."""
     base = f"{prefix}/{int(instance)}"
     return LinkKeys(f"{base}/sensors", f"{base}/command", f"{base}/truth", f"{base}/clock", f"{base}/sim",
-                    f"{base}/alive")
+                    f"{base}/alive", f"{base}/plan")
 
 
 def new_epoch() -> int:

@@ -276,6 +276,7 @@ class PlantLinkClient:
         self._session = None
         self._publisher = None
         self._sim_publisher = None
+        self._plan_publisher = None
         self._subs: list = []
 
     # -- lifetime -------------------------------------------------------------------------------
@@ -295,6 +296,10 @@ class PlantLinkClient:
         # SIM settings are rare and must not be lost: reliable, blocking, like commands.
         self._sim_publisher = self._session.declare_publisher(
             self.keys.sim, congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        # the controller plan is telemetry: never block the control loop for it (dropped under
+        # congestion), not express (batched with whatever goes out anyway)
+        self._plan_publisher = self._session.declare_publisher(
+            self.keys.plan, congestion_control=zenoh.CongestionControl.DROP, express=False)
         self._subs.append(self._session.declare_subscriber(self.keys.sensors, self._sensor_cb))
         if self._subscribe_truth:
             self._subs.append(self._session.declare_subscriber(self.keys.truth, self._truth_cb))
@@ -313,6 +318,7 @@ class PlantLinkClient:
                 self._session = None
                 self._publisher = None
                 self._sim_publisher = None
+                self._plan_publisher = None
                 self._subs.clear()
 
     def __enter__(self) -> "PlantLinkClient":
@@ -484,6 +490,13 @@ class PlantLinkClient:
         if self._sim_publisher is None:
             raise RuntimeError("PlantLinkClient is not open")
         self._sim_publisher.put(payload)
+
+    def publish_plan(self, payload: bytes) -> None:
+        """Publish an encoded controller plan (``autopilot.control.plan_codec``) on
+        ``<prefix>/<I>/plan``; dropped, not queued, when the session is congested."""
+        if self._plan_publisher is None:
+            raise RuntimeError("PlantLinkClient is not open")
+        self._plan_publisher.put(payload)
 
     def publish_raw(self, payload: bytes) -> None:
         """Publish bytes on the command key as they are (tests use this for malformed messages)."""

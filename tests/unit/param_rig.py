@@ -78,16 +78,20 @@ class FakeEndpoint:
 
 
 class FakePlantLink:
-    """What the process's loop asks of its plant link: answers, truth decoding and whether the
-    plant is gone (never here: a plant without a liveliness token)."""
+    """What the process's loop asks of its plant link: answers, truth decoding, the plan
+    publication and whether the plant is gone (never here: a plant without a liveliness token)."""
 
     plant_gone = False
 
     def __init__(self) -> None:
         self.omega = np.zeros(4)
+        self.plans: list[bytes] = []  # encoded controller plans published (``<prefix>/<I>/plan``)
 
     def send_command(self, answering: Any, omega_rad_s: Any) -> None:
         self.omega = np.asarray(omega_rad_s, float)
+
+    def publish_plan(self, payload: bytes) -> None:
+        self.plans.append(bytes(payload))
 
     def decode_truth_payload(self, data: bytes) -> Any:
         return decode_truth(data, instance=0)

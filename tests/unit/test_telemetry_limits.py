@@ -259,9 +259,16 @@ def test_stream_messages_per_link_and_call_are_bounded_and_deferred() -> None:
     per_link = collections.Counter(link for links in first.values() for link in links)
     assert per_link == {0: STREAM_MSGS_PER_CALL, 1: STREAM_MSGS_PER_CALL}
     assert "HEARTBEAT" in first
-    second = s.due([0, 1], 0.001, 0.001, max_per_link=STREAM_MSGS_PER_CALL)
+    # the rest go out on the following calls, each bounded, none twice
     active = [n for n, r in DEFAULT_RATES_HZ.items() if r > 0]
-    assert set(first) | set(second) == set(active) and not set(first) & set(second)
+    calls = [first]
+    for k in range(1, math.ceil(len(active) / STREAM_MSGS_PER_CALL)):
+        calls.append(s.due([0, 1], 0.001 * k, 0.001 * k, max_per_link=STREAM_MSGS_PER_CALL))
+    for c in calls:
+        counts = collections.Counter(link for links in c.values() for link in links)
+        assert max(counts.values()) <= STREAM_MSGS_PER_CALL
+    sent = [n for c in calls for n in c]
+    assert set(sent) == set(active) and len(sent) == len(set(sent))
 
 
 def test_received_messages_per_call_are_bounded() -> None:
