@@ -129,7 +129,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state-dir", type=Path, default=None, metavar="DIR",
                    help="the autopilots' persistent state (MAVLink signing key store; default their working "
                         "directory, as ArduPilot SITL's eeprom)")
+    p.add_argument("--plan-listen", default=None, metavar="ZENOH_ENDPOINT",
+                   help="the autopilot also listens on this zenoh endpoint (e.g. tcp/127.0.0.1:7500), so tools "
+                        "can subscribe to its controller plan <prefix>/<I>/plan (docs/plant-link.md; zenoh peers "
+                        "do not forward each other's samples); in a fleet vehicle I gets the port + I")
     return p
+
+
+def plan_listen_endpoint(endpoint: str, instance: int) -> str:
+    """``endpoint`` (``proto/host:port``) with the port moved up by ``instance``."""
+    head, sep, port = endpoint.rpartition(":")
+    if not sep or not port.isdigit():
+        raise ValueError(f"--plan-listen {endpoint!r}: expected proto/host:port, e.g. tcp/127.0.0.1:7500")
+    return f"{head}:{int(port) + int(instance)}"
 
 
 def child_env() -> dict[str, str]:
@@ -175,6 +187,8 @@ def build_commands(args: argparse.Namespace, vehicle: FleetVehicle | None = None
         autopilot += ["--estimator", args.estimator]
     if getattr(args, "state_dir", None) is not None:
         autopilot += ["--state-dir", str(args.state_dir)]
+    if getattr(args, "plan_listen", None):
+        autopilot += ["--listen", plan_listen_endpoint(args.plan_listen, instance - args.instance)]
     endpoints = (args.mavlink or []) if vehicle is None or args.mavlink is None else list(vehicle.mavlink)
     for endpoint in endpoints:
         autopilot += ["--mavlink", endpoint]

@@ -35,7 +35,7 @@ from gcs_tools.api import Vehicle, WaitTimeout, connect, mavlink  # noqa: E402
 from gcs_tools.param_client import float32_equal  # noqa: E402
 import numpy as np  # noqa: E402
 
-from helpers.processes import ProcessManager, wait_until  # noqa: E402
+from helpers.processes import ProcessManager, free_tcp_port, wait_until  # noqa: E402
 from helpers.stack import SimVehicle, Truth  # noqa: E402
 
 #: Bounds (wall-clock s) of the between-test steps; at ``--speedup max`` each takes well under 1 s.
@@ -65,9 +65,12 @@ class SharedStack:
         self.manager = ProcessManager(self.log_dir / "proc-logs")
         self.tests_run = 0
         self.resets = 0
+        #: the autopilot's own zenoh listener, for tools that read its plan (``<prefix>/<I>/plan``)
+        self.plan_port = free_tcp_port()
         self.sim = SimVehicle(self.manager, self.log_dir / "stack", scenario, seed=seed, speedup="max",
                               overrides=overrides,
-                              extra_args=("--state-dir", str(self.log_dir / "state")))
+                              extra_args=("--state-dir", str(self.log_dir / "state"),
+                                          "--plan-listen", f"tcp/127.0.0.1:{self.plan_port}"))
         try:
             with self._connect() as v:
                 self.wait_ready(v)

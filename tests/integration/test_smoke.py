@@ -161,3 +161,51 @@ def test_signing_drops_an_unsigned_frame_and_accepts_a_signed_one(shared_vehicle
     finally:
         provision(v, None)  # signed with the key: signing off again for the next test
     assert v.params.get(name)[0] == pytest.approx(before + 1.0)  # unsigned again, and it answers
+
+
+def test_the_plan_on_mavlink_and_zenoh_while_flying(shared_vehicle, shared_stack) -> None:
+    """The controller's plan (docs/mavlink.md "The controller's plan", docs/plant-link.md
+    ``<prefix>/<I>/plan``): 5 points ahead of the vehicle on MAVLink while it flies, the full
+    horizons on zenoh (a tool connected to the autopilot's ``--plan-listen`` endpoint)."""
+    import threading
+
+    import zenoh
+
+    from autopilot.control.plan_codec import decode_plan
+    from autopilot.plant_link.transport import autopilot_zenoh_config
+
+    v = shared_vehicle
+    plans = []
+    v._rx_listeners.append(lambda m: plans.append(m) if m.get_type() == "TRAJECTORY_REPRESENTATION_WAYPOINTS" else None)
+    got: list[bytes] = []
+    first = threading.Event()
+
+    def on_plan(sample) -> None:
+        got.append(bytes(sample.payload.to_bytes()))
+        first.set()
+
+    session = zenoh.open(autopilot_zenoh_config([f"tcp/127.0.0.1:{shared_stack.plan_port}"], [], 10.0, True))
+    try:
+        sub = session.declare_subscriber("quad/0/plan", on_plan)
+        v.set_mode("GUIDED")
+        v.arm()
+        v.takeoff(HOVER_ALT_M, wait_s=60, tol_m=0.1)
+        _hover_for(v, 2.0)
+        assert first.wait(30.0), "no plan on quad/0/plan within 30 s of flight"
+        _land_and_disarm(v)
+        sub.undeclare()
+    finally:
+        session.close()
+    assert len(plans) >= 10, f"{len(plans)} TRAJECTORY_REPRESENTATION_WAYPOINTS while flying"
+    last = plans[-1]
+    assert last.valid_points == 5 and all(math.isfinite(z) for z in last.pos_z)
+    # hovering at 1.5 m: every point of the plan is near the hover point (NED z = -1.5)
+    hover_plans = [m for m in plans if abs(m.pos_z[0] + HOVER_ALT_M) < 0.1]
+    assert hover_plans and all(abs(z + HOVER_ALT_M) < HOVER_TOL_M for z in hover_plans[-1].pos_z)
+    decoded = [decode_plan(p)[1] for p in got]
+    assert len(decoded) >= 10
+    assert decoded[-1].position_enu_m.shape[0] >= 5 and decoded[-1].attitude_rad.shape[1] == 3
+    span_mav = (plans[-1].time_usec - plans[0].time_usec) * 1e-6
+    span_zenoh = (decoded[-1].outer_t_us - decoded[0].outer_t_us) * 1e-6
+    print(f"plan: {len(plans)} MAVLink plans over {span_mav:.1f} s, {len(decoded)} zenoh plans over "
+          f"{span_zenoh:.1f} s ({len(got[-1])} bytes each)")
