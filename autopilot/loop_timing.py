@@ -1,4 +1,5 @@
-"""Control-loop timing: what to do with a backlog of sensor frames, and overrun accounting.
+"""Control-loop timing: what to do with a backlog of sensor frames, overrun accounting, and the
+loop's step figures (:class:`LoopStats`).
 
 Pure (no I/O, no clock reads): the process hands in the frames that are waiting and the
 simulated time; durations it measured on the wall clock are passed in as numbers.
@@ -23,8 +24,10 @@ from __future__ import annotations
 
 import enum
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Generic, Sequence, TypeVar
+
+import numpy as np
 
 T = TypeVar("T")
 
@@ -191,5 +194,52 @@ class SpeedupMonitor:
         return None
 
 
-__all__ = ["BacklogPlan", "MAX_CATCHUP_FRAMES", "OverrunLevel", "OverrunMonitor", "OverrunStatus", "SpeedupMonitor",
-           "plan_backlog"]
+@dataclass
+class LoopStats:
+    """The loop's counters and the durations of its steps (measured by the process, wall and
+    thread CPU time); the newest 50 000 to 100 000 steps are kept."""
+
+    frames: int = 0
+    resends: int = 0
+    plant_restarts: int = 0
+    skipped: int = 0        # frames not controlled (a newer one was already waiting): overruns
+    estimate_only: int = 0  # ... of which the estimator still saw
+    step_s: list = field(default_factory=list)
+    step_cpu_s: list = field(default_factory=list)  # the same steps in this thread's CPU time
+    window_start: int = 0  # index into step_s of the current measurement window
+
+    KEEP = 50000  # steps kept when more than twice as many are held
+
+    def record_step(self, step_s: float, cpu_s: float) -> None:
+        self.step_s.append(step_s)
+        self.step_cpu_s.append(cpu_s)
+        if len(self.step_s) > 2 * self.KEEP:
+            del self.step_s[:self.KEEP]
+            del self.step_cpu_s[:self.KEEP]
+            self.window_start = max(0, self.window_start - self.KEEP)
+
+    def take_window(self) -> "LoopStats":
+        """The counters with the steps since the previous call (a measurement window); the next
+        window starts now."""
+        w = LoopStats(self.frames, self.resends, self.plant_restarts, self.skipped, self.estimate_only,
+                      self.step_s[self.window_start:], self.step_cpu_s[self.window_start:])
+        self.window_start = len(self.step_s)
+        return w
+
+    def summary(self, limit: int | None = 20000) -> str:
+        """Counters and the step figures of the last ``limit`` steps (None: all kept)."""
+        if not self.step_s:
+            return "no frames"
+        k = -limit if limit else 0
+        a = np.array(self.step_s[k:]) * 1e3
+        text = (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
+                f"skipped {self.skipped} (estimated {self.estimate_only}), "
+                f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
+        if self.step_cpu_s:
+            c = np.array(self.step_cpu_s[k:]) * 1e3
+            text += f", cpu ms p50 {np.percentile(c, 50):.3f} p99 {np.percentile(c, 99):.3f}"
+        return text
+
+
+__all__ = ["BacklogPlan", "LoopStats", "MAX_CATCHUP_FRAMES", "OverrunLevel", "OverrunMonitor", "OverrunStatus",
+           "SpeedupMonitor", "plan_backlog"]

@@ -55,26 +55,25 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import math
 import os
 import queue
 import signal
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from autopilot.commander import Commander, LinkStatus, NavigationPlanner, SensorHealth, Severity  # noqa: E402
+from autopilot.commander import Commander, LinkStatus, NavigationPlanner, Severity  # noqa: E402
 from autopilot.configuration import add_config_arguments, config_from_args  # noqa: E402
 from autopilot.configuration.schema import Config  # noqa: E402
-from autopilot.loop_timing import OverrunMonitor, SpeedupMonitor, plan_backlog  # noqa: E402
+from autopilot.core_reports import CoreReports  # noqa: E402
+from autopilot.loop_timing import LoopStats, OverrunMonitor, plan_backlog  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.ports import default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
@@ -84,16 +83,16 @@ from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.plant_session import PlantClock, PlantSession, SensorFreshness, TruthCache  # noqa: E402
 from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
 
 if TYPE_CHECKING:  # imported where used at run time (the flight core and the link load late)
     from autopilot.flight_core import FlightCore
-    from autopilot.plant_link import ClockStatus, SensorMessage, TruthMessage
+    from autopilot.plant_link import SensorMessage, TruthMessage
 
 log = logging.getLogger("autopilot")
 
 LOOP_IDLE_S = 0.02
-SENSOR_STALE_S = 0.5  # a slow sensor silent this long (simulated time) is unhealthy
 
 
 def build_estimator(config: Config, kind: str | None = None) -> Any:
@@ -102,14 +101,6 @@ def build_estimator(config: Config, kind: str | None = None) -> Any:
     from autopilot.estimation import make_estimator
 
     return make_estimator(config, kind or config.estimator.kind)
-
-
-class _Answer(NamedTuple):
-    """The rotor command last sent to the plant: a lockstep re-send of that frame gets it again."""
-
-    epoch: int  # plant epoch it answered
-    frame: int  # sensor frame number it answered
-    omega: np.ndarray  # rotor speeds sent (rad/s)
 
 
 class PlantLink(Protocol):
@@ -124,31 +115,6 @@ class PlantLink(Protocol):
     def send_command(self, answering: "SensorMessage", omega_rad_s: Sequence[float]) -> None: ...
 
     def decode_truth_payload(self, data: bytes) -> "TruthMessage | None": ...
-
-
-@dataclass
-class LoopStats:
-    frames: int = 0
-    resends: int = 0
-    plant_restarts: int = 0
-    skipped: int = 0        # frames not controlled (a newer one was already waiting): overruns
-    estimate_only: int = 0  # ... of which the estimator still saw
-    step_s: list = field(default_factory=list)
-    step_cpu_s: list = field(default_factory=list)  # the same steps in this thread's CPU time
-
-    def summary(self, limit: int | None = 20000) -> str:
-        """Counters and the step figures of the last ``limit`` steps (None: all kept)."""
-        if not self.step_s:
-            return "no frames"
-        k = -limit if limit else 0
-        a = np.array(self.step_s[k:]) * 1e3
-        text = (f"frames {self.frames}, resends {self.resends}, plant restarts {self.plant_restarts}, "
-                f"skipped {self.skipped} (estimated {self.estimate_only}), "
-                f"loop step ms p50 {np.percentile(a, 50):.3f} p99 {np.percentile(a, 99):.3f} max {a.max():.3f}")
-        if self.step_cpu_s:
-            c = np.array(self.step_cpu_s[k:]) * 1e3
-            text += f", cpu ms p50 {np.percentile(c, 50):.3f} p99 {np.percentile(c, 99):.3f}"
-        return text
 
 
 class AutopilotProcess:
@@ -172,7 +138,9 @@ class AutopilotProcess:
         ini = config.scenario.initial
         self.commander = Commander(self.registry.section("failsafe"), self.planner, self.store,
                                    initial_pos_m=ini.position_m, initial_yaw_rad=ini.euler_rad[2])
-        self._latest_truth_raw: bytes | None = None  # the plant's last truth payload (zenoh thread)
+        self._link: PlantLink | None = None
+        self.truth = TruthCache(lambda data: self._link.decode_truth_payload(data) if self._link is not None else None)
+        self.reports = CoreReports()
         self._install_core(self._new_core(config))
         if endpoint is None:
             urls = list(mavlink_urls) if mavlink_urls else default_endpoints(self.instance)
@@ -191,31 +159,17 @@ class AutopilotProcess:
         self.log_dir = Path(log_dir) if log_dir else None
         self.stats = LoopStats()
         self.overruns = self._new_overrun_monitor()
-        self._last_core_error_s = -math.inf
         self._subscribe_parameters()
+        self.plant = PlantSession()  # the plant epoch served, the answer last sent
+        self.clock = PlantClock()  # its CLOCK status, the silence of its frames
+        self.sensors = SensorFreshness()  # the last position and heading fixes
+        self._last_t_us = 0  # simulated time of the last frame served
         self._last_pass_s = 0.0
-        self._last_gap_text_s = -math.inf
-        self.speedup = SpeedupMonitor()
-        self._clock: ClockStatus | None = None  # the plant's last clock status (set in a zenoh thread)
-        self._clock_seen: ClockStatus | None = None
-        self._plant_stopping_said = False  # "Plant stopping" sent for the current stop
-        self._frame_period_said: int | None = None  # the plant frame period last checked (us)
         self.load_fraction = 0.0  # SYS_STATUS.load: loop pass time over the frame's wall budget
         self._stop = threading.Event()
         self._mark_requested = False
-        self._window_start = 0  # index into stats.step_s of the current measurement window
         self._candidate: tuple[Config, FlightCore] | None = None  # a flight core checked for a parameter change
         self._restoring = False  # registry.restore of sections the core already has
-        self._last_answer: _Answer | None = None
-        self._plant_epoch: int | None = None
-        self._last_frame_wall: float | None = None
-        self._last_t_us = 0
-        self._last_pos_t_us: int | None = None
-        self._last_head_t_us: int | None = None
-        self._last_pos_fix: np.ndarray | None = None
-        self._truth_raw: dict[int, bytes] = {}  # frame -> undecoded truth payload (zenoh thread)
-        self._decoded: tuple[bytes | None, Any] = (None, None)  # (payload, TruthState) last decoded
-        self._link: PlantLink | None = None
         self._was_armed = False
         self._csv = None
 
@@ -245,7 +199,7 @@ class AutopilotProcess:
         # the kind the running estimator was built for: truth is decoded for it (not the kind a
         # later, deferred parameter change asks for)
         self.estimator_kind: str = core.config.estimator.kind
-        self._ekf_gaps_reported = self._ekf_gap_resets_reported = 0
+        self.reports.new_estimator()
         self.core.cut_motors()  # motors off until armed (the estimator sees the real thrust)
 
     def _build_core(self) -> None:
@@ -287,7 +241,7 @@ class AutopilotProcess:
         """
         self._candidate = None
         config = dataclasses.replace(self.registry.config, **{section: new})
-        if config.estimator.kind == "truth" and self._latest_truth_raw is None:
+        if config.estimator.kind == "truth" and self.truth.latest is None:
             return ("the plant publishes no ground truth (link.publish_truth) to fly on; "
                     "EKF_KIND stays ekf")
         if self.commander.flying:
@@ -356,22 +310,14 @@ class AutopilotProcess:
     def run(self, duration_s: float | None = None) -> int:
         from autopilot.plant_link import PlantLinkClient
 
-        def on_truth_raw(frame: int, data: bytes) -> None:
-            # Truth arrives in a zenoh thread; it is decoded only when used (_decode_truth).
-            self._latest_truth_raw = data
-            raw = self._truth_raw
-            raw[frame] = data
-            if len(raw) > 64:
-                for k in sorted(raw)[:-32]:
-                    raw.pop(k, None)
+        def on_clock(msg: Any) -> None:
+            self.clock.status = msg.status  # one reference assignment: read by the loop thread
 
         self.server.start()
         log.info("MAVLink endpoints: %s (system id %d)", ", ".join(self.endpoint.urls), self.endpoint.system_id)
-        def on_clock(msg: Any) -> None:
-            self._clock = msg.status  # one reference assignment: read by the loop thread
-
+        # truth arrives in a zenoh thread; it is decoded only when used (TruthCache.decode)
         link = PlantLinkClient(instance=self.instance, key_prefix=self.config.link.key_prefix, connect=self.connect,
-                               listen=self.listen, connect_timeout_s=None, on_truth_raw=on_truth_raw,
+                               listen=self.listen, connect_timeout_s=None, on_truth_raw=self.truth.store,
                                on_clock=on_clock, low_latency=self.config.link.low_latency, link=self.config.link,
                                stop_requested=self._stop.is_set)
         self._link = link
@@ -418,80 +364,38 @@ class AutopilotProcess:
         self._csv.write("t_s,mode,armed,landed,x,y,z,ref_x,ref_y,ref_z,vx,vy,vz,u1_n\n")
 
     def _link_status(self, wall: float) -> LinkStatus:
-        plant_silence = math.inf if self._last_frame_wall is None else wall - self._last_frame_wall
         gcs = self.endpoint.gcs_seen()
-        clock = self._clock
-        from autopilot.plant_link import Mode, PlantState
+        gone = self._link is not None and self._link.plant_gone
+        return LinkStatus(self.clock.silence_s(wall), None if gcs is None else wall - gcs, self.clock.lockstep, gone)
 
-        lockstep = clock is not None and clock.mode == Mode.LOCKSTEP and clock.state != PlantState.STOPPING
-        link = self._link
-        gone = link is not None and link.plant_gone
-        return LinkStatus(plant_silence, None if gcs is None else wall - gcs, lockstep, gone)
-
-    def _check_speedup(self) -> None:
-        """The plant's CLOCK status, when a new one arrived: a STATUSTEXT when lockstep falls
-        below 90 % of the requested speed-up (and back), when the plant announces it is
-        stopping, and when its frame period is not the one this autopilot is configured for
-        (``sensors.imu.rate_hz``: every filter and controller period would be wrong)."""
-        status = self._clock
-        if status is None or status is self._clock_seen:
-            return
-        self._clock_seen = status
-        from autopilot.plant_link import Mode, PlantState
-
-        text = self.speedup.update(status.mode == Mode.LOCKSTEP, status.speedup, status.achieved_speedup)
-        if text is not None:
-            log.warning(text)
-            self.commander.say(text, Severity.WARNING if self.speedup.slow else Severity.NOTICE)
-        stopping = status.state == PlantState.STOPPING
-        if stopping and not self._plant_stopping_said:
-            text = f"Plant stopping at t={status.t_us * 1e-6:.2f} s (simulator closing its link)"
-            log.warning(text)
-            self.commander.say(text, Severity.WARNING)
-        self._plant_stopping_said = stopping
-        expected_us = int(round(1e6 / self.core_config.sensors.imu.rate_hz))
-        period = int(status.frame_period_us)
-        if period != expected_us and period != self._frame_period_said:
-            text = (f"Plant frame period {period} us, expected {expected_us} us "
-                    "(sensors.imu.rate_hz differs between plant and autopilot)")
-            log.error(text)
-            self.commander.say(text, Severity.CRITICAL)
-        self._frame_period_said = period
+    def _report_clock(self) -> None:
+        """What a new CLOCK status has to report (``PlantClock.news``: speed-up, stopping, a frame
+        period this autopilot is not configured for), logged and said."""
+        for level, severity, text in self.clock.news(int(round(1e6 / self.core_config.sensors.imu.rate_hz))):
+            log.log(level, text)
+            self.commander.say(text, severity)
 
     def _idle_step(self) -> None:
-        self._check_speedup()
+        self._report_clock()
         wall = time.monotonic()
         self.commander.step(self._last_t_us, None, self._link_status(wall))
         t_us = self._last_t_us
         self.server.service(lambda: self._snapshot(t_us), sim_s=t_us * 1e-6, wall_s=wall)
 
-    def _sensor_health(self, t_us: int) -> SensorHealth:
-        def fresh(last: int | None) -> bool:
-            return last is not None and (t_us - last) * 1e-6 <= SENSOR_STALE_S
-
-        return SensorHealth(imu_ok=True, position_ok=fresh(self._last_pos_t_us), heading_ok=fresh(self._last_head_t_us))
-
     def _serve(self, link: Any, pending: list) -> None:
         """One loop pass over the frames waiting now (oldest first)."""
         wall = time.monotonic()
         pass_t0 = time.perf_counter()
-        self._last_frame_wall = wall
+        self.clock.frame_arrived(wall)
         fresh = []
         for msg in pending:
-            if self._plant_epoch is not None and msg.epoch != self._plant_epoch:
-                self.stats.plant_restarts += 1
-                log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self._plant_epoch, msg.epoch)
-                self.commander.plant_restarted()
-                self._rebuild_core()
-                self._last_answer = None
-                self._last_pos_t_us = self._last_head_t_us = None
-                self.overruns.reset()
+            if self.plant.is_restart(msg.epoch):
+                self._plant_restarted(msg.epoch)
                 fresh.clear()  # frames of the old session are void
-            if msg.epoch != self._plant_epoch:  # the first plant, or a restarted one
-                self._plant_epoch = msg.epoch
+            if self.plant.begin(msg.epoch):  # the first plant, or a restarted one
                 self.sim.plant_connected(link)
-            last = self._last_answer
-            if last is not None and last.epoch == msg.epoch and msg.frame.frame <= last.frame:
+            last = self.plant.answered(msg)
+            if last is not None:
                 if msg.frame.frame == last.frame:
                     link.send_command(msg, last.omega)  # lockstep re-send: same answer
                 self.stats.resends += 1
@@ -502,16 +406,14 @@ class AutopilotProcess:
         if not fresh:
             return
         plan = plan_backlog(fresh)
-        last = self._last_answer
         # frames that never reached this loop (queue overflow, a lossy link) are overruns too
-        lost = (fresh[0].frame.frame - last.frame - 1) if last is not None and last.epoch == fresh[0].epoch else 0
-        skipped = plan.skipped + max(0, lost)
+        skipped = plan.skipped + self.plant.frames_lost_before(fresh[0])
         if skipped:
             self.stats.skipped += skipped
             self.stats.estimate_only += len(plan.estimate_only)
             for msg in plan.estimate_only:
-                self._note_sensors(msg.frame)
-                truth = (self._decode_truth(self._truth_raw.get(msg.frame.frame))
+                self.sensors.note(msg.frame)
+                truth = (self.truth.decode(self.truth.by_frame.get(msg.frame.frame))
                          if self.estimator_kind == "truth" else None)
                 try:
                     self.core.observe(msg.frame, truth)
@@ -519,43 +421,14 @@ class AutopilotProcess:
                     log.debug("estimate-only frame skipped: %s", exc)
         self._frame_step(link, plan.control, skipped, wall, pass_t0)
 
-    def _report_core_error(self, t_us: int, exc: Exception) -> None:
-        """A flight-core step that could not run (the estimator had no input): logged and a
-        STATUSTEXT at most every 5 s of simulated time (the vehicle cannot arm meanwhile: no
-        estimate converges)."""
-        t_s = t_us * 1e-6
-        if t_s - self._last_core_error_s < 5.0 and self._last_core_error_s <= t_s:
-            return
-        self._last_core_error_s = t_s
-        text = f"Flight core step skipped: {exc}"
-        log.warning(text)
-        self.commander.say(text[:200], Severity.WARNING)
-
-    def _note_sensors(self, frame: Any) -> None:
-        if frame.position is not None:
-            self._last_pos_t_us = frame.t_us
-            self._last_pos_fix = np.asarray(frame.position.pos_m, float)
-        if frame.heading is not None:
-            self._last_head_t_us = frame.t_us
-
-    def _report_estimator_gaps(self) -> None:
-        """STATUSTEXT when the estimator had to bridge an IMU gap (rate-limited)."""
-        counts = self.estimator.imu_gap_counts()
-        if counts is None:
-            return
-        gaps, resets = counts.bridged, counts.resets
-        if resets > self._ekf_gap_resets_reported:
-            self._ekf_gap_resets_reported = resets
-            self.commander.say(f"EKF: IMU gap of {counts.last_gap_s:.2f} s, position and velocity "
-                               f"re-initialised from the next fix", Severity.WARNING)
-        if gaps > self._ekf_gaps_reported:
-            t_s = self._last_t_us * 1e-6
-            if t_s - self._last_gap_text_s >= 5.0:
-                self._last_gap_text_s = t_s
-                self.commander.say(f"EKF: {gaps - self._ekf_gaps_reported} IMU gap(s) bridged, last "
-                                   f"{counts.last_gap_s * 1e3:.0f} ms: covariance inflated",
-                                   Severity.NOTICE)
-                self._ekf_gaps_reported = gaps
+    def _plant_restarted(self, epoch: int) -> None:
+        """A new plant epoch: estimator and controllers start afresh, the commander resets."""
+        self.stats.plant_restarts += 1
+        log.warning("plant restarted (epoch %08x -> %08x): re-initialising", self.plant.epoch, epoch)
+        self.commander.plant_restarted()
+        self._rebuild_core()
+        self.sensors.forget_times()
+        self.overruns.reset()
 
     def _frame_step(self, link: Any, msg: Any, skipped: int = 0, wall: float | None = None,
                     pass_t0: float | None = None) -> None:
@@ -564,9 +437,9 @@ class AutopilotProcess:
         c0 = time.thread_time()
         frame = msg.frame
         self._last_t_us = frame.t_us
-        self._note_sensors(frame)
-        truth_raw = self._truth_raw.get(frame.frame, self._latest_truth_raw)
-        truth = self._decode_truth(truth_raw) if self.estimator_kind == "truth" else None
+        self.sensors.note(frame)
+        truth_raw = self.truth.payload(frame.frame)
+        truth = self.truth.decode(truth_raw) if self.estimator_kind == "truth" else None
         c = self.commander
         self.core.reference = c.reference
         self.core.set_status(c.vehicle_status)  # the commander decides, the core acts
@@ -574,7 +447,9 @@ class AutopilotProcess:
         try:
             self.core.step(frame, truth)
         except ValueError as exc:  # e.g. flying on truth and no truth for this frame
-            self._report_core_error(frame.t_us, exc)
+            if (text := self.reports.step_error(frame.t_us, exc)) is not None:
+                log.warning(text)
+                self.commander.say(text[:200], Severity.WARNING)
         # The answer goes out first: the commander, the reports and the MAVLink service below run
         # while the plant integrates the next frame (in lockstep they were on the critical path).
         # A commander decision of this frame (e.g. a disarm) so reaches the rotors one frame (one
@@ -582,14 +457,15 @@ class AutopilotProcess:
         # motors disabled: the core held (zero command); zeros also when its step could not run
         omega = np.asarray(self.core.omega_rad_s, float) if c.motors_enabled else np.zeros(4)
         link.send_command(msg, omega)
-        self._last_answer = _Answer(msg.epoch, frame.frame, omega)
+        self.plant.record(msg, omega)
         self.stats.frames += 1
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
-        sensors = self.core.sensor_health(self._sensor_health(frame.t_us))  # process view + EKF + limits
+        sensors = self.core.sensor_health(self.sensors.health(frame.t_us))  # process view + EKF + limits
         c.step(frame.t_us, self.core.nav, self._link_status(wall), sensors,
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
-        self._report_estimator_gaps()
-        self._check_speedup()
+        for text, severity in self.reports.estimator_gaps(self.estimator.imu_gap_counts(), frame.t_us):
+            self.commander.say(text, severity)
+        self._report_clock()
         # (arming needs nothing here: the core restarts its controllers from the spool-up thrust
         # when the motors are released, FlightCore.restart_controllers)
         if not c.armed and self._was_armed and self._rebuild_pending:
@@ -599,42 +475,22 @@ class AutopilotProcess:
             self.core.cut_motors()  # what the estimator will see as commanded from the next frame on
         # the snapshot is built only if a message arrived or telemetry is due (most frames: not)
         self.server.service(lambda: self._snapshot(frame.t_us, truth if truth is not None else
-                                                   self._decode_truth(truth_raw)),
+                                                   self.truth.decode(truth_raw)),
                             sim_s=frame.t_us * 1e-6, wall_s=wall)
         end = time.perf_counter()
         self._last_pass_s = end - (t0 if pass_t0 is None else pass_t0)
-        budget_s = self.core.inner_period_us * 1e-6 / max(self.speedup.requested or 1.0, 1e-3)
+        budget_s = self.core.inner_period_us * 1e-6 / max(self.clock.speedup.requested or 1.0, 1e-3)
         self.load_fraction += 0.01 * (min(self._last_pass_s / budget_s, 1.0) - self.load_fraction)
-        self.stats.step_s.append(end - t0)
-        self.stats.step_cpu_s.append(time.thread_time() - c0)
+        self.stats.record_step(end - t0, time.thread_time() - c0)
         if self._mark_requested:
             self._mark_requested = False
-            w = LoopStats(self.stats.frames, self.stats.resends, self.stats.plant_restarts, self.stats.skipped,
-                          self.stats.estimate_only, self.stats.step_s[self._window_start:],
-                          self.stats.step_cpu_s[self._window_start:])
-            log.info("loop window: %s", w.summary(limit=None))
-            self._window_start = len(self.stats.step_s)
-        if len(self.stats.step_s) > 100000:
-            del self.stats.step_s[:50000]
-            del self.stats.step_cpu_s[:50000]
-            self._window_start = max(0, self._window_start - 50000)
+            log.info("loop window: %s", self.stats.take_window().summary(limit=None))
         if self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None:
             n = self.core.nav
             r = self.core.reference_m
             self._csv.write(f"{frame.t_us * 1e-6:.4f},{c.mode.name},{int(c.armed)},{int(c.landed_state)},"
                             f"{n.pos_m[0]:.4f},{n.pos_m[1]:.4f},{n.pos_m[2]:.4f},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},"
                             f"{n.vel_m_s[0]:.4f},{n.vel_m_s[1]:.4f},{n.vel_m_s[2]:.4f},{self.core.u[0]:.4f}\n")
-
-    def _decode_truth(self, data: bytes | None) -> Any:
-        """The TruthState of a raw truth payload (None if absent or malformed); the last one is cached."""
-        if data is None:
-            return None
-        last, truth = self._decoded
-        if data is not last:
-            msg = self._link.decode_truth_payload(data) if self._link is not None else None
-            truth = None if msg is None else msg.truth
-            self._decoded = (data, truth)
-        return truth
 
     def _snapshot(self, t_us: int, truth: Any = None) -> Any:
         c = self.commander
@@ -650,9 +506,9 @@ class AutopilotProcess:
             target = TargetSnapshot(np.asarray(ref.preview(t, 0.0, 1)[0]), yaw_rad=ref.yaw_rad(t))
         v = self.core_config.vehicle
         if truth is None:
-            truth = self._decode_truth(self._latest_truth_raw)
+            truth = self.truth.decode(self.truth.latest)
         return make_snapshot(c, t_us, truth=truth, target=target,
-                             position_fix_m=self._last_pos_fix, max_thrust_n=v.max_total_thrust_n,
+                             position_fix_m=self.sensors.pos_fix_m, max_thrust_n=v.max_total_thrust_n,
                              comm_errors=self.endpoint.stats.bad_frames, load_fraction=self.load_fraction,
                              baro_present=self.config.sensors.baro.enabled)
 

@@ -45,7 +45,7 @@ from autopilot.navigation.mission import MissionStore
 from autopilot.samples import ImuSample, SensorFrame
 from sitl.plant import Plant
 
-#: The process's own view of the fixes (``autopilot.process.SENSOR_STALE_S``).
+#: The process's own view of the fixes (``autopilot.plant_session.SENSOR_STALE_S``).
 SENSOR_STALE_S = 0.5
 
 

@@ -119,8 +119,8 @@ class Rig:
         for _ in range(n):
             if self.publish_truth:
                 raw = encode_truth(self.plant.truth(), frame=self.frame.frame, instance=0, epoch=EPOCH)
-                proc._truth_raw[self.frame.frame] = raw
-                proc._latest_truth_raw = raw
+                proc.truth.by_frame[self.frame.frame] = raw
+                proc.truth.latest = raw
             proc._serve(self.link, [SensorMessage(EPOCH, 0, self.frame)])
             self.frame = self.plant.advance(self.link.omega)
 

@@ -34,7 +34,7 @@ def test_switching_to_truth_while_disarmed_flies_on_truth() -> None:
     rig.step(5)
     nav = proc.core.nav
     assert nav is not None and nav.t_us == proc._last_t_us  # estimated on this very frame ...
-    truth = proc._decode_truth(proc._truth_raw[rig.frame.frame - 1])
+    truth = proc.truth.decode(proc.truth.by_frame[rig.frame.frame - 1])
     assert np.array_equal(nav.pos_m, truth.pos_m)  # ... from the plant's truth
     assert not any("skipped" in t for t in _texts(rig))
     assert isinstance(proc.estimator, TruthEstimator) and proc.estimator_kind == "truth"

@@ -1,5 +1,5 @@
-"""The autopilot's reading of the plant's CLOCK status (``AutopilotProcess._check_speedup``):
-a plant that announces it is stopping, and a plant whose frame period is not the one this
+"""The autopilot's reading of the plant's CLOCK status (``PlantClock.news``, reported by
+``AutopilotProcess._report_clock``): a plant that announces it is stopping, and a plant whose frame period is not the one this
 autopilot is configured for, are both reported (STATUSTEXT and log), once per change."""
 
 from __future__ import annotations
@@ -22,32 +22,32 @@ def _clock(state: PlantState = PlantState.RUNNING, period_us: int = 4000) -> Clo
 def test_plant_stopping_is_reported_once_per_stop() -> None:
     rig = ParamRig()
     _texts(rig)
-    rig.proc._clock = _clock()
-    rig.proc._check_speedup()
+    rig.proc.clock.status = _clock()
+    rig.proc._report_clock()
     assert not [t for t in _texts(rig) if "stopping" in t]
-    rig.proc._clock = _clock(PlantState.STOPPING)
-    rig.proc._check_speedup()
-    rig.proc._clock = dataclasses.replace(_clock(PlantState.STOPPING), frame=11)
-    rig.proc._check_speedup()
+    rig.proc.clock.status = _clock(PlantState.STOPPING)
+    rig.proc._report_clock()
+    rig.proc.clock.status = dataclasses.replace(_clock(PlantState.STOPPING), frame=11)
+    rig.proc._report_clock()
     said = [t for t in _texts(rig) if "stopping" in t]
     assert said == ["Plant stopping at t=0.04 s (simulator closing its link)"]
-    rig.proc._clock = _clock(PlantState.STARTING)  # a restarted plant, then a second stop
-    rig.proc._check_speedup()
-    rig.proc._clock = _clock(PlantState.STOPPING)
-    rig.proc._check_speedup()
+    rig.proc.clock.status = _clock(PlantState.STARTING)  # a restarted plant, then a second stop
+    rig.proc._report_clock()
+    rig.proc.clock.status = _clock(PlantState.STOPPING)
+    rig.proc._report_clock()
     assert [t for t in _texts(rig) if "stopping" in t] == ["Plant stopping at t=0.04 s (simulator closing its link)"]
 
 
 def test_frame_period_mismatch_is_reported_once_per_value() -> None:
     rig = ParamRig()
     _texts(rig)
-    rig.proc._clock = _clock(period_us=4000)  # 250 Hz: the configured IMU rate
-    rig.proc._check_speedup()
+    rig.proc.clock.status = _clock(period_us=4000)  # 250 Hz: the configured IMU rate
+    rig.proc._report_clock()
     assert not [t for t in _texts(rig) if "frame period" in t]
-    rig.proc._clock = _clock(period_us=2000)
-    rig.proc._check_speedup()
-    rig.proc._clock = dataclasses.replace(_clock(period_us=2000), frame=11)
-    rig.proc._check_speedup()
+    rig.proc.clock.status = _clock(period_us=2000)
+    rig.proc._report_clock()
+    rig.proc.clock.status = dataclasses.replace(_clock(period_us=2000), frame=11)
+    rig.proc._report_clock()
     said = [t for t in _texts(rig) if "frame period" in t]
     assert said == ["Plant frame period 2000 us, expected 4000 us (sensors.imu.rate_hz differs between plant "
                     "and autopilot)"]
