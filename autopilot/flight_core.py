@@ -211,7 +211,7 @@ class FlightCore:
         self.last_outer_result = None
         self._outer_step_ref: tuple[int, np.ndarray] | None = None
         self._inner_step_us = 0
-        self._plan_cache: tuple[int, int, ControllerPlan] | None = None
+        self._plan_cache: tuple[int, ControllerPlan] | None = None  # (outer step us, its plan)
         self.hover_thrust_n = self._hover_u1  # learnt in flight (low-pass of U1)
         self.spool_thrust_n = self._hover_u1  # the spool-up thrust of the last release (N)
         self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
@@ -311,15 +311,15 @@ class FlightCore:
         """Both MPCs' predictions at their last steps (world ENU; see
         :class:`~autopilot.control.plan.ControllerPlan`), or None while the controllers are held
         (on the ground, motors off) or before their first steps. Computed from the MPCs' step
-        data on the first call after a step (read-only: the steps do not use it) and kept until
-        the next one, so any number of readers costs one prediction per step."""
+        data on the first call after an outer step (read-only: the steps do not use it; the
+        inner prediction is the one of the inner step at that call) and kept until the next
+        outer step, so any number of readers costs at most one prediction per outer step."""
         outer_res, inner_res, step = self.last_outer_result, self.last_inner_result, self._outer_step_ref
         if self.held or outer_res is None or inner_res is None or step is None:
             return None
-        key = (step[0], self._inner_step_us)
         cached = self._plan_cache
-        if cached is not None and cached[:2] == key:
-            return cached[2]
+        if cached is not None and cached[0] == step[0]:
+            return cached[1]
         pos, vel = self.outer.predicted_path(outer_res)
         y_inner = self.inner.mpc.predict(inner_res.plan)
         plan = ControllerPlan(
@@ -328,7 +328,7 @@ class FlightCore:
             yaw_rad=float(self.attitude_ref_rad[2]), inner_t_us=self._inner_step_us,
             inner_dt_s=self.inner_period_us * 1e-6, attitude_rad=y_inner[:, :3].copy(),
             body_rates_rad_s=y_inner[:, 3:6].copy(), inner_inputs=np.array(inner_res.plan, dtype=float))
-        self._plan_cache = (key[0], key[1], plan)
+        self._plan_cache = (step[0], plan)
         return plan
 
     # ------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ class PlanPublisher:
         self.published = 0
         self.failed = 0
         self._next_us: int | None = None
-        self._last_key: tuple[int, int] | None = None
+        self._last_key: int | None = None  # outer step of the plan published last
 
     def maybe_publish(self, t_us: int, plan_of: Callable[[], ControllerPlan | None], sink: PlanSink | None) -> bool:
         """Publish ``plan_of()`` on ``sink`` if one is due at simulated time ``t_us``; True if
@@ -43,7 +43,7 @@ class PlanPublisher:
         plan = plan_of()
         if plan is None:
             return False
-        key = (plan.outer_t_us, plan.inner_t_us)
+        key = plan.outer_t_us
         if key == self._last_key:
             return False
         # on a fixed grid of simulated time (no drift); after a gap, from now

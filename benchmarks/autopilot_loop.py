@@ -48,6 +48,10 @@ class _Link:
     def send_command(self, answering: SensorMessage, omega_rad_s) -> None:
         self.omega_rad_s = np.asarray(omega_rad_s, float)
 
+    def publish_plan(self, payload: bytes) -> None:
+        """The plan publication (encoded by the process, not sent anywhere here)."""
+        self.plan_bytes = len(payload)
+
 
 def run(config: Config, frames: int, alt_m: float, profile_sort: str | None) -> dict:
     """Arm, take off to ``alt_m`` (m), then measure ``frames`` hover frames (EKF on the plant's
@@ -101,7 +105,7 @@ def run(config: Config, frames: int, alt_m: float, profile_sort: str | None) -> 
     }
     if prof:
         buf = io.StringIO()
-        pstats.Stats(prof, stream=buf).sort_stats(profile_sort).print_stats(40)
+        pstats.Stats(prof, stream=buf).sort_stats(profile_sort).print_stats(int(os.environ.get("PROFILE_ROWS", "40")))
         out["profile"] = buf.getvalue()
     return out
 
