@@ -60,7 +60,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from autopilot import plant_link as pl
-from autopilot.plant_link import codec
+from autopilot.plant_link import codegen
 from autopilot.plant_link.security import plant_endpoints, session_config
 from autopilot.plant_link.transport import open_link_session
 
@@ -73,13 +73,13 @@ log = logging.getLogger("sitl")
 # schema.py), like the link's public encoders and decoders, so the wire format is described once
 # in the project. These variants take positional arguments in the order this module (and the
 # benchmark) calls them: no keyword passing and no wrapper call, 250 times per simulated second.
-decode_command_fast = codec.make_decoder(pl.COMMAND_LAYOUT, "decode_command_fast", positional=("data", "instance"))
+decode_command_fast = codegen.make_decoder(pl.COMMAND_LAYOUT, "decode_command_fast", positional=("data", "instance"))
 """``decode_command_fast(payload, instance)``: ``pl.decode_rotor_command``, positionally."""
-encode_sensor_frame_fast = codec.make_encoder(pl.SENSORS_LAYOUT, "encode_sensor_frame_fast",
-                                              positional=("frame", "instance", "epoch"))
+encode_sensor_frame_fast = codegen.make_encoder(pl.SENSORS_LAYOUT, "encode_sensor_frame_fast",
+                                                positional=("frame", "instance", "epoch"))
 """``encode_sensor_frame_fast(frame, instance, epoch)``: ``pl.encode_sensor_frame``, positionally."""
-encode_truth_fast = codec.make_flat_encoder(pl.TRUTH_LAYOUT, "encode_truth_fast",
-                                            positional=("values", "t_us", "on_ground", "frame", "instance", "epoch"))
+encode_truth_fast = codegen.make_flat_encoder(pl.TRUTH_LAYOUT, "encode_truth_fast",
+                                              positional=("values", "t_us", "on_ground", "frame", "instance", "epoch"))
 """``encode_truth_fast(values, t_us, on_ground, frame, instance, epoch)``: TRUTH from
 :meth:`sitl.plant.Plant.truth_values` (``pl.encode_truth_values``, positionally)."""
 

@@ -9,7 +9,8 @@ from the page alone that the real autopilot flies.
 - :mod:`~autopilot.plant_link.schema`: constants, message types, the field table of every
   message (each layout described once), key names, epochs;
 - :mod:`~autopilot.plant_link.codec`: encoders and decoders generated from those tables
-  (validation "never half-decoded");
+  (validation "never half-decoded"); :mod:`~autopilot.plant_link.codegen` writes their source,
+  :mod:`~autopilot.plant_link.validation` holds the checks they call;
 - :mod:`~autopilot.plant_link.transport`: zenoh configurations and :class:`PlantLinkClient`;
 - :mod:`~autopilot.plant_link.sim_settings`: the SIM settings (run-time failures and weather,
   ``docs/failures.md``): names, units, ranges, scenario starting values, validation.

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from autopilot import plant_link as pl
-from autopilot.plant_link import codec
+from autopilot.plant_link import codec, codegen
 from autopilot.samples import RotorCommand
 
 LAYOUTS = list(pl.LAYOUTS.values())
@@ -258,9 +258,9 @@ def test_the_plant_uses_the_same_generated_codec():
 
 def test_positional_variants_must_name_every_parameter():
     with pytest.raises(ValueError, match="permutation"):
-        codec.make_encoder(pl.SENSORS_LAYOUT, "enc", positional=("frame", "epoch"))
+        codegen.make_encoder(pl.SENSORS_LAYOUT, "enc", positional=("frame", "epoch"))
     with pytest.raises(ValueError, match="follows one with a default"):
-        codec.make_encoder(pl.COMMAND_LAYOUT, "enc",
+        codegen.make_encoder(pl.COMMAND_LAYOUT, "enc",
                            positional=("command", "flags", "instance", "epoch", "plant_epoch"))
 
 
