@@ -45,7 +45,8 @@ message, an unknown name or a value out of range is logged, counted in ``malform
 log line and the status line say which) and never applied; the plant goes on.
 
 The codec is the plant link's (``autopilot.plant_link``, generated from its field tables), so
-the wire format is described once in the project.
+the wire format is described once in the project. Pacing and the achieved speed-up are
+:mod:`sitl.pacing`'s, which commands are accepted and the counters :mod:`sitl.command_filter`'s.
 """
 
 from __future__ import annotations
@@ -54,7 +55,6 @@ import logging
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -63,6 +63,8 @@ from autopilot import plant_link as pl
 from autopilot.plant_link import codegen
 from autopilot.plant_link.security import plant_endpoints, session_config
 from autopilot.plant_link.transport import open_link_session
+from sitl.command_filter import LinkCounters, classify
+from sitl.pacing import PACED_MAX_LAG_S, LockstepPacing, SpeedupMeter
 
 if TYPE_CHECKING:  # the composed configuration (autopilot/configuration): its type only
     from autopilot.configuration import Config
@@ -90,36 +92,6 @@ class _SimPayload(bytes):
     """A SIM message's bytes in the command queue (free-running: handled by the main loop)."""
 
 
-@dataclass
-class LinkCounters:
-    commands_accepted: int = 0
-    duplicate: int = 0        # command for a frame already answered / already applied
-    stale: int = 0            # command for an older frame (out of order, late)
-    future: int = 0           # command for a frame not published yet
-    wrong_epoch: int = 0      # command answering another plant session (before a restart)
-    malformed: int = 0        # bad magic/version/size/type/instance or non-finite values
-    resends: int = 0          # lockstep re-publications of an unanswered frame
-    hellos: int = 0
-    motor_cuts: int = 0       # free-running only: command timeouts that cut spinning motors
-    restarts: int = 0         # plant resets requested by the autopilot
-    peer_restarts: int = 0    # autopilot epoch changes seen on accepted commands
-    overruns: int = 0         # paced lockstep or free-running: > 0.2 s behind wall clock, re-anchored
-    sim_settings: int = 0     # SIM settings handed to the plant
-    sim_rejected: int = 0     # SIM settings refused (unknown name, out of range); also in malformed
-    malformed_reasons: dict = field(default_factory=dict)
-
-    @property
-    def ignored(self) -> int:
-        return self.duplicate + self.stale + self.future + self.wrong_epoch
-
-    def summary(self) -> str:
-        return (f"accepted={self.commands_accepted} duplicate={self.duplicate} stale={self.stale} "
-                f"future={self.future} wrong_epoch={self.wrong_epoch} malformed={self.malformed} "
-                f"resends={self.resends} motor_cuts={self.motor_cuts} restarts={self.restarts} "
-                f"peer_restarts={self.peer_restarts} overruns={self.overruns} sim={self.sim_settings} "
-                f"sim_rejected={self.sim_rejected}")
-
-
 class PlantServer:
     """Serve one plant instance over zenoh until stopped, ``duration_s`` is reached or an error.
 
@@ -137,7 +109,7 @@ class PlantServer:
 
     STATUS_LOG_INTERVAL_S = 5.0
     CLOCK_INTERVAL_S = 1.0
-    PACED_MAX_LAG_S = 0.2
+    PACED_MAX_LAG_S = PACED_MAX_LAG_S
 
     def __init__(self, config: Config, plant, *, instance: int = 0, lockstep: bool = True,
                  speedup: float | None = 1.0, listen: list[str] | None = None, connect: list[str] | None = None,
@@ -152,17 +124,13 @@ class PlantServer:
             raise ValueError(f"free-running needs a speed-up > 0, got {speedup!r}")
         if not self.speedup >= 0:
             raise ValueError(f"speed-up must be >= 0 (0: unpaced), got {speedup!r}")
-        # Lockstep pacing: wall seconds per simulated microsecond (0 = unpaced) and the anchor.
-        self._wall_per_sim_us = 1e-6 / self.speedup if (self.lockstep and self.speedup > 0) else 0.0
-        self._anchor_wall = 0.0       # wall time at which simulated time 0 (of the anchor) was due
+        self._pacing = LockstepPacing(self.speedup if self.lockstep else 0.0)
         self._pending = None          # paced lockstep: (frame, due wall time) waiting for the main thread
         self._wake = threading.Event()
-        # Achieved speed-up, measured over each clock interval.
+        # Achieved speed-up, measured over each clock interval (and each status line's).
         self.achieved_speedup = 0.0
-        self._rate_wall0 = 0.0
-        self._rate_sim0 = 0
-        self._status_wall0 = 0.0
-        self._status_sim0 = 0
+        self._clock_rate = SpeedupMeter()
+        self._status_rate = SpeedupMeter()
         # direct link: listen on the default endpoint; routed (link.router): connect to the router
         self.listen, self.connect = plant_endpoints(self.link, self.instance, listen, connect or [])
         self.truth_log = truth_log
@@ -273,18 +241,15 @@ class PlantServer:
         try:
             msg = pl.decode_sim(payload, instance=self.instance)
         except pl.MalformedMessage as exc:
-            c.malformed += 1
-            reason = type(exc).__name__
-            c.malformed_reasons[reason] = c.malformed_reasons.get(reason, 0) + 1
-            log.error("dropped malformed sim message (%d malformed so far): %s", c.malformed, exc)
+            n = c.count_malformed(type(exc).__name__)
+            log.error("dropped malformed sim message (%d malformed so far): %s", n, exc)
             return
         name, value = msg.setting.name, msg.setting.value
         set_sim = getattr(self.plant, "set_sim", None)
         why = set_sim(name, value) if set_sim is not None else "this plant has no SIM settings"
         if why is not None:
-            c.malformed += 1
+            c.count_malformed("SimRejected")
             c.sim_rejected += 1
-            c.malformed_reasons["SimRejected"] = c.malformed_reasons.get("SimRejected", 0) + 1
             log.error("rejected SIM setting %s=%r from epoch %08x (%d rejected): %s", name, value, msg.epoch,
                       c.sim_rejected, why)
             return
@@ -369,25 +334,22 @@ class PlantServer:
 
     def _restart_rate(self, now: float) -> None:
         """Start the achieved-speed-up measurement intervals afresh (start, reset)."""
-        self._rate_wall0 = self._status_wall0 = now
-        self._rate_sim0 = self._status_sim0 = self.plant.t_us
+        self._clock_rate.restart(now, self.plant.t_us)
+        self._status_rate.restart(now, self.plant.t_us)
 
     def _housekeeping(self, now: float) -> None:
         if now - self._last_clock >= self.CLOCK_INTERVAL_S:
-            t_us = self.plant.t_us
-            dt = now - self._rate_wall0
-            if dt > 0:
-                self.achieved_speedup = max(0.0, (t_us - self._rate_sim0) * 1e-6 / dt)
-            self._rate_wall0, self._rate_sim0 = now, t_us
+            achieved, _ = self._clock_rate.lap(now, self.plant.t_us)
+            if achieved is not None:
+                self.achieved_speedup = achieved
             self._publish_clock()
             if self.truth_log is not None:
                 self.truth_log.flush()
         if now - self._last_status >= self.STATUS_LOG_INTERVAL_S:
             self._last_status = now
             t_us = self.plant.t_us
-            dt = now - self._status_wall0
-            achieved = max(0.0, (t_us - self._status_sim0) * 1e-6 / dt) if dt > 0 else 0.0
-            self._status_wall0, self._status_sim0 = now, t_us
+            achieved, dt = self._status_rate.lap(now, t_us)
+            achieved = achieved or 0.0
             requested = f"x{self.speedup:g}" if self.speedup > 0 else "unpaced"
             log.info("frame %d t=%.3f s speed-up requested %s achieved x%.2f (last %.0f s) %s", self.plant.frame,
                      t_us / 1e6, requested, achieved, dt, self.counters.summary())
@@ -397,11 +359,8 @@ class PlantServer:
         try:
             return decode_command_fast(payload, self.instance)
         except pl.MalformedMessage as exc:
-            c = self.counters
-            c.malformed += 1
-            reason = type(exc).__name__
-            c.malformed_reasons[reason] = c.malformed_reasons.get(reason, 0) + 1
-            log.error("dropped malformed command (%d so far): %s", c.malformed, exc)
+            n = self.counters.count_malformed(type(exc).__name__)
+            log.error("dropped malformed command (%d so far): %s", n, exc)
             return None
 
     def _note_peer(self, msg: pl.CommandMessage) -> None:
@@ -437,26 +396,6 @@ class PlantServer:
             return True
         return False
 
-    def _classify(self, msg: pl.CommandMessage, k: int, last_applied: int) -> str:
-        """'ok' or the reason a command is ignored (lockstep: last_applied = k - 1)."""
-        if msg.plant_epoch != self.epoch:
-            return "wrong_epoch"
-        f = msg.command.frame
-        if f > k:
-            return "future"
-        if f == last_applied:
-            return "duplicate"
-        if f < last_applied:
-            return "stale"
-        return "ok"
-
-    def _ignore(self, reason: str, msg: pl.CommandMessage, k: int) -> None:
-        setattr(self.counters, reason, getattr(self.counters, reason) + 1)
-        n = self.counters.ignored
-        level = logging.INFO if n <= 10 or n % 1000 == 0 else logging.DEBUG
-        log.log(level, "ignored %s command for frame %d (epoch %08x) while at frame %d (%d ignored so far)",
-                reason, msg.command.frame, msg.plant_epoch, k, n)
-
     def _reset(self) -> None:
         old = self.epoch
         self._pending = None
@@ -471,7 +410,7 @@ class PlantServer:
 
     def _on_reset(self) -> None:
         self._last_pub = now = time.monotonic()
-        self._anchor_wall = now  # frame 0 (t = 0) goes out now
+        self._pacing.restart(now)  # frame 0 (t = 0) goes out now
         self._restart_rate(now)
         self._held = self._initial_command()
         self._last_cmd_t_us = 0
@@ -587,9 +526,9 @@ class PlantServer:
         if msg is None or self._handle_control_flags(msg):
             return None
         k = self._frame.frame
-        reason = self._classify(msg, k, last_applied)
+        reason = classify(msg, self.epoch, k, last_applied)
         if reason != "ok":
-            self._ignore(reason, msg, k)
+            self.counters.count_ignored(reason, msg, k)
             return None
         self._note_peer(msg)
         self.counters.commands_accepted += 1
@@ -602,15 +541,15 @@ class PlantServer:
             msg = self._decode(payload)
             if msg is not None and not self._handle_control_flags(msg):
                 k = self._frame.frame - 1          # the frame the peer has seen
-                self._ignore(self._classify(msg, k, k), msg, k)  # future, duplicate or stale
+                self.counters.count_ignored(classify(msg, self.epoch, k, k), msg, k)  # future, duplicate or stale
             return
         msg = self._accept_command(payload, self._frame.frame - 1)
         if msg is None:
             return
         frame = self.plant.advance(msg.command.omega_rad_s)
-        if self._wall_per_sim_us:
+        if self._pacing.paced:
             now = time.monotonic()
-            due = self._anchor_wall + frame.t_us * self._wall_per_sim_us
+            due = self._pacing.due(frame.t_us)
             if now < due:
                 self._frame = frame       # the current frame for command classification
                 self._pending = (frame, due)
@@ -626,12 +565,11 @@ class PlantServer:
     def _publish_due(self, frame, now: float, due: float | None = None) -> None:
         """Paced lockstep: publish ``frame`` (due at ``due`` <= now); re-anchor on a large lag."""
         if due is None:
-            due = self._anchor_wall + frame.t_us * self._wall_per_sim_us
-        lag = now - due
-        if lag > self.PACED_MAX_LAG_S:
-            # Behind by more than the bound (slow peer or CPU, or the peer was away): no burst to
-            # catch up, frame t_us is due now.
-            self._anchor_wall = now - frame.t_us * self._wall_per_sim_us
+            due = self._pacing.due(frame.t_us)
+        # behind by more than the bound (slow peer or CPU, or the peer was away): no burst to
+        # catch up, frame t_us is due now
+        lag = self._pacing.reanchor_if_late(frame.t_us, now, due)
+        if lag is not None:
             if self.state == pl.PlantState.RUNNING and self.plant.frame > 1:
                 self.counters.overruns += 1
                 n = self.counters.overruns
@@ -674,7 +612,7 @@ class PlantServer:
             self._publish_frame(frame)
             next_wall += period_s
             now = time.monotonic()
-            if now - next_wall > self.PACED_MAX_LAG_S:
+            if now - next_wall > PACED_MAX_LAG_S:
                 self.counters.overruns += 1
                 if self.counters.overruns <= 3 or self.counters.overruns % 100 == 0:
                     log.warning("plant %.3f s behind wall clock x%g: re-anchoring (%d overruns)", now - next_wall,

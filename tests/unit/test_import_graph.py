@@ -52,7 +52,7 @@ SECTIONS = ("autopilot.failsafe_config", "autopilot.navigation", "autopilot.navi
 #: is the composed one, a type only).
 PLANT = (
     "sitl.plant", "sitl.plant_config", "sitl.dynamics", "sitl.kernels", "sitl.atmosphere",
-    "sitl.sensors", "sitl.server", "sitl.truth_log",
+    "sitl.sensors", "sitl.server", "sitl.pacing", "sitl.command_filter", "sitl.truth_log",
 )
 #: The launcher and the plant's entry points: they load the configuration, so they may import the
 #: composition point too. (The in-process closed loops of sitl, evaluate / campaign* /
