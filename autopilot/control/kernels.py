@@ -208,7 +208,7 @@ def zoh_top(m, nx, dt, order, squarings, out):
 
 @_jit
 def condense(A, B, C, hp, hu, psi, ups, theta, xi):
-    """Psi, Upsilon (= T_i stacked), Theta, Xi of mpc_core.prediction_matrices, in place."""
+    """Psi, Upsilon (= T_i stacked), Theta, Xi of prediction.prediction_matrices, in place."""
     ny, nx = C.shape
     nu = B.shape[1]
     cap = np.empty((ny, nx))  # C A^i

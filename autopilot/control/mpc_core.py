@@ -5,14 +5,9 @@ disturbance)::
 
     x(k+1) = A x(k) + B u(k) + c,      y(k) = C x(k)
 
-Prediction (Eq. 10-11, derived here because Eq. 12 is garbled in print)::
+Prediction (Eq. 10-11; :mod:`autopilot.control.prediction` builds the matrices)::
 
     Y = Psi x(k) + Upsilon u(k-1) + Theta dU(k) + Xi c
-
-    Psi     row block i (i = 1..Hp)           = C A^i
-    Upsilon row block i                       = sum_{m=0}^{i-1} C A^m B                 (= T_i)
-    Theta   block (i, j) (j = 0..Hu-1)        = T_{i-j} for i > j, else 0
-    Xi      row block i                       = sum_{m=0}^{i-1} C A^m
 
 Cost (Eq. 6-7, 14-16): V = ||Y - Gamma||_Q^2 + ||dU||_R^2 = const - dU' G + dU' H dU with
 E = Gamma - Psi x - Upsilon u(k-1) - Xi c (Eq. 13), G = 2 Theta' Q E, H = Theta' Q Theta + R.
@@ -62,6 +57,7 @@ import osqp
 import scipy.sparse as sp
 
 from autopilot.control import kernels as _k
+from autopilot.control.prediction import prediction_matrices
 
 _INF = 1e30
 _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
@@ -69,56 +65,6 @@ _SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 _POLY_TOL = 1e-3
 #: Status reported when the step data is not finite (OSQP is not called).
 _NONFINITE = int(osqp.SolverStatus.OSQP_UNSOLVED)
-
-
-def _theta_gather(hp: int, hu: int) -> np.ndarray:
-    """Index into [0; T_1; ..; T_hp] (blocks) giving Theta block (i, j) = T_{i-j} (0 if i <= j)."""
-    i = np.arange(1, hp + 1)[:, None]
-    j = np.arange(hu)[None, :]
-    return np.where(i > j, i - j, 0)
-
-
-_GATHER_CACHE: dict[tuple[int, int], np.ndarray] = {}
-
-
-def theta_from_steps(t: np.ndarray, hp: int, hu: int) -> np.ndarray:
-    """Theta (hp*ny, hu*nu) from the step-response blocks T_1..T_hp, t of shape (hp, ny, nu)."""
-    key = (hp, hu)
-    idx = _GATHER_CACHE.get(key)
-    if idx is None:
-        idx = _GATHER_CACHE[key] = _theta_gather(hp, hu)
-    _, ny, nu = t.shape
-    tp = np.concatenate([np.zeros((1, ny, nu)), t])
-    blocks = tp[idx]  # (hp, hu, ny, nu)
-    return blocks.transpose(0, 2, 1, 3).reshape(hp * ny, hu * nu)
-
-
-def prediction_matrices(
-    A: np.ndarray, B: np.ndarray, C: np.ndarray, hp: int, hu: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Psi, Upsilon, Theta, Xi of Eq. 11 (plus Xi for the affine term), derived from Eq. 10.
-
-    Shapes: Psi (hp*ny, nx), Upsilon (hp*ny, nu), Theta (hp*ny, hu*nu), Xi (hp*ny, nx).
-    """
-    ny, nx = C.shape
-    nu = B.shape[1]
-    if _k.AVAILABLE:
-        psi = np.empty((hp * ny, nx))
-        ups = np.empty((hp * ny, nu))
-        theta = np.empty((hp * ny, hu * nu))
-        xi = np.empty((hp * ny, nx))
-        _k.condense(np.ascontiguousarray(A, dtype=float), np.ascontiguousarray(B, dtype=float),
-                    np.ascontiguousarray(C, dtype=float), hp, hu, psi, ups, theta, xi)
-        return psi, ups, theta, xi
-    cap = np.empty((hp + 1, ny, nx))  # C A^i, i = 0..hp
-    cap[0] = C
-    for i in range(1, hp + 1):
-        np.matmul(cap[i - 1], A, out=cap[i])
-    psi = cap[1:].reshape(hp * ny, nx)
-    xi = np.cumsum(cap[:-1], axis=0).reshape(hp * ny, nx)  # sum_{m<i} C A^m, i = 1..hp
-    t = xi @ B  # T_i stacked
-    theta = theta_from_steps(t.reshape(hp, ny, nu), hp, hu)
-    return psi, t, theta, xi
 
 
 @dataclass(frozen=True)

@@ -46,7 +46,8 @@ import numpy as np
 
 from autopilot.configuration.schema import ControllerConfig, VehicleParams
 from autopilot.control import kernels as _k
-from autopilot.control.mpc_core import CondensedMpc, MpcResult, prediction_matrices
+from autopilot.control.mpc_core import CondensedMpc, MpcResult
+from autopilot.control.prediction import prediction_matrices
 
 NX, NU, NY = 6, 3, 3
 _ZERO2, _ZERO3, _ZERO8, _ZERO83 = np.zeros(2), np.zeros(3), np.zeros(8), np.zeros((8, 3))

@@ -21,7 +21,7 @@ import pytest
 
 from autopilot.configuration import load_config
 from autopilot.control import kernels as K
-from autopilot.control import mpc_core
+from autopilot.control import prediction
 from autopilot.control.position_mpc import PositionMpc
 
 pytestmark = pytest.mark.skipif(not K.AVAILABLE, reason="numba not available: nothing compiled to compare")
@@ -66,10 +66,10 @@ def test_zoh_and_condense_kernels_equal_their_numpy_paths(seed: int) -> None:
     _, _, c1, c2 = _both("condense", A, B, C, hp, hu, *outs)
     _assert_same(c1, c2, rtol=1e-10, atol=1e-10)
     # prediction_matrices' numpy branch (taken without numba) against the kernel
-    compiled = mpc_core.prediction_matrices(A, B, C, hp, hu)
+    compiled = prediction.prediction_matrices(A, B, C, hp, hu)
     try:
         K.AVAILABLE = False
-        numpy_path = mpc_core.prediction_matrices(A, B, C, hp, hu)
+        numpy_path = prediction.prediction_matrices(A, B, C, hp, hu)
     finally:
         K.AVAILABLE = True
     for x, y in zip(compiled, numpy_path):

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from autopilot.control.mpc_core import CondensedMpc, SoftOutputLimit, prediction_matrices
+from autopilot.control.mpc_core import CondensedMpc, SoftOutputLimit
+from autopilot.control.prediction import prediction_matrices
 
 
 def _random_system(rng, nx, nu, ny, scale=0.6):
