@@ -115,6 +115,127 @@ W_X, W_OM, W_CMD, W_TURB, W_WIND, W_AERO, W_SF, W_EULER, W_EULER_RATES = 0, 13, 
 W_SIZE = 39
 
 
+def _lagged_inputs(om, c1, c2, c3, c4, P, u):
+    """The inputs (U1..U4, gyroscopic sum) at an integration step's start, middle and end into
+    the rows of ``u`` (3, 5), the rotor speeds ``om`` following the command ``c`` with the exact
+    first-order lag (``RigidBodyModel``); returns the rotor speeds at the step end."""
+    b, bl, dd = P[P_B], P[P_BL], P[P_D]
+    e_half, e_full = P[P_EHALF], P[P_EFULL]
+    o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+    if P[P_TAU] <= 0.0 or (o1 == c1 and o2 == c2 and o3 == c3 and o4 == c4):
+        e1, e2, e3, e4 = c1, c2, c3, c4
+        u[0, 0], u[0, 1], u[0, 2], u[0, 3], u[0, 4] = _inputs(e1, e2, e3, e4, b, bl, dd)
+        for j in range(5):
+            u[1, j] = u[0, j]
+            u[2, j] = u[0, j]
+    else:  # motor lag: inputs at the step's start, middle and end
+        u[0, 0], u[0, 1], u[0, 2], u[0, 3], u[0, 4] = _inputs(o1, o2, o3, o4, b, bl, dd)
+        u[1, 0], u[1, 1], u[1, 2], u[1, 3], u[1, 4] = _inputs(
+            c1 + (o1 - c1) * e_half, c2 + (o2 - c2) * e_half, c3 + (o3 - c3) * e_half, c4 + (o4 - c4) * e_half,
+            b, bl, dd)
+        e1 = c1 + (o1 - c1) * e_full
+        e2 = c2 + (o2 - c2) * e_full
+        e3 = c3 + (o3 - c3) * e_full
+        e4 = c4 + (o4 - c4) * e_full
+        u[2, 0], u[2, 1], u[2, 2], u[2, 3], u[2, 4] = _inputs(e1, e2, e3, e4, b, bl, dd)
+    return e1, e2, e3, e4
+
+
+_lagged_inputs = _jit(_lagged_inputs)
+
+
+def _rk4_step(x, u, f0, f1, f2, P, k, xt):
+    """One classical RK4 step of ``P[P_DT]`` of the rigid body, in place on ``x``: inputs ``u``
+    (rows: step start, middle, end), the force ``f`` held; the quaternion renormalised. ``k``
+    (4, 13) and ``xt`` (13) are scratch."""
+    h = P[P_DT]
+    h2 = 0.5 * h
+    k1, k2, k3, k4 = k[0], k[1], k[2], k[3]
+    _deriv(x, u[0, 0], u[0, 1], u[0, 2], u[0, 3], u[0, 4], f0, f1, f2, P, k1)
+    for i in range(13):
+        xt[i] = x[i] + h2 * k1[i]
+    _deriv(xt, u[1, 0], u[1, 1], u[1, 2], u[1, 3], u[1, 4], f0, f1, f2, P, k2)
+    for i in range(13):
+        xt[i] = x[i] + h2 * k2[i]
+    _deriv(xt, u[1, 0], u[1, 1], u[1, 2], u[1, 3], u[1, 4], f0, f1, f2, P, k3)
+    for i in range(13):
+        xt[i] = x[i] + h * k3[i]
+    _deriv(xt, u[2, 0], u[2, 1], u[2, 2], u[2, 3], u[2, 4], f0, f1, f2, P, k4)
+    h6 = h / 6.0
+    for i in range(13):
+        x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    x[6], x[7], x[8], x[9] = FK.quat_normalize_s(x[6], x[7], x[8], x[9])
+
+
+_rk4_step = _jit(_rk4_step)
+
+
+def _held_on_ground(om, c1, c2, c3, c4, f2, P):
+    """On the ground: while the thrust and the vertical force ``f2`` do not lift the vehicle, the
+    rotors spin towards the command over the step and the body stays (True); else False (lift-off,
+    nothing changed) (``QuadrotorDynamics``' ground contact)."""
+    o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+    thrust = P[P_B] * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+    if not thrust + f2 <= P[P_M] * P[P_G]:  # not `>`: a NaN lifts off
+        return False
+    e_full = P[P_EFULL]
+    om[0] = c1 + (o1 - c1) * e_full
+    om[1] = c2 + (o2 - c2) * e_full
+    om[2] = c3 + (o3 - c3) * e_full
+    om[3] = c4 + (o4 - c4) * e_full
+    return True
+
+
+_held_on_ground = _jit(_held_on_ground)
+
+
+def _level_on_ground(x):
+    """Touchdown: at rest on the ground, level, yaw kept (``RigidBodyModel.levelled``)."""
+    psi = FK.quat_to_yaw_s(x[6], x[7], x[8], x[9])
+    x[2] = 0.0
+    x[3] = 0.0
+    x[4] = 0.0
+    x[5] = 0.0
+    x[6], x[7], x[8], x[9] = FK.euler_to_quat_s(0.0, 0.0, psi)
+    x[10] = 0.0
+    x[11] = 0.0
+    x[12] = 0.0
+
+
+_level_on_ground = _jit(_level_on_ground)
+
+
+def _frame_end_outputs(W, x, om, aero, on_ground, P):
+    """The frame end's specific force (body; ``QuadrotorDynamics.specific_force_body``) into
+    ``W[W_SF:]`` and the Euler angles and rates (``RigidBodyModel.euler`` / ``euler_rates``, for
+    the truth) into ``W[W_EULER:]``, ``W[W_EULER_RATES:]``."""
+    m = P[P_M]
+    w, qx, qy, qz = x[6], x[7], x[8], x[9]
+    rot = FK.quat_to_rotation_s(w, qx, qy, qz)
+    if on_ground:
+        v0, v1, v2 = 0.0, 0.0, P[P_G]
+    else:
+        v0, v1, v2 = aero[0], aero[1], aero[2]
+    fb0, fb1, fb2 = FK.rotate_inverse_s(rot, v0, v1, v2)
+    phi, th, psi = FK.quat_to_euler_s(w, qx, qy, qz)
+    W[W_EULER] = phi
+    W[W_EULER + 1] = th
+    W[W_EULER + 2] = psi
+    W[W_EULER_RATES], W[W_EULER_RATES + 1], W[W_EULER_RATES + 2] = FK.body_rates_to_euler_rates_s(
+        phi, th, x[10], x[11], x[12])
+    if on_ground:
+        W[W_SF], W[W_SF + 1], W[W_SF + 2] = fb0, fb1, fb2
+    else:
+        o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
+        thrust = P[P_B] * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
+        W[W_SF] = fb0 / m
+        W[W_SF + 1] = fb1 / m
+        W[W_SF + 2] = fb2 / m + thrust / m
+
+
+_frame_end_outputs = _jit(_frame_end_outputs)
+
+
 def rb_frame(W, P, G, step0, n_steps, on_ground, states):
     """One frame of ``n_steps`` rigid-body steps holding the (already clipped) command.
 
@@ -125,6 +246,9 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
     frame end ``W[W_EULER:]``, ``W[W_EULER_RATES:]`` (3 each, for the truth). ``states[i]``: the state after step i.
     ``step0``: integration steps before this frame (wind time). Returns the ground-contact flag
     (1 on the ground) after the frame.
+
+    Per step: held on the ground (rotors spin up, nothing moves), or one RK4 step with the lagged
+    rotor inputs and a touchdown check; then the wind and drag at the step end.
     """
     x = W[W_X:W_X + 13]
     om = W[W_OM:W_OM + 4]
@@ -132,109 +256,27 @@ def rb_frame(W, P, G, step0, n_steps, on_ground, states):
     turb = W[W_TURB:W_TURB + 3]
     wind = W[W_WIND:W_WIND + 3]
     aero = W[W_AERO:W_AERO + 3]
-    sf = W[W_SF:W_SF + 3]
     dt = P[P_DT]
-    m = P[P_M]
-    g = P[P_G]
-    b = P[P_B]
-    bl = P[P_BL]
-    dd = P[P_D]
-    tau_s = P[P_TAU]
-    e_half = P[P_EHALF]
-    e_full = P[P_EFULL]
     ground_enabled = P[P_GROUND] != 0.0
-    k1 = np.empty(13)
-    k2 = np.empty(13)
-    k3 = np.empty(13)
-    k4 = np.empty(13)
+    k = np.empty((4, 13))
     xt = np.empty(13)
+    u = np.empty((3, 5))
     _aero(x, step0 * dt, turb, P, G, wind, aero)
     c1, c2, c3, c4 = cmd[0], cmd[1], cmd[2], cmd[3]
     for n in range(n_steps):
         f0, f1, f2 = aero[0], aero[1], aero[2]
-        integrate = True
-        if on_ground:
-            o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
-            thrust = b * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
-            if thrust + f2 <= m * g:
-                om[0] = c1 + (o1 - c1) * e_full
-                om[1] = c2 + (o2 - c2) * e_full
-                om[2] = c3 + (o3 - c3) * e_full
-                om[3] = c4 + (o4 - c4) * e_full
-                integrate = False
-            else:
-                on_ground = 0
-        if integrate:
-            o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
-            if tau_s <= 0.0 or (o1 == c1 and o2 == c2 and o3 == c3 and o4 == c4):
-                e1, e2, e3, e4 = c1, c2, c3, c4
-                U1, U2, U3, U4, Or = _inputs(e1, e2, e3, e4, b, bl, dd)
-                V1, V2, V3, V4, Vr = U1, U2, U3, U4, Or
-                W1, W2, W3, W4, Wr = U1, U2, U3, U4, Or
-            else:  # motor lag: inputs at the step's start, middle and end
-                U1, U2, U3, U4, Or = _inputs(o1, o2, o3, o4, b, bl, dd)
-                V1, V2, V3, V4, Vr = _inputs(c1 + (o1 - c1) * e_half, c2 + (o2 - c2) * e_half,
-                                             c3 + (o3 - c3) * e_half, c4 + (o4 - c4) * e_half, b, bl, dd)
-                e1 = c1 + (o1 - c1) * e_full
-                e2 = c2 + (o2 - c2) * e_full
-                e3 = c3 + (o3 - c3) * e_full
-                e4 = c4 + (o4 - c4) * e_full
-                W1, W2, W3, W4, Wr = _inputs(e1, e2, e3, e4, b, bl, dd)
-            h = dt
-            h2 = 0.5 * h
-            _deriv(x, U1, U2, U3, U4, Or, f0, f1, f2, P, k1)
-            for i in range(13):
-                xt[i] = x[i] + h2 * k1[i]
-            _deriv(xt, V1, V2, V3, V4, Vr, f0, f1, f2, P, k2)
-            for i in range(13):
-                xt[i] = x[i] + h2 * k2[i]
-            _deriv(xt, V1, V2, V3, V4, Vr, f0, f1, f2, P, k3)
-            for i in range(13):
-                xt[i] = x[i] + h * k3[i]
-            _deriv(xt, W1, W2, W3, W4, Wr, f0, f1, f2, P, k4)
-            h6 = h / 6.0
-            for i in range(13):
-                x[i] = x[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-            x[6], x[7], x[8], x[9] = FK.quat_normalize_s(x[6], x[7], x[8], x[9])
+        if not (on_ground and _held_on_ground(om, c1, c2, c3, c4, f2, P)):
+            on_ground = 0
+            e1, e2, e3, e4 = _lagged_inputs(om, c1, c2, c3, c4, P, u)
+            _rk4_step(x, u, f0, f1, f2, P, k, xt)
             om[0], om[1], om[2], om[3] = e1, e2, e3, e4
             if ground_enabled and x[2] < 0.0:
-                # touchdown: level on the ground, yaw kept (RigidBodyModel.levelled)
-                psi = FK.quat_to_yaw_s(x[6], x[7], x[8], x[9])
-                x[2] = 0.0
-                x[3] = 0.0
-                x[4] = 0.0
-                x[5] = 0.0
-                x[6], x[7], x[8], x[9] = FK.euler_to_quat_s(0.0, 0.0, psi)
-                x[10] = 0.0
-                x[11] = 0.0
-                x[12] = 0.0
+                _level_on_ground(x)
                 on_ground = 1
         for i in range(13):
             states[n, i] = x[i]
         _aero(x, (step0 + n + 1) * dt, turb, P, G, wind, aero)
-    # specific force at the frame end (QuadrotorDynamics.specific_force_body)
-    w, qx, qy, qz = x[6], x[7], x[8], x[9]
-    rot = FK.quat_to_rotation_s(w, qx, qy, qz)
-    if on_ground:
-        v0, v1, v2 = 0.0, 0.0, g
-    else:
-        v0, v1, v2 = aero[0], aero[1], aero[2]
-    fb0, fb1, fb2 = FK.rotate_inverse_s(rot, v0, v1, v2)
-    # Euler angles and rates (RigidBodyModel.euler / euler_rates) for the truth
-    phi, th, psi = FK.quat_to_euler_s(w, qx, qy, qz)
-    W[W_EULER] = phi
-    W[W_EULER + 1] = th
-    W[W_EULER + 2] = psi
-    W[W_EULER_RATES], W[W_EULER_RATES + 1], W[W_EULER_RATES + 2] = FK.body_rates_to_euler_rates_s(
-        phi, th, x[10], x[11], x[12])
-    if on_ground:
-        sf[0], sf[1], sf[2] = fb0, fb1, fb2
-    else:
-        o1, o2, o3, o4 = om[0], om[1], om[2], om[3]
-        thrust = b * (o1 * o1 + o2 * o2 + o3 * o3 + o4 * o4)
-        sf[0] = fb0 / m
-        sf[1] = fb1 / m
-        sf[2] = fb2 / m + thrust / m
+    _frame_end_outputs(W, x, om, aero, on_ground, P)
     return on_ground
 
 
