@@ -71,7 +71,7 @@ from autopilot.control.mixer import Mixer
 from autopilot.control.plan import ControllerPlan
 from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
-from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceSource
+from autopilot.navigation.reference import ReferenceSource, is_level_reference
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 if TYPE_CHECKING:
@@ -119,7 +119,6 @@ class TimingStats:
 
 #: Reference sources whose preview is a pure function of the time (no state changes between the
 #: step and a later read of ``reference_m``): for these ``reference_m`` is evaluated on read.
-_PURE_REFERENCES = frozenset({HelixReference, HoverReference})
 
 #: Lift-off detection after a takeoff from the ground (height above the ground, climb speed).
 LIFTOFF_HEIGHT_M = 0.1
@@ -184,14 +183,12 @@ class FlightCore:
         self._reference_m = value
 
     def _set_reference_time(self, t_s: float) -> None:
-        """``reference_m`` at ``t_s``: deferred to the first read for a pure reference source,
-        evaluated now for any other (a trajectory may change before it is read)."""
-        ref = self.reference
-        if type(ref) in _PURE_REFERENCES:  # exact types: a subclass may keep state
-            self._reference_at = (ref, t_s)
-            self._reference_m = None
-        else:
-            self._reference_m = ref.preview(t_s, 0.0, 1)[0]
+        """``reference_m`` at ``t_s``, deferred to its first read (most frames nobody reads it:
+        one preview per frame was ~10 % of the frame path). A trajectory that keeps state may
+        answer differently once its ``update`` ran, so a reader reads it in the same frame before
+        the commander's step (the process logs it so; ``sitl.evaluate`` has no commander)."""
+        self._reference_at = (self.reference, t_s)
+        self._reference_m = None
 
     def reset(self) -> None:
         self.estimator.reset()
@@ -417,7 +414,7 @@ class FlightCore:
         ref = self.reference.preview(t_s + self.outer_dt_s, self.outer_dt_s, o.hp)
         d = None if self.spooling else nav.disturbance_accel_m_s2  # not compensated on the ground
         pos, vel = nav.pos_m, nav.vel_m_s
-        level_ref = self.reference if isinstance(self.reference, LevelReference) else None
+        level_ref = self.reference if is_level_reference(self.reference) else None
         level = self.imu_failed or (level_ref is not None and bool(level_ref.level_attitude))
         self.level_flight = level
         if level:

@@ -81,7 +81,7 @@ from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
-from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
+from autopilot.navigation.reference import has_state  # noqa: E402
 from autopilot.plan_publisher import PlanPublisher  # noqa: E402
 from autopilot.parameters import ParameterRegistry  # noqa: E402
 from autopilot.plant_session import PlantClock, PlantSession, SensorFreshness, TruthCache  # noqa: E402
@@ -467,6 +467,8 @@ class AutopilotProcess:
         self.stats.frames += 1
         loop_status = self.overruns.record(frame.t_us, skipped, self._last_pass_s)
         sensors = self.core.sensor_health(self.sensors.health(frame.t_us))  # process view + EKF + limits
+        log_csv = self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None
+        log_ref = self.core.reference_m if log_csv else None  # before the commander updates its trajectory
         c.step(frame.t_us, self.core.nav, self._link_status(wall), sensors,
                thrust_ratio=self.core.thrust_ratio, loop=loop_status)
         for text, severity in self.reports.estimator_gaps(self.estimator.imu_gap_counts(), frame.t_us):
@@ -492,9 +494,9 @@ class AutopilotProcess:
         if self._mark_requested:
             self._mark_requested = False
             log.info("loop window: %s", self.stats.take_window().summary(limit=None))
-        if self._csv is not None and frame.frame % 5 == 0 and self.core.nav is not None:
+        if log_csv and log_ref is not None and self._csv is not None:
             n = self.core.nav
-            r = self.core.reference_m
+            r = log_ref
             self._csv.write(f"{frame.t_us * 1e-6:.4f},{c.mode.name},{int(c.armed)},{int(c.landed_state)},"
                             f"{n.pos_m[0]:.4f},{n.pos_m[1]:.4f},{n.pos_m[2]:.4f},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},"
                             f"{n.vel_m_s[0]:.4f},{n.vel_m_s[1]:.4f},{n.vel_m_s[2]:.4f},{self.core.u[0]:.4f}\n")
@@ -504,7 +506,7 @@ class AutopilotProcess:
         target = None
         ref = c.reference
         t = t_us * 1e-6
-        if isinstance(ref, ReferenceWithState):  # a trajectory: position, velocity, acceleration
+        if has_state(ref):  # a trajectory: position, velocity, acceleration
             st = ref.state(t)
             if st is not None:
                 target = TargetSnapshot(st.pos_enu_m, st.vel_enu_m_s, st.acc_enu_m_s2, st.yaw_rad,

@@ -105,7 +105,11 @@ def run(config: Config, frames: int, alt_m: float, profile_sort: str | None) -> 
     }
     if prof:
         buf = io.StringIO()
-        pstats.Stats(prof, stream=buf).sort_stats(profile_sort).print_stats(int(os.environ.get("PROFILE_ROWS", "40")))
+        stats = pstats.Stats(prof, stream=buf).sort_stats(profile_sort)
+        stats.print_stats(int(os.environ.get("PROFILE_ROWS", "40")))
+        callers_of = os.environ.get("PROFILE_CALLERS")  # e.g. "preview": who calls it, how often
+        if callers_of:
+            stats.print_callers(callers_of)
         out["profile"] = buf.getvalue()
     return out
 

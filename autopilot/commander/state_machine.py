@@ -103,6 +103,8 @@ class Commander:
         self._pos = np.asarray(initial_pos_m, float).reshape(3).copy()
         self._yaw = float(initial_yaw_rad)
         self.reference: Trajectory = planner.hold(0.0, self._pos, self._yaw, smooth=False)
+        self._reference_updates = 0  # reference.update() calls (the reference-now cache's key)
+        self._ref_now_cache: tuple[Trajectory, float, int, np.ndarray] | None = None
         self._events: deque[Event] = deque(maxlen=200)
         self.failsafes = Failsafes()
         self.land_detector = LandDetector()
@@ -185,12 +187,23 @@ class Commander:
 
     def reference_pos_now(self) -> np.ndarray:
         """The reference's position (world ENU, m) at the current time."""
-        return np.asarray(self.reference.preview(self.t_s, 0.0, 1)[0], float)
+        return self._reference_now().copy()
 
     def reference_z_now(self) -> float:
         """The reference's z (world ENU, m) at the current time. A failing reference raises:
         it must not read as "on the ground" to the land detector and the failsafes."""
-        return float(self.reference.preview(self.t_s, 0.0, 1)[0][2])
+        return float(self._reference_now()[2])
+
+    def _reference_now(self) -> np.ndarray:
+        """The reference position at ``t_s``, evaluated once per (reference, time, update): the
+        land detector, the failsafes and the status read it several times a frame."""
+        ref, t_s, updates = self.reference, self.t_s, self._reference_updates
+        cached = self._ref_now_cache
+        if cached is not None and cached[0] is ref and cached[1] == t_s and cached[2] == updates:
+            return cached[3]
+        pos = np.asarray(ref.preview(t_s, 0.0, 1)[0], float)
+        self._ref_now_cache = (ref, t_s, updates, pos)
+        return pos
 
     def describe(self) -> str:
         return (f"mode {mode_name(self.mode)} armed {self.armed} landed {self.landed_state.name} "
@@ -564,6 +577,7 @@ class Commander:
     # -- trajectory progress --
     def _progress(self, nav: NavState) -> None:
         landed = self.landed_state == LandedState.ON_GROUND and self._took_off
+        self._reference_updates += 1  # the trajectory may answer differently from now on
         for ev in self.reference.update(self.t_s, nav, landed):
             self._ON_PROGRESS[ev.kind](self, ev)
 

@@ -55,6 +55,31 @@ class LevelReference(Protocol):
     trim_disturbance: bool
 
 
+_PROTOCOL_CACHE: dict[tuple[type, type], bool] = {}
+
+
+def _conforms(obj: object, protocol: type) -> bool:
+    """``isinstance(obj, protocol)`` for a runtime-checkable protocol, cached per type of ``obj``
+    (typing's check walks the protocol's members on every call: ~20 us, every outer step and
+    every telemetry snapshot). Valid for the classes here, whose members are class attributes,
+    methods or attributes every ``__init__`` sets."""
+    key = (type(obj), protocol)
+    hit = _PROTOCOL_CACHE.get(key)
+    if hit is None:
+        hit = _PROTOCOL_CACHE[key] = isinstance(obj, protocol)
+    return hit
+
+
+def is_level_reference(obj: object) -> bool:
+    """``obj`` is a :class:`LevelReference` (flown on its altitude only, level)."""
+    return _conforms(obj, LevelReference)
+
+
+def has_state(obj: object) -> bool:
+    """``obj`` is a :class:`ReferenceWithState` (gives position, velocity, acceleration, yaw)."""
+    return _conforms(obj, ReferenceWithState)
+
+
 class HelixReference:
     """Eq. 19 generalised: center + radius (cos(w t), sin(w t)) + climb t, yaw held constant.
 
