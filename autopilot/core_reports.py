@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from autopilot.commander.types import Severity
-from autopilot.nav_state import ImuGapCounts
+from autopilot.estimator_interface import ImuGapCounts
 
 #: At most one text of a kind per this much simulated time.
 REPORT_INTERVAL_S = 5.0

@@ -12,7 +12,7 @@ first frame runs both. The reference time is the frame time in seconds since the
 
 Ownership: this core is the only writer of its commands (``u``, ``omega_rad_s``), of its
 controllers' state (resets, Delta-u memory), of the spool-up thrust and of the hints the
-estimator gets (the :class:`~autopilot.nav_state.StateEstimator` protocol). The commander
+estimator gets (the :class:`~autopilot.estimator_interface.StateEstimator` protocol). The commander
 decides -- armed, motors enabled, resting on the ground, land suspected, touchdown expected
 (:class:`~autopilot.commander.types.VehicleStatus`, given with :meth:`FlightCore.set_status`)
 -- and the core acts on it; :meth:`FlightCore.cut_motors` stops the commanded thrust at once
@@ -69,7 +69,7 @@ from autopilot.configuration.schema import Config
 from autopilot.control.attitude_mpc import AttitudeMpc
 from autopilot.control.mixer import Mixer
 from autopilot.control.position_mpc import PositionMpc
-from autopilot.nav_state import NavState, StateEstimator
+from autopilot.estimator_interface import NavState, StateEstimator
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceSource
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 

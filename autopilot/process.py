@@ -23,7 +23,7 @@ whose liveliness token is gone are a loss (motors cut while flying, STATUSTEXT, 
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
 
-Parameters (PARAM_SET, :mod:`autopilot.parameters`): each consumer owns its section and
+Parameters (PARAM_SET, :mod:`autopilot.param_registry`): each consumer owns its section and
 subscribes to it in the registry; the registry does not dispatch by section name. A consumer may
 refuse a change (the ground station gets the unchanged value back and a STATUSTEXT), so a
 parameter takes effect everywhere it matters or nowhere:
@@ -82,9 +82,9 @@ from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
-from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.param_registry import ParameterRegistry  # noqa: E402
 from autopilot.plant_session import PlantClock, PlantSession, SensorFreshness, TruthCache  # noqa: E402
-from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
+from autopilot.sim_forwarder import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
 
 if TYPE_CHECKING:  # imported where used at run time (the flight core and the link load late)
     from autopilot.flight_core import FlightCore

@@ -83,10 +83,10 @@ def main() -> int:
     from autopilot.configuration import load_config
     from autopilot.mavlink.endpoint import MavlinkEndpoint
     from autopilot.mavlink.server import MavlinkServer, make_snapshot
-    from autopilot.nav_state import NavState
+    from autopilot.estimator_interface import NavState
     from autopilot.geodesy import LocalFrame
     from autopilot.navigation.mission import MissionStore
-    from autopilot.parameters import ParameterRegistry
+    from autopilot.param_registry import ParameterRegistry
 
     cfg = load_config()
     registry = ParameterRegistry(cfg)

@@ -71,7 +71,7 @@ from autopilot.frames import (
     rotate_inverse_s,
     wrap_pi,
 )
-from autopilot.vehicle_params import VehicleParams
+from autopilot.vehicle_config import VehicleParams
 from sitl.plant_config import PlantModelConfig
 
 State = tuple  # tuple of floats, layout given by the model

@@ -67,7 +67,7 @@ import numpy as np
 
 from autopilot.plant_link import sim_settings
 from autopilot.samples import SensorFrame, TruthState
-from autopilot.vehicle_params import VehicleParams
+from autopilot.vehicle_config import VehicleParams
 from sitl import kernels
 from sitl.atmosphere import Atmosphere
 from sitl.dynamics import QuadrotorDynamics, RigidBodyModel, make_model

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from autopilot.commander.types import Result, SensorHealth
 from autopilot.loop_timing import OverrunStatus
 from autopilot.modes import SUPPORTED_MODES, FlightMode
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 
 
 class ArmingCheck(enum.Enum):

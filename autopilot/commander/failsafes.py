@@ -63,7 +63,7 @@ from autopilot.failsafe_config import (
 )
 from autopilot.loop_timing import OverrunLevel, OverrunStatus
 from autopilot.modes import FlightMode
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 
 #: An ongoing control-loop overrun is re-reported this often (simulated seconds).
 OVERRUN_REPORT_INTERVAL_S = 5.0

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from autopilot.commander.types import TrajectoryEvent, TrajectoryEventKind, TrajectoryKind
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.navigation.mission import PlanStep, SpeedKind
 from autopilot.navigation.trajectory import (
     GotoSource,

@@ -60,7 +60,7 @@ from autopilot.failsafe_config import FailsafeConfig
 from autopilot.loop_timing import OverrunStatus
 from autopilot.modes import (BOOT_MODE, MODE_ACTION, REFUSAL_REASON, SUPPORTED_MODES, FlightMode, ModeAction, ModeRequest,
                              mode_name)
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.navigation.mission import SpeedKind
 
 #: A new trajectory continues from the current reference state when the vehicle is this close (m).

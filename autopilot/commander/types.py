@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.navigation.mission import SpeedKind
 
 if TYPE_CHECKING:

@@ -5,7 +5,7 @@ declared by the side that owns it (``docs/architecture.md`` "Layers"); :class:`C
 them, and every section class is importable from here:
 
 - ``config/vehicle.toml``    -> ``[vehicle]``     (Table 1 of the paper; common:
-  :mod:`autopilot.vehicle_params`)
+  :mod:`autopilot.vehicle_config`)
 - ``config/sensors.toml``    -> ``[sensors.*]``   (IMU, position, heading, barometer; the plant:
   :mod:`sitl.plant_config`)
 - ``config/controller.toml`` -> ``[controller]``  (cascade MPC rates, horizons, weights;
@@ -42,7 +42,7 @@ from autopilot.geodesy import HomeConfig
 from autopilot.mavlink.config import FailureConfig, MavlinkConfig, MavlinkSigningConfig  # noqa: F401
 from autopilot.navigation.config import NavigationConfig
 from autopilot.plant_link.config import LinkAccessConfig, LinkConfig, LinkTlsConfig
-from autopilot.vehicle_params import VehicleParams
+from autopilot.vehicle_config import VehicleParams
 from sitl.plant_config import (
     BaroConfig,
     DragConfig,

@@ -1,6 +1,6 @@
 """Truth pass-through estimator: NavState from the plant's TruthState (debugging, evaluation).
 
-Implements the :class:`autopilot.nav_state.StateEstimator` protocol. Position, velocity,
+Implements the :class:`autopilot.estimator_interface.StateEstimator` protocol. Position, velocity,
 attitude and body rates are copied from truth; ``disturbance_accel_m_s2`` is NOT read from the
 plant but estimated by the small :class:`DisturbanceObserver` from the true velocity and the
 commanded collective thrust, the way an estimator on board would have to. The flight core's
@@ -15,7 +15,7 @@ import numpy as np
 
 from autopilot.configuration.schema import Config
 from autopilot.control.disturbance_observer import DisturbanceObserver
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.samples import SensorFrame, TruthState
 
 

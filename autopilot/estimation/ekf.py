@@ -22,7 +22,7 @@ Design
 
 :class:`ErrorStateEkf` puts these parts together (each part is a mixin class holding its own
 methods and constants; they share the filter's state on the one object) and produces the
-:class:`~autopilot.nav_state.NavState` of every frame. The constants of the parts are importable
+:class:`~autopilot.estimator_interface.NavState` of every frame. The constants of the parts are importable
 from here as well.
 """
 
@@ -53,7 +53,7 @@ from autopilot.estimation.supervision import (
     finite_vec,
 )
 from autopilot.frames import euler_to_quat, quat_to_euler
-from autopilot.nav_state import ImuGapCounts, NavState
+from autopilot.estimator_interface import ImuGapCounts, NavState
 from autopilot.samples import SensorFrame, TruthState
 
 __all__ = [

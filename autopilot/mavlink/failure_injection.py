@@ -19,7 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from autopilot.mavlink.commands import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Command, Outcome  # noqa: E402
-from autopilot.parameters import ParameterError  # noqa: E402
+from autopilot.param_registry import ParameterError  # noqa: E402
 from autopilot.plant_link.sim_settings import IMU_GARBAGE, IMU_OFF, IMU_STUCK, SIM_BY_NAME  # noqa: E402
 
 

@@ -54,7 +54,7 @@ from autopilot.mavlink.commands import CommandDispatcher  # noqa: E402
 from autopilot.mavlink.endpoint import MavlinkEndpoint  # noqa: E402
 from autopilot.mavlink.failure_injection import FailureInjector  # noqa: E402
 from autopilot.mavlink.mission_protocol import MissionProtocol  # noqa: E402
-from autopilot.mavlink.params import ParamProtocol  # noqa: E402
+from autopilot.mavlink.param_protocol import ParamProtocol  # noqa: E402
 from autopilot.mavlink.signature import SIGNATURE_BLOCK_LEN  # noqa: E402
 from autopilot.mavlink.stream_scheduler import (  # noqa: E402
     STREAM_FRAME_BYTES,
@@ -69,7 +69,7 @@ from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleSnapshot, statu
 from autopilot.modes import decode_arducopter, FlightMode  # noqa: E402
 from autopilot.geodesy import LocalFrame  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
-from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.param_registry import ParameterRegistry  # noqa: E402
 
 log = logging.getLogger("autopilot.mavlink")
 

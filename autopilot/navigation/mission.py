@@ -13,7 +13,7 @@ MAV_MISSION_UNSUPPORTED; clearing MAV_MISSION_TYPE_ALL clears the mission. A cou
 ``mission_capacity`` is MAV_MISSION_NO_SPACE. ``generation`` increments on every change so the
 commander can tell that the mission it flies was replaced (docs/missions.md).
 
-Home and navigation settings may change (parameters HOME_*, NAV_*; :mod:`autopilot.parameters`):
+Home and navigation settings may change (parameters HOME_*, NAV_*; :mod:`autopilot.param_registry`):
 the store keeps the items as uploaded and re-derives the flown steps
 (:meth:`MissionStore.apply_settings`), so a global-frame item stays at its lat/lon when home
 moves (PX4/ArduPilot semantics; a download returns the same lat/lon) while its local position
@@ -224,7 +224,7 @@ class MissionStore:
     def subscribe(self, registry: Any, *, mission_flying: Callable[[], bool] = lambda: False,
                   on_plan_changed: Callable[[], None] = lambda: None) -> None:
         """Own the ``navigation`` and ``home`` sections of a parameter registry (anything with
-        ``subscribe(section, apply, check=, owner=)``, i.e. :class:`~autopilot.parameters.ParameterRegistry`).
+        ``subscribe(section, apply, check=, owner=)``, i.e. :class:`~autopilot.param_registry.ParameterRegistry`).
 
         A change is refused when the stored mission would become invalid, or, while
         ``mission_flying()``, when it would change the steps being flown; once committed the

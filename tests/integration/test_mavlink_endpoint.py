@@ -25,11 +25,11 @@ from autopilot.mavlink import endpoint as endpoint_mod
 from autopilot.mavlink.endpoint import MavlinkEndpoint
 from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
 from autopilot.mavlink.telemetry import TargetSnapshot
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.geodesy import LocalFrame
 from autopilot.ports import default_endpoints
 from autopilot.navigation.mission import MissionStore
-from autopilot.parameters import ParameterRegistry
+from autopilot.param_registry import ParameterRegistry
 from helpers.mavlink_verbs import download_items, upload_items
 from helpers.processes import free_udp_port
 

@@ -25,7 +25,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.configuration import load_config
-from autopilot.parameters import to_real32
+from autopilot.param_registry import to_real32
 from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
 from helpers import mavlink_verbs
 from helpers.stack import SimVehicle

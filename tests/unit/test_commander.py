@@ -18,7 +18,7 @@ from autopilot.commander import (
 )
 from autopilot.failsafe_config import GCS_ACTION_RTL, FailsafeConfig
 from autopilot.modes import MODE_ACTION, FlightMode, ModeAction, decode_do_set_mode
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.navigation.config import NavigationConfig
 from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionItem, MissionStore

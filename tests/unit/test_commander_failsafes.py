@@ -12,7 +12,7 @@ from autopilot.commander import Disarm, DisarmReason, EnterMode, Failsafes, Link
 from autopilot.failsafe_config import GCS_ACTION_LAND, GCS_ACTION_LOITER, OVERRUN_ACTION_LAND, FailsafeConfig
 from autopilot.loop_timing import OverrunLevel, OverrunStatus
 from autopilot.modes import FlightMode
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 
 
 @dataclasses.dataclass

@@ -116,7 +116,7 @@ def _server():
     from autopilot.mavlink.server import MavlinkServer
     from autopilot.geodesy import LocalFrame
     from autopilot.navigation.mission import MissionStore
-    from autopilot.parameters import ParameterRegistry
+    from autopilot.param_registry import ParameterRegistry
 
     cfg = load_config()
     registry = ParameterRegistry(cfg)

@@ -16,7 +16,7 @@ from autopilot.control.truth_estimator import TruthEstimator
 from autopilot.estimation.ekf import ErrorStateEkf
 from autopilot.mavlink.stream_scheduler import DEFAULT_RATES_HZ
 from autopilot.mavlink.telemetry import TelemetryBuilder
-from autopilot.nav_state import StateEstimator
+from autopilot.estimator_interface import StateEstimator
 from autopilot.geodesy import LocalFrame
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceWithState
 
@@ -47,7 +47,7 @@ def test_the_truth_estimator_hints_are_no_ops_and_it_reports_no_aiding() -> None
 
 
 def test_the_ekf_reports_its_imu_gaps_typed() -> None:
-    from autopilot.nav_state import ImuGapCounts
+    from autopilot.estimator_interface import ImuGapCounts
 
     ekf = ErrorStateEkf(load_config("paper-nominal"))
     assert ekf.imu_gap_counts() == ImuGapCounts(0, 0, 0.0)

@@ -16,7 +16,7 @@ from autopilot.commander.types import LandedState, Result
 from autopilot.configuration import load_config
 from autopilot.failsafe_config import POS_ACTION_ALT_HOLD, POS_ACTION_REPORT, WIND_ACTION_REPORT, FailsafeConfig
 from autopilot.modes import FlightMode
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.navigation.config import NavigationConfig
 from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore

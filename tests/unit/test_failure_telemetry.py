@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.commander import SensorHealth
 from autopilot.estimation.health import AidingStatus
 from autopilot.mavlink.telemetry import SENSOR_BITS, HealthFlags, TelemetryBuilder, VehicleSnapshot
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 
 B = SENSOR_BITS
 HORIZ = (mavlink.ESTIMATOR_POS_HORIZ_REL | mavlink.ESTIMATOR_POS_HORIZ_ABS | mavlink.ESTIMATOR_PRED_POS_HORIZ_REL

@@ -35,7 +35,7 @@ COMMON = (
     "autopilot.frames_kernels",
     "autopilot.jit",
     "autopilot.config_loader",
-    "autopilot.vehicle_params",
+    "autopilot.vehicle_config",
     "autopilot.geodesy",
     "autopilot.ports",
 )

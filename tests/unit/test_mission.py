@@ -434,7 +434,7 @@ def test_home_row_rule_change_re_derives_the_plan() -> None:
 
 def test_the_store_owns_its_registry_sections() -> None:
     from autopilot.configuration import load_config
-    from autopilot.parameters import ParameterError, ParameterRegistry
+    from autopilot.param_registry import ParameterError, ParameterRegistry
 
     cfg = load_config()
     reg = ParameterRegistry(cfg)

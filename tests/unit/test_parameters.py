@@ -9,8 +9,8 @@ import pytest
 
 from autopilot.configuration import load_config
 from autopilot.config_loader import iter_leaves
-from autopilot.param_names import PARAM_ID_MAX_LEN, PARAM_ID_OVERRIDES, SECTION_PREFIX, full_word_id, generated_id, param_id_for
-from autopilot.parameters import ParameterError, ParameterRegistry, build_specs, to_real32
+from autopilot.param_ids import PARAM_ID_MAX_LEN, PARAM_ID_OVERRIDES, SECTION_PREFIX, full_word_id, generated_id, param_id_for
+from autopilot.param_registry import ParameterError, ParameterRegistry, build_specs, to_real32
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,7 @@ from param_rig import EPOCH, GCS, FakePlantLink, Rig
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.configuration import load_config
-from autopilot.parameters import ParameterRegistry, sim_field
+from autopilot.param_registry import ParameterRegistry, sim_field
 from autopilot.plant_link import SensorMessage
 from autopilot.plant_link.sim_settings import SIM_SETTINGS, scenario_values
 from sitl.plant import Plant

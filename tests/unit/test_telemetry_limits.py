@@ -34,10 +34,10 @@ from autopilot.mavlink.stream_scheduler import (
     SendBudget,
     StreamScheduler,
 )
-from autopilot.nav_state import NavState
+from autopilot.estimator_interface import NavState
 from autopilot.geodesy import LocalFrame
 from autopilot.navigation.mission import MissionStore
-from autopilot.parameters import ParameterRegistry
+from autopilot.param_registry import ParameterRegistry
 from helpers.processes import wait_until
 
 GCS = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)

@@ -64,7 +64,7 @@ SIM_EVENT_SETTINGS = frozenset({"SIM_GUST_SPD"})
 
 
 class SectionRegistry(Protocol):
-    """What :class:`SimForwarder` needs of the parameter registry (``autopilot.parameters``
+    """What :class:`SimForwarder` needs of the parameter registry (``autopilot.param_registry``
     imports this module, so the registry is described here, not imported)."""
 
     @property

@@ -4,7 +4,7 @@ home setting as a MAVLink REAL32 parameter.
 Names
 -----
 Ids are a public interface; the rule that makes them from the dotted configuration keys and the
-explicit names are :mod:`autopilot.param_names`.
+explicit names are :mod:`autopilot.param_ids`.
 
 Values are REAL32 on the wire: booleans are 0/1, integers must be whole, a string with choices is
 the index of the choice (``estimator.kind``: 0 ekf, 1 truth). Free strings are not parameters.
@@ -34,7 +34,7 @@ owns its section and subscribes to it (:meth:`ParameterRegistry.subscribe`, as P
 their parameters). A subscriber may refuse a proposed section (``check``; e.g. the home while
 armed, a navigation limit the stored mission breaks, an estimator kind the loop cannot feed) --
 then nothing changes and the ground station gets the unchanged value back with a STATUSTEXT
-(:mod:`autopilot.mavlink.params`) -- and applies the committed one (``apply``). So a parameter
+(:mod:`autopilot.mavlink.param_protocol`) -- and applies the committed one (``apply``). So a parameter
 either takes effect everywhere it matters or is refused. The subscribers of the autopilot
 process are listed in :mod:`autopilot.process`.
 """
@@ -55,10 +55,10 @@ from autopilot.configuration import load_config
 from autopilot.configuration.schema import Config
 from autopilot.failsafe_config import FailsafeConfig
 from autopilot.navigation.config import NavigationConfig
-from autopilot.param_names import PARAM_ID_MAX_LEN, SECTION_PREFIX, naming_table, param_id_for
-from autopilot.sim_params import SIM_PARAM_IDS, sim_field, sim_section, sim_values  # noqa: F401  (the SIM_ group)
+from autopilot.param_ids import PARAM_ID_MAX_LEN, SECTION_PREFIX, naming_table, param_id_for
+from autopilot.sim_forwarder import SIM_PARAM_IDS, sim_field, sim_section, sim_values  # noqa: F401  (the SIM_ group)
 
-log = logging.getLogger("autopilot.parameters")
+log = logging.getLogger("autopilot.param_registry")
 
 #: Sections the autopilot owns even if ``Config`` does not (yet) have a field for them; their
 #: values then live in the registry (``ParameterRegistry.section``).
@@ -423,15 +423,15 @@ class ParameterRegistry:
         self._section_versions[section] = self._section_versions.get(section, 0) + 1
 
     def describe(self) -> str:
-        """A human-readable table of every parameter (``python -m autopilot.parameters``)."""
+        """A human-readable table of every parameter (``python -m autopilot.param_registry``)."""
         return "\n".join(s.describe() for s in self._specs)
 
 
 def main(argv: list[str] | None = None) -> None:  # pragma: no cover - documentation helper
-    """Print the parameter table: ``python -m autopilot.parameters [--names]``."""
+    """Print the parameter table: ``python -m autopilot.param_registry [--names]``."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m autopilot.parameters", description=main.__doc__)
+    p = argparse.ArgumentParser(prog="python -m autopilot.param_registry", description=main.__doc__)
     p.add_argument("--names", action="store_true", help="how each id is formed (rule or explicit name)")
     args = p.parse_args(argv)
     registry = ParameterRegistry(load_config())

@@ -1,5 +1,5 @@
 """Parameter ids: the rule that names a configuration key as a MAVLink parameter, and the
-explicit names (pure: strings in, strings out; :mod:`autopilot.parameters` builds the registry).
+explicit names (pure: strings in, strings out; :mod:`autopilot.param_registry` builds the registry).
 
 Ids are a public interface (ground-station parameter files, scripts): at most 16 characters
 (MAVLink's limit), unique (checked when the registry is built), and reading like PX4's or
@@ -14,7 +14,7 @@ would have to cut words:
    where listed (``inner`` -> ``IN``, ``outer`` -> ``OUT``).
 3. The leaf name loses its trailing unit words (``rate_hz`` -> ``rate``, ``mass_kg`` -> ``mass``)
    and its words are written in full joined by ``_`` (``VEH_ARM_LENGTH``). When that does not fit,
-   the generator (:func:`generated_id`, the reference shown by ``python -m autopilot.parameters``
+   the generator (:func:`generated_id`, the reference shown by ``python -m autopilot.param_registry``
    for a new key) cuts each word to 4, 3, 2 letters, then runs them together, then takes the
    initials -- ids like ``EKF_AL_MA_AC_DE`` that nobody can read, so such a key must be named in
    ``PARAM_ID_OVERRIDES`` instead (the tests enforce it: every other id is the full-word form).
@@ -27,7 +27,7 @@ from __future__ import annotations
 import re
 from typing import Protocol
 
-from autopilot.sim_params import SIM_PARAM_IDS
+from autopilot.sim_forwarder import SIM_PARAM_IDS
 
 
 class _NamedSpec(Protocol):

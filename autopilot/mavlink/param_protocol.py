@@ -6,7 +6,7 @@
   (spec) but a STATUSTEXT names the id.
 * PARAM_SET -> set, then PARAM_VALUE with the value now in force, broadcast on every link (so
   every GCS sees the change). By then every consumer of the section has applied it (the
-  registry's subscribers, :meth:`~autopilot.parameters.ParameterRegistry.subscribe`). A refused
+  registry's subscribers, :meth:`~autopilot.param_registry.ParameterRegistry.subscribe`). A refused
   set (unknown id, out of range, not an integer/boolean, unsafe while flying, cross-field
   validation, refused by the consumer that owns the section -- e.g. home while armed) is answered
   with PARAM_VALUE of the unchanged value (what QGC and MAVProxy expect) plus a STATUSTEXT saying
@@ -27,7 +27,7 @@ from typing import Any, Callable, Iterable
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from autopilot.parameters import ParameterError, ParameterRegistry, to_real32  # noqa: E402
+from autopilot.param_registry import ParameterError, ParameterRegistry, to_real32  # noqa: E402
 
 LIST_BURST = 40
 
