@@ -2,7 +2,7 @@
 
 The local frame (README "Conventions") is ENU with its origin at home (``[home]`` lat_deg,
 lon_deg, alt_m AMSL; parameters HOME_*) and its ground plane z = 0 at home altitude. A
-:class:`LocalFrame` is immutable: a home change (disarmed only) builds a new one, which the MAVLink
+:class:`HomeGeodesy` is immutable: a home change (disarmed only) builds a new one, which the MAVLink
 server, its telemetry and the mission store take over together (``autopilot.process``). The simulator's world is flat,
 so the map is chosen to keep altitudes meaningful everywhere:
 
@@ -20,7 +20,7 @@ with ellipsoidal height (no geoid model): home altitude and every absolute altit
 datum, so only differences matter and the choice cancels out.
 
 Quantisation: MISSION_ITEM_INT and GLOBAL_POSITION_INT carry lat/lon as int32 deg * 1e7 (about
-1.1 cm in latitude); :func:`LocalFrame.enu_to_global_int` rounds to nearest, so a round trip
+1.1 cm in latitude); :func:`HomeGeodesy.enu_to_global_int` rounds to nearest, so a round trip
 errs by at most ~0.8 cm horizontally. The float MISSION_ITEM carries lat/lon as float32 degrees,
 whose resolution is ~0.4 m at mid latitudes: prefer the INT message.
 
@@ -111,8 +111,9 @@ def ecef_to_geodetic(ecef_m: np.ndarray) -> tuple[float, float, float]:
     return math.degrees(lat), math.degrees(lon), h
 
 
-class LocalFrame:
-    """The local ENU frame around a fixed home (see the module docstring for the map).
+class HomeGeodesy:
+    """The map between WGS-84 and the local ENU frame around a fixed home (see the module
+    docstring).
 
     Args:
         home_lat_deg, home_lon_deg: WGS-84 home position (deg).
@@ -137,7 +138,7 @@ class LocalFrame:
         self._origin_ecef = geodetic_to_ecef(home_lat_deg, home_lon_deg, home_alt_m)
 
     @classmethod
-    def from_config(cls, home: object) -> "LocalFrame":
+    def from_config(cls, home: object) -> "HomeGeodesy":
         """Build from a ``HomeConfig`` (anything with lat_deg, lon_deg, alt_m)."""
         return cls(home.lat_deg, home.lon_deg, home.alt_m)  # type: ignore[attr-defined]
 
@@ -193,6 +194,11 @@ class LocalFrame:
         """Horizontal distance (m) from home to a WGS-84 position."""
         e, n, _ = self.global_to_enu(lat_deg, lon_deg, self.home.alt_amsl_m)
         return math.hypot(e, n)
+
+
+#: The old name of :class:`HomeGeodesy`, kept only while ``autopilot/mavlink/telemetry.py`` still
+#: imports it; new code uses ``HomeGeodesy``.
+LocalFrame = HomeGeodesy
 
 
 def _wrap_lon_deg(lon_deg: float) -> float:

@@ -68,7 +68,7 @@ class PlantSession:
         """The answer already sent for this frame or a later one of its session (None: not
         answered yet)."""
         last = self.last_answer
-        if last is not None and last.epoch == msg.epoch and msg.frame.frame <= last.frame:
+        if last is not None and last.epoch == msg.epoch and msg.number <= last.frame:
             return last
         return None
 
@@ -78,10 +78,10 @@ class PlantSession:
         last = self.last_answer
         if last is None or last.epoch != msg.epoch:
             return 0
-        return max(0, msg.frame.frame - last.frame - 1)
+        return max(0, msg.number - last.frame - 1)
 
     def record(self, msg: SensorMessage, omega: np.ndarray) -> None:
-        self.last_answer = Answer(msg.epoch, msg.frame.frame, omega)
+        self.last_answer = Answer(msg.epoch, msg.number, omega)
 
 
 class PlantClock:

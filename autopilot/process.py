@@ -79,7 +79,7 @@ from autopilot.ports import default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
-from autopilot.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import HomeGeodesy  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import ReferenceWithState  # noqa: E402
 from autopilot.param_registry import ParameterRegistry  # noqa: E402
@@ -133,7 +133,7 @@ class AutopilotProcess:
             config = dataclasses.replace(config, estimator=dataclasses.replace(config.estimator, kind=estimator))
         self.registry = ParameterRegistry(config)
         nav_cfg = self.registry.section("navigation")
-        self.store = MissionStore(LocalFrame.from_config(config.home), nav_cfg)
+        self.store = MissionStore(HomeGeodesy.from_config(config.home), nav_cfg)
         self.planner = NavigationPlanner(nav_cfg)
         ini = config.scenario.initial
         self.commander = Commander(self.registry.section("failsafe"), self.planner, self.store,
@@ -151,7 +151,7 @@ class AutopilotProcess:
         self.endpoint = endpoint
         # the server subscribes itself and the mission store (home, navigation) to the registry
         self.sim = SimForwarder(self.registry)
-        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.frame,
+        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.geodesy,
                                     on_calibrate=self._calibrate, on_param_same_value=self.sim.set_again)
         link = config.link
         # direct link: the plant's default endpoint; routed (link.router): the router
@@ -181,9 +181,9 @@ class AutopilotProcess:
         return self.registry.config
 
     @property
-    def frame_geo(self) -> LocalFrame:
+    def geodesy(self) -> HomeGeodesy:
         """The home geodesy in force (shared by the MAVLink server and the mission store)."""
-        return self.server.frame
+        return self.server.geodesy
 
     def _new_core(self, config: Config) -> FlightCore:
         """A flight core (estimator, MPCs, mixer) for ``config``; raises if it cannot be built."""
@@ -396,11 +396,11 @@ class AutopilotProcess:
                 self.sim.plant_connected(link)
             last = self.plant.answered(msg)
             if last is not None:
-                if msg.frame.frame == last.frame:
+                if msg.number == last.frame:
                     link.send_command(msg, last.omega)  # lockstep re-send: same answer
                 self.stats.resends += 1
                 continue
-            if fresh and msg.frame.frame <= fresh[-1].frame.frame:
+            if fresh and msg.number <= fresh[-1].number:
                 continue  # a re-send of a frame already waiting
             fresh.append(msg)
         if not fresh:
@@ -413,7 +413,7 @@ class AutopilotProcess:
             self.stats.estimate_only += len(plan.estimate_only)
             for msg in plan.estimate_only:
                 self.sensors.note(msg.frame)
-                truth = (self.truth.decode(self.truth.by_frame.get(msg.frame.frame))
+                truth = (self.truth.decode(self.truth.by_frame.get(msg.number))
                          if self.estimator_kind == "truth" else None)
                 try:
                     self.core.observe(msg.frame, truth)

@@ -84,19 +84,19 @@ def main() -> int:
     from autopilot.mavlink.endpoint import MavlinkEndpoint
     from autopilot.mavlink.server import MavlinkServer, make_snapshot
     from autopilot.estimator_interface import NavState
-    from autopilot.geodesy import LocalFrame
+    from autopilot.geodesy import HomeGeodesy
     from autopilot.navigation.mission import MissionStore
     from autopilot.param_registry import ParameterRegistry
 
     cfg = load_config()
     registry = ParameterRegistry(cfg)
-    frame = LocalFrame.from_config(cfg.home)
+    geodesy = HomeGeodesy.from_config(cfg.home)
     nav_cfg = registry.section("navigation")
-    store = MissionStore(frame, nav_cfg)
+    store = MissionStore(geodesy, nav_cfg)
     commander = Commander(registry.section("failsafe"), NavigationPlanner(nav_cfg), store)
     url = "tcpin:127.0.0.1:0"
     endpoint = MavlinkEndpoint([url], system_id=1, component_id=1)
-    server = MavlinkServer(endpoint, commander, store, registry, frame).start()
+    server = MavlinkServer(endpoint, commander, store, registry, geodesy).start()
     port = endpoint.bound_address(url)[1]
 
     ready = mp.Event()

@@ -24,7 +24,7 @@ vehicle only (its scenario values, weather, failures; applied after the command 
 
 Homes: the offset is a local east/north displacement from the base home (bearing in degrees
 clockwise from true north, distance in metres), mapped to latitude/longitude with the autopilot's
-own local-frame map (:class:`autopilot.geodesy.LocalFrame`), so vehicle ``k``'s home
+own home geodesy (:class:`autopilot.geodesy.HomeGeodesy`), so vehicle ``k``'s home
 is exactly at ENU ``(k d sin b, k d cos b, 0)`` in vehicle 0's frame. All homes share the base
 altitude (the simulated ground is flat).
 """
@@ -35,7 +35,7 @@ import math
 from dataclasses import dataclass
 
 from autopilot.config_loader import ConfigError
-from autopilot.geodesy import GeoPoint, LocalFrame
+from autopilot.geodesy import GeoPoint, HomeGeodesy
 from autopilot.plant_link.schema import link_keys
 from autopilot.ports import default_endpoints, parse_endpoint
 
@@ -139,13 +139,13 @@ def homes_at_offsets(base: GeoPoint, offsets_en_m: list[tuple[float, float]]) ->
         raise ValueError("no vehicles")
     if len(offsets_en_m) == 1 and offsets_en_m[0] == (0.0, 0.0):
         return [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
-    frame = LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m)
+    geodesy = HomeGeodesy(base.lat_deg, base.lon_deg, base.alt_amsl_m)
     homes = []
     for e, n in offsets_en_m:
         if e == 0.0 and n == 0.0:
             homes.append(GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m))
             continue
-        g = frame.enu_to_global([e, n, 0.0])
+        g = geodesy.enu_to_global([e, n, 0.0])
         homes.append(GeoPoint(g.lat_deg, g.lon_deg, base.alt_amsl_m))
     return homes
 
@@ -161,11 +161,11 @@ def fleet_homes(base: GeoPoint, count: int, line: OffsetLine) -> list[GeoPoint]:
         raise ValueError(f"count must be >= 1, got {count}")
     if count == 1:  # one vehicle: the base home as configured, nothing to compute (or to refuse)
         return [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
-    frame = LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m)
+    geodesy = HomeGeodesy(base.lat_deg, base.lon_deg, base.alt_amsl_m)
     homes = [GeoPoint(base.lat_deg, base.lon_deg, base.alt_amsl_m)]
     for k in range(1, count):
         e, n = line.offset_enu_m(k)
-        g = frame.enu_to_global([e, n, 0.0])
+        g = geodesy.enu_to_global([e, n, 0.0])
         homes.append(GeoPoint(g.lat_deg, g.lon_deg, base.alt_amsl_m))
     return homes
 

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from autopilot.mavlink.failure_injection import FailureInjector
     from autopilot.mavlink.mission_protocol import MissionProtocol
     from autopilot.mavlink.stream_scheduler import StreamScheduler
-    from autopilot.geodesy import LocalFrame
+    from autopilot.geodesy import HomeGeodesy
 
 #: COMPONENT_ARM_DISARM param2 that forces arming or disarming (ArduPilot and PX4).
 FORCE_MAGIC = 21196
@@ -66,14 +66,14 @@ class _Calibration:
 class CommandHandlers:
     """The MAV_CMD handlers of :class:`~autopilot.mavlink.server.MavlinkServer` (its base class).
 
-    They use these parts of the server: ``commander``, ``frame`` (the local frame), ``missions``
+    They use these parts of the server: ``commander``, ``geodesy`` (home geodesy), ``missions``
     (the mission protocol), ``scheduler`` (the stream scheduler), ``mav`` (the encoder),
     ``failures`` (the failure injector), ``on_calibrate``, and its methods ``_post`` (a reply
     sent after the ACK), ``_message_by_id``, ``autopilot_version_msg`` and ``_mc_fields``.
     """
 
     commander: Commander
-    frame: LocalFrame
+    geodesy: HomeGeodesy
     missions: MissionProtocol
     scheduler: StreamScheduler
     mav: Any
@@ -104,7 +104,7 @@ class CommandHandlers:
         c = self.commander
         alt = cmd.z
         if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
-            alt = cmd.z - self.frame.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
+            alt = cmd.z - self.geodesy.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
         return self._decision(c.takeoff(alt))
 
     def _cmd_nav_land(self, cmd: Command, now_s: float) -> Outcome:
@@ -146,8 +146,8 @@ class CommandHandlers:
         if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
             return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
         rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-        alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.frame.home.alt_amsl_m)
-        target = (self.frame.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.frame.global_to_enu(cmd.x, cmd.y, alt))
+        alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.geodesy.home.alt_amsl_m)
+        target = (self.geodesy.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.geodesy.global_to_enu(cmd.x, cmd.y, alt))
         if c.mode != FlightMode.GUIDED and c.flying:
             c.set_mode(FlightMode.GUIDED)
         yaw = None if not math.isfinite(cmd.param4) else frames.wrap_pi(math.pi / 2 - math.radians(cmd.param4))

@@ -260,8 +260,8 @@ class MissionProtocol:
             self._count("item_out_of_sequence")
             self._request(up, now_s)
             return
-        if not (item.seq == 0 and is_home_row(item, self.store.frame, self.store.cfg)):
-            err = validate_item(item, self.store.frame, self.store.cfg)
+        if not (item.seq == 0 and is_home_row(item, self.store.geodesy, self.store.cfg)):
+            err = validate_item(item, self.store.geodesy, self.store.cfg)
             if err is not None:
                 self._count("item_invalid")
                 self.upload = None

@@ -67,7 +67,7 @@ from autopilot.mavlink.stream_scheduler import (  # noqa: E402
 )
 from autopilot.mavlink.telemetry import TelemetryBuilder, VehicleSnapshot, statustext_messages  # noqa: E402
 from autopilot.modes import decode_arducopter, FlightMode  # noqa: E402
-from autopilot.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import HomeGeodesy  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.param_registry import ParameterRegistry  # noqa: E402
 
@@ -122,7 +122,7 @@ class MavlinkServer(CommandHandlers):
         mission_store: the navigation mission store (shared with the commander).
         registry: parameters. The server subscribes itself (``home``) and ``mission_store``
             (``navigation``, ``home``) to it; other consumers subscribe themselves.
-        local_frame: home geodesy (replaced when the home parameters change).
+        geodesy: home geodesy (replaced when the home parameters change).
         on_param_changed: ``callback(spec)`` after a PARAM_SET took effect (every subscriber has
             applied it by then).
         on_param_same_value: ``callback(spec, value)`` after an accepted PARAM_SET of the value
@@ -132,7 +132,7 @@ class MavlinkServer(CommandHandlers):
     """
 
     def __init__(self, endpoint: MavlinkEndpoint, commander: Commander, mission_store: MissionStore,
-                 registry: ParameterRegistry, local_frame: LocalFrame, *,
+                 registry: ParameterRegistry, geodesy: HomeGeodesy, *,
                  on_param_changed: Callable[[Any], None] = lambda spec: None,
                  on_param_same_value: Callable[[Any, float], None] = lambda spec, value: None,
                  on_calibrate: Callable[[], None] | None = None,
@@ -143,7 +143,7 @@ class MavlinkServer(CommandHandlers):
         self.commander = commander
         self.store = mission_store
         self.registry = registry
-        self.frame = local_frame
+        self.geodesy = geodesy
         self.wall_clock = wall_clock
         self.unix_clock = unix_clock
         self.on_calibrate = on_calibrate
@@ -153,7 +153,7 @@ class MavlinkServer(CommandHandlers):
         self.budget = SendBudget()
         self._rr = 0  # rotates the stream order so that budget drops are shared out
         self._wall = wall_clock()
-        self.builder = TelemetryBuilder(local_frame, self.mav)
+        self.builder = TelemetryBuilder(geodesy, self.mav)
         self.missions = MissionProtocol(
             mission_store, self._send, sysid, compid,
             flying_mission=lambda: commander.mission_flying,
@@ -192,13 +192,13 @@ class MavlinkServer(CommandHandlers):
         self._rx_signed = False  # the message being handled arrived with a good signature
 
     # ---- home ---------------------------------------------------------------------------
-    def set_local_frame(self, frame: LocalFrame) -> None:
+    def set_geodesy(self, geodesy: HomeGeodesy) -> None:
         """Re-home the MAVLink boundary: global position targets and commands are converted, and
-        GLOBAL_POSITION_INT, HOME_POSITION, SIM_STATE etc. are reported, around ``frame`` from now
+        GLOBAL_POSITION_INT, HOME_POSITION, SIM_STATE etc. are reported, around ``geodesy`` from now
         on (the telemetry builder shares it). HOME_POSITION is sent at once on every link, as
         ArduPilot does when home changes, so ground stations move their home marker."""
-        self.frame = frame
-        self.builder.frame = frame
+        self.geodesy = geodesy
+        self.builder.frame = geodesy  # (the telemetry builder's name for it)
         snapshot = self.current_snapshot()
         if snapshot is not None:
             msg = self.builder.build("HOME_POSITION", snapshot, self.unix_clock())
@@ -211,14 +211,14 @@ class MavlinkServer(CommandHandlers):
         if self.commander.armed:
             return "home cannot change while armed"
         try:
-            LocalFrame.from_config(home)
+            HomeGeodesy.from_config(home)
         except ValueError as exc:
             return str(exc)
         return None
 
     def subscribe_parameters(self, registry: ParameterRegistry) -> None:
         """Own the ``home`` section: refused while armed (:meth:`check_home`), else re-homed."""
-        registry.subscribe("home", lambda home: self.set_local_frame(LocalFrame.from_config(home)),
+        registry.subscribe("home", lambda home: self.set_geodesy(HomeGeodesy.from_config(home)),
                            check=self.check_home, owner="MAVLink server")
 
     # ---- lifecycle ----------------------------------------------------------------------
@@ -470,7 +470,7 @@ class MavlinkServer(CommandHandlers):
         if abs(msg.lat_int) > 900_000_000 or abs(msg.lon_int) > 1_800_000_000 or not math.isfinite(msg.alt):
             self._refuse_target("lat/lon/alt out of range", wall)
             return
-        target = self.frame.global_int_to_enu(int(msg.lat_int), int(msg.lon_int), float(msg.alt), rel)
+        target = self.geodesy.global_int_to_enu(int(msg.lat_int), int(msg.lon_int), float(msg.alt), rel)
         d = self.commander.guided_target(target, self._target_yaw(msg))
         if not d.ok:
             self._refuse_target(d.reason, wall)

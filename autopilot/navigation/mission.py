@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission_items import *  # noqa: F401,F403
 from autopilot.navigation.mission_plan import *  # noqa: F401,F403
 from autopilot.navigation.mission_items import MissionItem, result_name  # noqa: F401
@@ -73,7 +73,7 @@ class MissionStore:
         generation: incremented on every change (upload, clear); not on set_current.
     """
 
-    frame: LocalFrame
+    geodesy: HomeGeodesy
     cfg: NavigationConfig = field(default_factory=NavigationConfig)
     plan: MissionPlan = field(default_factory=MissionPlan)
     current_seq: int = 0
@@ -135,7 +135,7 @@ class MissionStore:
         if wrong_type:
             e = MissionError(wrong_type[0].seq, MISSION_INVALID, f"item mission_type {wrong_type[0].mission_type} differs from the upload's {mission_type}")
             return UploadResult(e.result, (e,))
-        plan, errors = validate_mission(items, self.frame, self.cfg)
+        plan, errors = validate_mission(items, self.geodesy, self.cfg)
         if plan is None:
             return UploadResult(errors[0].result, tuple(errors))
         self.plan = plan
@@ -170,50 +170,50 @@ class MissionStore:
         return seq
 
     # -- settings (home, navigation limits) --
-    def revalidated(self, frame: LocalFrame | None = None,
+    def revalidated(self, geodesy: HomeGeodesy | None = None,
                     cfg: NavigationConfig | None = None) -> tuple[MissionPlan | None, list[MissionError]]:
-        """The stored items validated again against another home ``frame`` and/or navigation
+        """The stored items validated again against another home (``geodesy``) and/or navigation
         ``cfg`` (default: the current ones): what such a change would make of the stored mission.
 
         The items are kept exactly as uploaded, so a global-frame item stays at its lat/lon (its
         local ENU position moves with home, as on PX4/ArduPilot), and a local-frame item stays at
         its offset from home.
         """
-        frame = self.frame if frame is None else frame
+        geodesy = self.geodesy if geodesy is None else geodesy
         cfg = self.cfg if cfg is None else cfg
         if not self.plan.items:
             return MissionPlan(), []
-        return validate_mission(self.plan.items, frame, cfg)
+        return validate_mission(self.plan.items, geodesy, cfg)
 
-    def check_settings(self, frame: LocalFrame | None = None, cfg: NavigationConfig | None = None, *,
+    def check_settings(self, geodesy: HomeGeodesy | None = None, cfg: NavigationConfig | None = None, *,
                        allow_plan_change: bool = True) -> str | None:
-        """None when the stored mission stays valid under ``frame`` / ``cfg``; else why not
+        """None when the stored mission stays valid under ``geodesy`` / ``cfg``; else why not
         (a refusal text for the parameter protocol).
 
         ``allow_plan_change`` False (a mission is being flown) also refuses a change that
         would alter the flown steps (the home-row rule, home).
         """
-        plan, errors = self.revalidated(frame, cfg)
+        plan, errors = self.revalidated(geodesy, cfg)
         if plan is None:
             return f"the stored mission would be invalid ({errors[0]}); clear or replace it first"
         if not allow_plan_change and _steps_key(plan) != _steps_key(self.plan):
             return "it would change the mission being flown"
         return None
 
-    def apply_settings(self, frame: LocalFrame | None = None, cfg: NavigationConfig | None = None) -> bool:
-        """Switch to a new home ``frame`` and/or navigation ``cfg``, re-deriving the flown steps
+    def apply_settings(self, geodesy: HomeGeodesy | None = None, cfg: NavigationConfig | None = None) -> bool:
+        """Switch to a new home (``geodesy``) and/or navigation ``cfg``, re-deriving the flown steps
         from the stored items (see :meth:`revalidated`).
 
         Returns True when the steps changed; then ``generation`` increments (the mission is, for
         the commander, a new one). Raises ValueError (nothing changed) if the stored mission is
         invalid under the new settings: call :meth:`check_settings` first.
         """
-        frame = self.frame if frame is None else frame
+        geodesy = self.geodesy if geodesy is None else geodesy
         cfg = self.cfg if cfg is None else cfg
-        plan, errors = self.revalidated(frame, cfg)
+        plan, errors = self.revalidated(geodesy, cfg)
         if plan is None:
             raise ValueError(f"stored mission invalid under the new settings: {errors[0]}")
-        self.frame, self.cfg = frame, cfg
+        self.geodesy, self.cfg = geodesy, cfg
         if _steps_key(plan) == _steps_key(self.plan):
             return False
         self.plan = plan
@@ -241,13 +241,13 @@ class MissionStore:
 
         def check_home(home: Any) -> str | None:
             try:
-                frame = LocalFrame.from_config(home)
+                geodesy = HomeGeodesy.from_config(home)
             except ValueError as exc:
                 return str(exc)
-            return self.check_settings(frame=frame, allow_plan_change=flying_ok())
+            return self.check_settings(geodesy=geodesy, allow_plan_change=flying_ok())
 
         def apply_home(home: Any) -> None:
-            if self.apply_settings(frame=LocalFrame.from_config(home)):
+            if self.apply_settings(geodesy=HomeGeodesy.from_config(home)):
                 on_plan_changed()
 
         registry.subscribe("navigation", apply_navigation, check=check_navigation, owner="mission store")

@@ -37,7 +37,7 @@ import numpy as np
 
 from autopilot.frames import wrap_pi
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission_items import *  # noqa: F401,F403  (constants and MissionItem)
 from autopilot.navigation.mission_items import MissionItem
 
@@ -134,7 +134,7 @@ def _yaw_from_param4(p4: float) -> float | None:
     return wrap_pi(math.pi / 2.0 - math.radians(p4))
 
 
-def is_home_row(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> bool:
+def is_home_row(item: MissionItem, geodesy: HomeGeodesy, cfg: NavigationConfig) -> bool:
     """True when ``item`` is an ArduPilot/MAVProxy home row (module docstring rule)."""
     if not cfg.home_row_detect or item.seq != 0:
         return False
@@ -143,9 +143,9 @@ def is_home_row(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> 
     lat, lon = item.xy_float()
     if not (_finite(lat) and _finite(lon) and _finite(item.z)) or abs(lat) > 90.0 or abs(lon) > 180.0:
         return False
-    if abs(item.z - frame.home.alt_amsl_m) > cfg.home_row_alt_tol_m:
+    if abs(item.z - geodesy.home.alt_amsl_m) > cfg.home_row_alt_tol_m:
         return False
-    return frame.distance_to_home_m(lat, lon) <= cfg.home_row_radius_m
+    return geodesy.distance_to_home_m(lat, lon) <= cfg.home_row_radius_m
 
 
 class _Invalid(Exception):
@@ -155,7 +155,7 @@ class _Invalid(Exception):
         self.reason = reason
 
 
-def _position_enu(item: MissionItem, frame: LocalFrame, allow_current: bool) -> tuple[float, float, float] | None:
+def _position_enu(item: MissionItem, geodesy: HomeGeodesy, allow_current: bool) -> tuple[float, float, float] | None:
     """Item position in local ENU (m); None for "current position" when ``allow_current``."""
     x, y = item.xy_float()
     z = float(item.z)
@@ -170,9 +170,9 @@ def _position_enu(item: MissionItem, frame: LocalFrame, allow_current: bool) -> 
         if not _finite(z):
             raise _Invalid(MISSION_INVALID_PARAM7, f"altitude {z!r} is not finite")
         if item.frame in ABSOLUTE_ALT_FRAMES:
-            pos = frame.global_to_enu(x, y, z)
+            pos = geodesy.global_to_enu(x, y, z)
         else:
-            pos = frame.global_rel_to_enu(x, y, z)
+            pos = geodesy.global_rel_to_enu(x, y, z)
     else:  # local frames
         if allow_current and math.isnan(x) and math.isnan(y):
             return None
@@ -205,29 +205,29 @@ def _param_finite_or_nan(item: MissionItem, index: int) -> None:
         raise _Invalid(MISSION_INVALID_PARAM1 + index - 1, f"param{index} = {v!r} is not finite")
 
 
-def item_to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> PlanStep:
+def item_to_step(item: MissionItem, geodesy: HomeGeodesy, cfg: NavigationConfig) -> PlanStep:
     """Validate one item and convert it to a :class:`PlanStep`.
 
     Raises:
         ValueError: carrying a :class:`MissionError` as ``args[0]``; use :func:`validate_item`
         for a non-raising check.
     """
-    err = validate_item(item, frame, cfg)
+    err = validate_item(item, geodesy, cfg)
     if err is not None:
         raise ValueError(err)
-    return _to_step(item, frame, cfg)
+    return _to_step(item, geodesy, cfg)
 
 
-def validate_item(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> MissionError | None:
+def validate_item(item: MissionItem, geodesy: HomeGeodesy, cfg: NavigationConfig) -> MissionError | None:
     """The :class:`MissionError` of one item, or None when it is valid (sequence not checked)."""
     try:
-        _to_step(item, frame, cfg)
+        _to_step(item, geodesy, cfg)
     except _Invalid as exc:
         return MissionError(item.seq, exc.result, exc.reason)
     return None
 
 
-def _to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> PlanStep:
+def _to_step(item: MissionItem, geodesy: HomeGeodesy, cfg: NavigationConfig) -> PlanStep:
     if item.mission_type != MISSION_TYPE_MISSION:
         raise _Invalid(MISSION_UNSUPPORTED, f"mission_type {item.mission_type} is not supported (only MISSION)")
     if item.command not in SUPPORTED_COMMANDS:
@@ -252,7 +252,7 @@ def _to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> Pla
             raise _Invalid(MISSION_INVALID_PARAM2, f"acceptance radius {item.param2!r} m must be >= 0")
         if math.isnan(item.param3):
             raise _Invalid(MISSION_INVALID_PARAM3, "pass radius is NaN")
-        pos = _position_enu(item, frame, allow_current=False)
+        pos = _position_enu(item, geodesy, allow_current=False)
         assert pos is not None
         _check_limits(pos, cfg, check_alt=True)
         return PlanStep(
@@ -263,12 +263,12 @@ def _to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> Pla
     if cmd == CMD_NAV_LOITER_TIME:
         if not (_finite(item.param1) and 0.0 <= item.param1 <= MAX_HOLD_S):
             raise _Invalid(MISSION_INVALID_PARAM1, f"loiter time {item.param1!r} s not in [0, {MAX_HOLD_S:g}]")
-        pos = _position_enu(item, frame, allow_current=True)
+        pos = _position_enu(item, geodesy, allow_current=True)
         if pos is not None:
             _check_limits(pos, cfg, check_alt=True)
         return PlanStep(item.seq, StepKind.LOITER_TIME, pos, hold_s=float(item.param1))
     if cmd == CMD_NAV_LAND:
-        pos = _position_enu(item, frame, allow_current=True)
+        pos = _position_enu(item, geodesy, allow_current=True)
         if pos is not None:
             pos = (pos[0], pos[1], 0.0)
             _check_limits(pos, cfg, check_alt=False)
@@ -278,7 +278,7 @@ def _to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> Pla
         if not _finite(z):
             raise _Invalid(MISSION_INVALID_PARAM7, f"takeoff altitude {z!r} is not finite")
         if item.frame in ABSOLUTE_ALT_FRAMES:
-            alt = z - frame.home.alt_amsl_m
+            alt = z - geodesy.home.alt_amsl_m
         elif item.frame == FRAME_LOCAL_NED:
             alt = -z
         else:
@@ -309,7 +309,7 @@ def _to_step(item: MissionItem, frame: LocalFrame, cfg: NavigationConfig) -> Pla
 
 
 def validate_mission(
-    items: list[MissionItem] | tuple[MissionItem, ...], frame: LocalFrame, cfg: NavigationConfig
+    items: list[MissionItem] | tuple[MissionItem, ...], geodesy: HomeGeodesy, cfg: NavigationConfig
 ) -> tuple[MissionPlan | None, list[MissionError]]:
     """Validate a whole upload; return (plan, []) or (None, every error found).
 
@@ -326,11 +326,11 @@ def validate_mission(
         if item.seq != i:
             errors.append(MissionError(item.seq, MISSION_INVALID_SEQUENCE, f"item at position {i} has seq {item.seq}"))
             continue
-        if i == 0 and is_home_row(item, frame, cfg):
+        if i == 0 and is_home_row(item, geodesy, cfg):
             dropped = True
             continue
         try:
-            steps.append(_to_step(item, frame, cfg))
+            steps.append(_to_step(item, geodesy, cfg))
         except _Invalid as exc:
             errors.append(MissionError(item.seq, exc.result, exc.reason))
     if errors:

@@ -167,11 +167,17 @@ class Header:
 
 @dataclass(frozen=True, slots=True)
 class SensorMessage:
-    """A decoded sensor frame and the plant epoch (session) it belongs to."""
+    """A decoded sensor frame and the plant epoch (session) it belongs to. (``frame`` is the
+    sensor data of the time step, ``frame.frame`` its number on the wire: :attr:`number`.)"""
 
     epoch: int
     instance: int
     frame: SensorFrame
+
+    @property
+    def number(self) -> int:
+        """The sensor frame's number (counted from 0 in its plant epoch)."""
+        return self.frame.frame
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,7 +40,7 @@ from autopilot.commander.types import Event, EventKind, LandedState
 from autopilot.configuration import load_config
 from autopilot.estimation import make_estimator
 from autopilot.flight_core import FlightCore
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import MissionStore
 from autopilot.samples import ImuSample, SensorFrame
 from sitl.plant import Plant
@@ -72,7 +72,7 @@ class FailureRig:
         self.cfg = cfg
         self.plant = Plant(cfg, seed=seed)
         self.planner = NavigationPlanner(cfg.navigation)
-        self.store = MissionStore(LocalFrame.from_config(cfg.home), cfg.navigation)
+        self.store = MissionStore(HomeGeodesy.from_config(cfg.home), cfg.navigation)
         ini = cfg.scenario.initial
         self.commander = Commander(cfg.failsafe, self.planner, self.store, initial_pos_m=ini.position_m,
                                    initial_yaw_rad=ini.euler_rad[2])

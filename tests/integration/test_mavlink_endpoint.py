@@ -26,7 +26,7 @@ from autopilot.mavlink.endpoint import MavlinkEndpoint
 from autopilot.mavlink.server import MAX_MESSAGES_PER_SERVICE, MavlinkServer, make_snapshot
 from autopilot.mavlink.telemetry import TargetSnapshot
 from autopilot.estimator_interface import NavState
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.ports import default_endpoints
 from autopilot.navigation.mission import MissionStore
 from autopilot.param_registry import ParameterRegistry
@@ -42,7 +42,7 @@ class KinematicVehicle:
     def __init__(self, urls: list[str]) -> None:
         cfg = load_config()
         self.registry = ParameterRegistry(cfg)
-        self.frame = LocalFrame.from_config(cfg.home)
+        self.frame = HomeGeodesy.from_config(cfg.home)
         nav_cfg = self.registry.section("navigation")
         self.store = MissionStore(self.frame, nav_cfg)
         self.commander = Commander(self.registry.section("failsafe"), NavigationPlanner(nav_cfg), self.store)

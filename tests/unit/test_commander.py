@@ -20,11 +20,11 @@ from autopilot.failsafe_config import GCS_ACTION_RTL, FailsafeConfig
 from autopilot.modes import MODE_ACTION, FlightMode, ModeAction, decode_do_set_mode
 from autopilot.estimator_interface import NavState
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import MissionItem, MissionStore
 
 DT_US = 20_000
-FRAME = LocalFrame(47.397742, 8.545594, 488.0)
+FRAME = HomeGeodesy(47.397742, 8.545594, 488.0)
 
 
 class Sim:

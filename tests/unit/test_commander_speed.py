@@ -114,13 +114,13 @@ def _server():
     from autopilot.commander import Commander, NavigationPlanner
     from autopilot.configuration import load_config
     from autopilot.mavlink.server import MavlinkServer
-    from autopilot.geodesy import LocalFrame
+    from autopilot.geodesy import HomeGeodesy
     from autopilot.navigation.mission import MissionStore
     from autopilot.param_registry import ParameterRegistry
 
     cfg = load_config()
     registry = ParameterRegistry(cfg)
-    frame = LocalFrame.from_config(cfg.home)
+    frame = HomeGeodesy.from_config(cfg.home)
     nav_cfg = registry.section("navigation")
     store = MissionStore(frame, nav_cfg)
     planner = NavigationPlanner(nav_cfg)

@@ -17,7 +17,7 @@ from autopilot.estimation.ekf import ErrorStateEkf
 from autopilot.mavlink.stream_scheduler import DEFAULT_RATES_HZ
 from autopilot.mavlink.telemetry import TelemetryBuilder
 from autopilot.estimator_interface import StateEstimator
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceWithState
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,7 +57,7 @@ def test_the_ekf_reports_its_imu_gaps_typed() -> None:
 
 def test_the_telemetry_builder_builds_exactly_the_streamed_messages() -> None:
     cfg = load_config("paper-nominal")
-    b = TelemetryBuilder(LocalFrame.from_config(cfg.home))
+    b = TelemetryBuilder(HomeGeodesy.from_config(cfg.home))
     assert set(b.BUILDERS) == set(DEFAULT_RATES_HZ)
     assert b.build("NO_SUCH_MESSAGE", None) is None
 

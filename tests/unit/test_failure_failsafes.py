@@ -18,7 +18,7 @@ from autopilot.failsafe_config import POS_ACTION_ALT_HOLD, POS_ACTION_REPORT, WI
 from autopilot.modes import FlightMode
 from autopilot.estimator_interface import NavState
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import MissionStore
 
 
@@ -225,7 +225,7 @@ def test_wind_report_only() -> None:
 
 # ---- in the commander -----------------------------------------------------------------------
 
-FRAME = LocalFrame.from_config(load_config("ground-start").home)
+FRAME = HomeGeodesy.from_config(load_config("ground-start").home)
 DT_US = 20000
 
 

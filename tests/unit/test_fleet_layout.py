@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from autopilot.geodesy import GeoPoint, LocalFrame
+from autopilot.geodesy import GeoPoint, HomeGeodesy
 from gcs_tools.api import Home
 from gcs_tools.fleet import common_offsets_m, connect_strings, phases_deg
 from gcs_tools.fleet import parser as fleet_parser
@@ -35,7 +35,7 @@ BASE = GeoPoint(47.397742, 8.545594, 488.0)
 
 
 def _enu(base: GeoPoint, p: GeoPoint) -> np.ndarray:
-    return LocalFrame(base.lat_deg, base.lon_deg, base.alt_amsl_m).global_to_enu(p.lat_deg, p.lon_deg, p.alt_amsl_m)
+    return HomeGeodesy(base.lat_deg, base.lon_deg, base.alt_amsl_m).global_to_enu(p.lat_deg, p.lon_deg, p.alt_amsl_m)
 
 
 # ---- homes ----------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from gcs_tools.geodesy import enu_to_latlon, latlon_to_enu
 
 HOMES = [(47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0), (0.0, 179.999, 0.0), (69.6, 18.9, 1200.0)]
@@ -16,7 +16,7 @@ HOMES = [(47.397742, 8.545594, 488.0), (-33.9, 151.2, 5.0), (0.0, 179.999, 0.0),
 @pytest.mark.parametrize("range_m", [1.0, 1000.0, 10_000.0])
 def test_agrees_with_the_autopilot_local_frame(home, range_m: float) -> None:
     lat0, lon0, alt0 = home
-    frame = LocalFrame(lat0, lon0, alt0)
+    frame = HomeGeodesy(lat0, lon0, alt0)
     rng = np.random.default_rng(int(range_m))
     for ang in rng.uniform(0.0, 2.0 * np.pi, 8):
         e, n = range_m * np.cos(ang), range_m * np.sin(ang)

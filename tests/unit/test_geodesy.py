@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from autopilot.geodesy import (
     WGS84_A_M,
     WGS84_E2,
-    LocalFrame,
+    HomeGeodesy,
     ecef_to_geodetic,
     geodetic_to_ecef,
 )
@@ -21,11 +21,11 @@ HOME = (47.397742, 8.545594, 488.0)
 
 
 @pytest.fixture(scope="module")
-def frame() -> LocalFrame:
-    return LocalFrame(*HOME)
+def frame() -> HomeGeodesy:
+    return HomeGeodesy(*HOME)
 
 
-def test_home_is_origin(frame: LocalFrame) -> None:
+def test_home_is_origin(frame: HomeGeodesy) -> None:
     np.testing.assert_allclose(frame.global_to_enu(*HOME), 0.0, atol=1e-9)
     g = frame.enu_to_global(np.zeros(3))
     assert (g.lat_deg, g.lon_deg, g.alt_amsl_m) == pytest.approx(HOME, abs=1e-12)
@@ -46,7 +46,7 @@ def test_ecef_round_trip(lat: float, lon: float, h: float) -> None:
     assert h2 == pytest.approx(h, abs=1e-6)
 
 
-def test_north_and_east_distances_match_radii_of_curvature(frame: LocalFrame) -> None:
+def test_north_and_east_distances_match_radii_of_curvature(frame: HomeGeodesy) -> None:
     lat0 = math.radians(HOME[0])
     s2 = math.sin(lat0) ** 2
     m_radius = WGS84_A_M * (1 - WGS84_E2) / (1 - WGS84_E2 * s2) ** 1.5  # meridian
@@ -61,7 +61,7 @@ def test_north_and_east_distances_match_radii_of_curvature(frame: LocalFrame) ->
     assert abs(east[1]) < 1e-3  # meridian convergence: a tiny northing
 
 
-def test_altitude_is_height_above_home_at_any_distance(frame: LocalFrame) -> None:
+def test_altitude_is_height_above_home_at_any_distance(frame: HomeGeodesy) -> None:
     # No curvature drop: 10 m above home is z = 10 m even 5 km away.
     far = frame.global_to_enu(HOME[0] + 0.03, HOME[1] - 0.04, HOME[2] + 10.0)
     assert math.hypot(far[0], far[1]) > 3000.0
@@ -73,7 +73,7 @@ def test_altitude_is_height_above_home_at_any_distance(frame: LocalFrame) -> Non
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-20000.0, 20000.0), st.floats(-20000.0, 20000.0), st.floats(-50.0, 2000.0))
 def test_enu_global_round_trip(e: float, n: float, u: float) -> None:
-    frame = LocalFrame(*HOME)
+    frame = HomeGeodesy(*HOME)
     p = np.array([e, n, u])
     g = frame.enu_to_global(p)
     np.testing.assert_allclose(frame.global_to_enu(g.lat_deg, g.lon_deg, g.alt_amsl_m), p, atol=1e-6)
@@ -84,7 +84,7 @@ def test_enu_global_round_trip(e: float, n: float, u: float) -> None:
 @pytest.mark.parametrize("home", [HOME, (-35.363261, 149.165230, 584.0), (0.0, 179.9999, 0.0), (70.0, -20.0, 10.0)])
 @pytest.mark.parametrize("relative", [True, False])
 def test_helix_survives_int_quantisation_within_1cm(home: tuple[float, float, float], relative: bool) -> None:
-    frame = LocalFrame(*home)
+    frame = HomeGeodesy(*home)
     t = np.arange(0.0, 8 * math.pi, 0.1)
     helix = np.stack([np.cos(t / 2), np.sin(t / 2), 5.0 + t / 10], axis=1)
     worst = 0.0
@@ -99,13 +99,13 @@ def test_helix_survives_int_quantisation_within_1cm(home: tuple[float, float, fl
 
 
 def test_longitude_wraps_across_antimeridian() -> None:
-    frame = LocalFrame(0.0, 179.9999, 0.0)
+    frame = HomeGeodesy(0.0, 179.9999, 0.0)
     g = frame.enu_to_global(np.array([100.0, 0.0, 0.0]))
     assert -180.0 < g.lon_deg < -179.99
     np.testing.assert_allclose(frame.global_to_enu(g.lat_deg, g.lon_deg, 0.0), [100.0, 0.0, 0.0], atol=1e-6)
 
 
-def test_distance_to_home(frame: LocalFrame) -> None:
+def test_distance_to_home(frame: HomeGeodesy) -> None:
     g = frame.enu_to_global(np.array([3.0, 4.0, 7.0]))
     assert frame.distance_to_home_m(g.lat_deg, g.lon_deg) == pytest.approx(5.0, abs=1e-6)
 
@@ -113,11 +113,11 @@ def test_distance_to_home(frame: LocalFrame) -> None:
 @pytest.mark.parametrize("bad", [(91.0, 0.0, 0.0), (0.0, 181.0, 0.0), (float("nan"), 0.0, 0.0), (0.0, 0.0, float("inf")), (89.95, 0.0, 0.0)])
 def test_bad_home_is_rejected(bad: tuple[float, float, float]) -> None:
     with pytest.raises(ValueError):
-        LocalFrame(*bad)
+        HomeGeodesy(*bad)
 
 
 def test_from_config() -> None:
     from autopilot.configuration.schema import HomeConfig
 
-    frame = LocalFrame.from_config(HomeConfig())
+    frame = HomeGeodesy.from_config(HomeConfig())
     assert frame.home.lat_deg == pytest.approx(HomeConfig().lat_deg)

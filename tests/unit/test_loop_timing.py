@@ -74,9 +74,9 @@ def test_speedup_monitor_reports_a_slow_lockstep_run_and_its_recovery() -> None:
 
 def test_sys_status_control_health_follows_the_loop() -> None:
     from autopilot.mavlink.telemetry import SENSOR_BITS, HealthFlags, TelemetryBuilder, VehicleSnapshot
-    from autopilot.geodesy import LocalFrame
+    from autopilot.geodesy import HomeGeodesy
 
-    b = TelemetryBuilder(LocalFrame(47.0, 8.0, 400.0))
+    b = TelemetryBuilder(HomeGeodesy(47.0, 8.0, 400.0))
     ctl = SENSOR_BITS["rate_ctl"] | SENSOR_BITS["att_ctl"] | SENSOR_BITS["z_ctl"] | SENSOR_BITS["xy_ctl"]
     _, _, ok = b.sensor_bits(VehicleSnapshot(t_us=0, armed=True, health=HealthFlags()))
     _, _, late = b.sensor_bits(VehicleSnapshot(t_us=0, armed=True, health=HealthFlags(control_loop_ok=False)))

@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_LAND,
@@ -42,7 +42,7 @@ from autopilot.navigation.mission import (
 
 HOME = (47.397742, 8.545594, 488.0)
 CFG = NavigationConfig()
-FRAME = LocalFrame(*HOME)
+FRAME = HomeGeodesy(*HOME)
 
 
 def gint(e: float, n: float, rel_alt: float, seq: int = 0, cmd: int = CMD_NAV_WAYPOINT, **kw) -> MissionItem:
@@ -392,10 +392,10 @@ def test_rehoming_keeps_global_items_at_their_lat_lon_and_local_items_at_their_o
     local = MissionItem(1, FRAME_LOCAL_ENU, CMD_NAV_WAYPOINT, x=int(5 * 1e4), y=int(7 * 1e4), z=3.0)
     assert store.replace([gint(30.0, 40.0, 10.0), local]).accepted
     items, gen = store.items, store.generation
-    new_frame = LocalFrame(HOME[0] + 0.0005, HOME[1] - 0.0005, HOME[2] + 20.0)
-    assert store.check_settings(frame=new_frame) is None
-    assert store.apply_settings(frame=new_frame) is True
-    assert store.frame is new_frame and store.items == items and store.generation == gen + 1
+    new_frame = HomeGeodesy(HOME[0] + 0.0005, HOME[1] - 0.0005, HOME[2] + 20.0)
+    assert store.check_settings(geodesy=new_frame) is None
+    assert store.apply_settings(geodesy=new_frame) is True
+    assert store.geodesy is new_frame and store.items == items and store.generation == gen + 1
     # the global item is where its lat/lon is, seen from the new home
     lat, lon = items[0].xy_float()
     expect = new_frame.global_rel_to_enu(lat, lon, 10.0)
@@ -414,8 +414,8 @@ def test_settings_under_which_the_mission_is_invalid_are_refused_and_change_noth
     with pytest.raises(ValueError):
         store.apply_settings(cfg=tight)
     assert store.cfg is CFG and store.plan is plan
-    far_home = LocalFrame(HOME[0] + 0.01, HOME[1], HOME[2])  # ~1.1 km north: the item is 210 m away
-    assert store.check_settings(frame=far_home, cfg=tight) is None
+    far_home = HomeGeodesy(HOME[0] + 0.01, HOME[1], HOME[2])  # ~1.1 km north: the item is 210 m away
+    assert store.check_settings(geodesy=far_home, cfg=tight) is None
 
 
 def test_home_row_rule_change_re_derives_the_plan() -> None:
@@ -438,7 +438,7 @@ def test_the_store_owns_its_registry_sections() -> None:
 
     cfg = load_config()
     reg = ParameterRegistry(cfg)
-    store = MissionStore(LocalFrame.from_config(cfg.home), reg.section("navigation"))
+    store = MissionStore(HomeGeodesy.from_config(cfg.home), reg.section("navigation"))
     changed = []
     store.subscribe(reg, on_plan_changed=lambda: changed.append(store.generation))
     assert store.replace([gint(0.0, 300.0, 10.0)]).accepted
@@ -448,4 +448,4 @@ def test_the_store_owns_its_registry_sections() -> None:
         reg.set("NAV_MAX_DISTANCE", 100.0)
     assert e.value.reason == "refused" and store.cfg.max_distance_m == cfg.navigation.max_distance_m
     reg.set("HOME_LAT", cfg.home.lat_deg + 0.001)
-    assert store.frame.home.lat_deg == reg.config.home.lat_deg and changed == [store.generation]
+    assert store.geodesy.home.lat_deg == reg.config.home.lat_deg and changed == [store.generation]

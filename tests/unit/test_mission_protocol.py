@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.mavlink.mission_protocol import DEFAULT_MAX_RETRIES, DEFAULT_TIMEOUT_S, MissionProtocol
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import MissionStore
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -24,7 +24,7 @@ OTHER = (254, 1)
 
 class Harness:
     def __init__(self, capacity: int = 50, flying: bool = False) -> None:
-        self.frame = LocalFrame(*HOME)
+        self.frame = HomeGeodesy(*HOME)
         self.store = MissionStore(self.frame, NavigationConfig(mission_capacity=capacity))
         self.sent: list[tuple[object, int | None]] = []
         self.texts: list[str] = []

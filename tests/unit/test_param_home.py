@@ -13,7 +13,7 @@ import pytest
 from param_rig import Rig
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_LOCAL_NED, MissionItem
 
 DLAT = 0.001  # ~111 m north
@@ -21,7 +21,7 @@ DLAT = 0.001  # ~111 m north
 
 def _mission(home) -> list[MissionItem]:
     """A waypoint 50 m north of home (lat/lon) and one 10 m east of home (local NED)."""
-    north = LocalFrame(home.lat_deg, home.lon_deg, home.alt_m).enu_to_global_rel(np.array([0.0, 50.0, 0.0]))
+    north = HomeGeodesy(home.lat_deg, home.lon_deg, home.alt_m).enu_to_global_rel(np.array([0.0, 50.0, 0.0]))
     return [
         MissionItem(0, FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT,
                     x=int(round(north[0] * 1e7)), y=int(round(north[1] * 1e7)), z=10.0),
@@ -50,7 +50,7 @@ def test_home_change_while_disarmed_rehomes_telemetry_missions_and_targets(rig: 
     assert value.param_value == pytest.approx(new_lat, abs=1e-5)
     assert proc.registry.config.home.lat_deg == pytest.approx(new_lat, abs=1e-5)
     # one frame for the whole vehicle: the server, its telemetry and the mission store
-    for frame in (proc.server.frame, proc.server.builder.frame, proc.store.frame, proc.frame_geo):
+    for frame in (proc.server.geodesy, proc.server.builder.frame, proc.store.geodesy, proc.geodesy):
         assert frame.home.lat_deg == pytest.approx(new_lat, abs=1e-5)
     # HOME_POSITION goes out at once with the new home
     hp = rig.ep.of_type("HOME_POSITION")[-1]
@@ -80,7 +80,7 @@ def test_home_change_while_armed_is_refused_and_nothing_moves(rig: Rig) -> None:
     assert value.param_value == pytest.approx(lat0, abs=1e-5)  # the unchanged value is re-sent
     assert any("armed" in t for t in texts), texts
     assert proc.registry.config.home.lat_deg == lat0
-    assert proc.server.frame.home.lat_deg == lat0 and proc.store.frame.home.lat_deg == lat0
+    assert proc.server.geodesy.home.lat_deg == lat0 and proc.store.geodesy.home.lat_deg == lat0
     rig.disarm()
     value, _ = rig.param_set("HOME_LAT", lat0 + DLAT)  # disarmed: accepted
     assert value.param_value == pytest.approx(lat0 + DLAT, abs=1e-5)
@@ -95,7 +95,7 @@ def test_home_that_puts_the_stored_mission_out_of_range_is_refused() -> None:
     value, texts = rig.param_set("HOME_LAT", home.lat_deg + 0.002)  # the waypoint would be ~170 m away
     assert value.param_value == pytest.approx(home.lat_deg, abs=1e-5)
     assert any("mission" in t for t in texts), texts
-    assert proc.server.frame.home.lat_deg == home.lat_deg and proc.store.frame.home.lat_deg == home.lat_deg
+    assert proc.server.geodesy.home.lat_deg == home.lat_deg and proc.store.geodesy.home.lat_deg == home.lat_deg
     proc.store.clear()
     value, _ = rig.param_set("HOME_LAT", home.lat_deg + 0.002)  # no mission: accepted
     assert value.param_value == pytest.approx(home.lat_deg + 0.002, abs=1e-5)
@@ -107,7 +107,7 @@ def test_home_at_a_pole_is_refused_without_crashing(rig: Rig) -> None:
     assert value.param_value == pytest.approx(lat0, abs=1e-5)
     assert any("pole" in t for t in texts), texts
     rig.step(5)  # the loop carries on
-    assert math.isclose(rig.proc.server.frame.home.lat_deg, lat0)
+    assert math.isclose(rig.proc.server.geodesy.home.lat_deg, lat0)
 
 
 def test_home_altitude_moves_amsl_reports_not_local_heights(rig: Rig) -> None:

@@ -35,7 +35,7 @@ from autopilot.mavlink.stream_scheduler import (
     StreamScheduler,
 )
 from autopilot.estimator_interface import NavState
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import MissionStore
 from autopilot.param_registry import ParameterRegistry
 from helpers.processes import wait_until
@@ -96,7 +96,7 @@ class Clock:
 def make_server(links=(0,)):
     cfg = load_config()
     registry = ParameterRegistry(cfg)
-    frame = LocalFrame.from_config(cfg.home)
+    frame = HomeGeodesy.from_config(cfg.home)
     nav_cfg = registry.section("navigation")
     store = MissionStore(frame, nav_cfg)
     commander = Commander(registry.section("failsafe"), NavigationPlanner(nav_cfg), store)

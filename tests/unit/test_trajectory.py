@@ -11,7 +11,7 @@ from hypothesis import example, given, HealthCheck, settings
 from hypothesis import strategies as st
 
 from autopilot.navigation.config import NavigationConfig
-from autopilot.geodesy import LocalFrame
+from autopilot.geodesy import HomeGeodesy
 from autopilot.navigation.mission import (
     CMD_DO_CHANGE_SPEED,
     CMD_NAV_TAKEOFF,
@@ -37,7 +37,7 @@ from autopilot.navigation.trajectory import (
 )
 
 CFG = NavigationConfig()
-FRAME = LocalFrame(47.397742, 8.545594, 488.0)
+FRAME = HomeGeodesy(47.397742, 8.545594, 488.0)
 HELIX_SPEED = math.hypot(0.5, 0.1)
 START_ALT = 5.0
 
