@@ -9,7 +9,7 @@
 - :mod:`.commands` COMMAND_LONG/COMMAND_INT protocol (one ACK each, retransmission
   de-duplication, long-running commands); :mod:`.command_handlers` what each MAV_CMD does (the
   dispatch table); :mod:`.failure_injection` MAV_CMD_INJECT_FAILURE.
-- :mod:`.params` parameter protocol over :class:`autopilot.param_registry.ParameterRegistry`.
+- :mod:`.param_protocol` parameter protocol over :class:`autopilot.param_registry.ParameterRegistry`.
 - :mod:`.signing` the vehicle's MAVLink 2 signing; :mod:`.signature` (SHA-256 signature,
   timestamps, keys), :mod:`.signing_policy` (accept policy, SETUP_SIGNING rules, drop
   counters), :mod:`.signing_store` (key store file and its writer thread).
