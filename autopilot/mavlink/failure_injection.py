@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import KW_ONLY, dataclass, field
 from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -66,6 +67,7 @@ def _motor_list(mask: int) -> str:
     return ", ".join(str(i + 1) for i in range(N_MOTORS) if mask >> i & 1)
 
 
+@dataclass(eq=False)
 class FailureInjector:
     """MAV_CMD_INJECT_FAILURE (``docs/failures.md``): param1 unit, param2 type, param3 instance.
 
@@ -106,24 +108,20 @@ class FailureInjector:
         statustext: ``statustext(severity, text)`` for the end of a mute.
     """
 
-    def __init__(self, failure: Callable[[], Any], get: Callable[[str], float],
-                 set_values: Callable[[dict[str, float]], None], *,
-                 mute: Callable[[float], None] | None = None, unmute: Callable[[], None] = lambda: None,
-                 muted: Callable[[], bool] = lambda: False,
-                 statustext: Callable[[int, str], None] = lambda sev, text: None,
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
-        self.failure = failure
-        self.get = get
-        self.set_values = set_values
-        self.mute = mute
-        self.unmute = unmute
-        self.muted = muted
-        self.statustext = statustext
-        self.wall_clock = wall_clock
-        self._saved: dict[str, dict[str, float]] = {}  # restore group -> values before injection
-        self._mute_started_s: float | None = None
-        self.injected = 0
-        self.cleared = 0
+    failure: Callable[[], Any]
+    get: Callable[[str], float]
+    set_values: Callable[[dict[str, float]], None]
+    _: KW_ONLY
+    mute: Callable[[float], None] | None = None
+    unmute: Callable[[], None] = lambda: None
+    muted: Callable[[], bool] = lambda: False
+    statustext: Callable[[int, str], None] = lambda sev, text: None
+    wall_clock: Callable[[], float] = time.monotonic
+    # restore group -> values before injection
+    _saved: dict[str, dict[str, float]] = field(default_factory=dict, init=False, repr=False)
+    _mute_started_s: float | None = field(default=None, init=False, repr=False)
+    injected: int = field(default=0, init=False)
+    cleared: int = field(default=0, init=False)
 
     def active(self) -> dict[str, dict[str, float]]:
         """The injected units (restore group -> the SIM_ values an OK would put back)."""
