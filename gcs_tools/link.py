@@ -19,14 +19,15 @@ unsigned RADIO_STATUS a radio modem injects, as MAVProxy does). A tool adds both
 from __future__ import annotations
 
 import argparse
-import hashlib
 import math
-import re
 import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Self, Sequence
 
+# The key math is the vehicle's own (stdlib only; loads nothing else of autopilot), so a passphrase
+# gives the ground station exactly the key the vehicle derives from it.
+from autopilot.mavlink.signing_keys import parse_hex_key, passphrase_to_key
 from gcs_tools.errors import (
     CommandFailed,
     CommandTimeout,
@@ -69,31 +70,9 @@ Listener = Callable[[Any], None]
 UNSIGNED_ACCEPTED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, 166})  # 166: ardupilotmega RADIO
 
 
-def passphrase_to_key(passphrase: str) -> bytes:
-    """The 32-byte signing key of a passphrase, as MAVProxy's ``signing setup PASSPHRASE``
-    computes it: SHA-256 of the passphrase's ASCII bytes (ValueError if not ASCII or empty)."""
-    try:
-        raw = passphrase.encode("ascii")
-    except UnicodeEncodeError:
-        raise ValueError("the signing passphrase must be ASCII (MAVProxy hashes its ASCII bytes)") from None
-    if not raw:
-        raise ValueError("the signing passphrase is empty")
-    return hashlib.sha256(raw).digest()
-
-
-def parse_signing_key(text: str) -> bytes:
-    """A key of 64 hex digits (``0x``, spaces and colons allowed) -> 32 bytes (ValueError)."""
-    s = re.sub(r"[\s:]", "", text.strip())
-    if s.lower().startswith("0x"):
-        s = s[2:]
-    if not re.fullmatch(r"[0-9a-fA-F]{64}", s):
-        raise ValueError("a signing key is 64 hex digits (32 bytes)")
-    return bytes.fromhex(s)
-
-
 def _key_arg(text: str) -> bytes:
     try:
-        return parse_signing_key(text)
+        return parse_hex_key(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
 

@@ -208,6 +208,22 @@ def test_plant_and_launcher_import_only_the_common_layer():
     assert not bad, f"plant / launcher modules import flight-software internals: {bad}"
 
 
+#: What the ground tools take from ``autopilot``: the signing-key math (stdlib only), so a
+#: passphrase gives the ground station the key the vehicle derives. Nothing else: they are
+#: MAVLink clients.
+GROUND_TOOLS_MAY_IMPORT = ("autopilot", "autopilot.mavlink", "autopilot.mavlink.signing_keys")
+
+
+def test_ground_tools_import_only_the_signing_key_math():
+    modules = project_modules()
+    graph = load_graph(modules)
+    bad = {m: sorted(t for t in ts if t.startswith("autopilot") and t not in GROUND_TOOLS_MAY_IMPORT)
+           for m, ts in graph.items() if m.startswith("gcs_tools")}
+    bad = {m: ts for m, ts in bad.items() if ts}
+    assert not bad, f"ground tools import the flight software: {bad}"
+    assert not direct_imports(modules)["autopilot.mavlink.signing_keys"]  # stdlib only
+
+
 _IMPORT_EACH = r"""
 import importlib, json, sys, traceback
 prefixes = tuple(sys.argv[1].split(","))

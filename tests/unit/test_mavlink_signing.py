@@ -77,7 +77,7 @@ def test_passphrase_hash_is_mavproxys() -> None:
 def test_hex_keys_and_timestamps() -> None:
     assert sg.parse_hex_key(KEY.hex()) == KEY
     assert sg.parse_hex_key("0x" + KEY.hex().upper()) == KEY
-    assert gcs_link.parse_signing_key(":".join(KEY.hex()[i:i + 2] for i in range(0, 64, 2))) == KEY
+    assert gcs_link.parse_hex_key(":".join(KEY.hex()[i:i + 2] for i in range(0, 64, 2))) == KEY
     for bad in ("", "abc", KEY.hex()[:-1], KEY.hex() + "00", "zz" * 32):
         with pytest.raises(ValueError):
             sg.parse_hex_key(bad)
