@@ -103,7 +103,7 @@ class CommandHandlers:
     def _cmd_nav_takeoff(self, cmd: Command, now_s: float) -> Outcome:
         c = self.commander
         alt = cmd.z
-        if cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
+        if cmd.is_int and cmd.mav_frame in (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT):
             alt = cmd.z - self.geodesy.home.alt_amsl_m  # COMMAND_INT in an AMSL frame
         return self._decision(c.takeoff(alt))
 
@@ -145,7 +145,7 @@ class CommandHandlers:
         c = self.commander
         if not (math.isfinite(cmd.x) and math.isfinite(cmd.y) and abs(cmd.x) <= 90.0 and abs(cmd.y) <= 180.0):
             return Outcome(DENIED, "DO_REPOSITION needs a valid lat/lon")
-        rel = cmd.is_int and cmd.frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+        rel = cmd.is_int and cmd.mav_frame in (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
         alt = cmd.z if math.isfinite(cmd.z) else float(c.pos_m[2]) + (0 if rel else self.geodesy.home.alt_amsl_m)
         target = (self.geodesy.global_rel_to_enu(cmd.x, cmd.y, alt) if rel else self.geodesy.global_to_enu(cmd.x, cmd.y, alt))
         if c.mode != FlightMode.GUIDED and c.flying:

@@ -57,8 +57,8 @@ class Command:
 
     ``x``, ``y``, ``z`` are param5..7: for COMMAND_INT in a global frame x, y are latitude and
     longitude in degrees (converted from deg * 1e7); a COMMAND_INT x = y = 0 means "not set"
-    and is NaN here. ``frame`` is MAV_FRAME_GLOBAL for COMMAND_LONG (MAVLink's convention:
-    altitude AMSL unless the command says otherwise).
+    and is NaN here. ``mav_frame`` (COMMAND_INT's ``frame``) is MAV_FRAME_GLOBAL for
+    COMMAND_LONG (MAVLink's convention: altitude AMSL unless the command says otherwise).
     """
 
     command: int
@@ -69,7 +69,7 @@ class Command:
     x: float
     y: float
     z: float
-    frame: int
+    mav_frame: int
     is_int: bool
     confirmation: int
     link_id: int
@@ -83,8 +83,8 @@ class Command:
     def from_message(cls, msg: Any, link_id: int) -> "Command":
         src = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
         if msg.get_type() == "COMMAND_INT":
-            frame = int(msg.frame)
-            if frame in GLOBAL_INT_FRAMES:
+            mav_frame = int(msg.frame)
+            if mav_frame in GLOBAL_INT_FRAMES:
                 if msg.x == 0 and msg.y == 0:
                     x = y = math.nan
                 else:
@@ -92,7 +92,7 @@ class Command:
             else:
                 x, y = float(msg.x), float(msg.y)
             return cls(int(msg.command), float(msg.param1), float(msg.param2), float(msg.param3),
-                       float(msg.param4), x, y, float(msg.z), frame, True, 0, link_id, src)
+                       float(msg.param4), x, y, float(msg.z), mav_frame, True, 0, link_id, src)
         return cls(int(msg.command), float(msg.param1), float(msg.param2), float(msg.param3),
                    float(msg.param4), float(msg.param5), float(msg.param6), float(msg.param7),
                    mavlink.MAV_FRAME_GLOBAL, False, int(msg.confirmation), link_id, src)
@@ -174,7 +174,7 @@ class CommandDispatcher:
 
     def dispatch(self, cmd: Command, now_s: float) -> None:
         ckey = (cmd.source[0], cmd.source[1], cmd.command)
-        key = (cmd.is_int, cmd.frame, tuple(round(p, 6) if math.isfinite(p) else str(p) for p in cmd.params))
+        key = (cmd.is_int, cmd.mav_frame, tuple(round(p, 6) if math.isfinite(p) else str(p) for p in cmd.params))
         cached = self._last.get(ckey)
         window = INT_DEDUPE_WINDOW_S if cmd.is_int else DEDUPE_WINDOW_S
         is_resend = cmd.is_int or cmd.confirmation > 0
