@@ -23,7 +23,7 @@ whose liveliness token is gone are a loss (motors cut while flying, STATUSTEXT, 
 never reads the wall clock for control: only link-level timing (plant silence, GCS silence,
 MAVLink timeouts, heartbeats) uses it.
 
-Parameters (PARAM_SET, :mod:`autopilot.parameters`): each consumer owns its section and
+Parameters (PARAM_SET, :mod:`autopilot.param_registry`): each consumer owns its section and
 subscribes to it in the registry; the registry does not dispatch by section name. A consumer may
 refuse a change (the ground station gets the unchanged value back and a STATUSTEXT), so a
 parameter takes effect everywhere it matters or nowhere:
@@ -79,13 +79,13 @@ from autopilot.ports import default_endpoints  # noqa: E402
 from autopilot.mavlink.server import MavlinkServer, make_snapshot  # noqa: E402
 from autopilot.mavlink.signing import VehicleSigning  # noqa: E402
 from autopilot.mavlink.telemetry import TargetSnapshot  # noqa: E402
-from autopilot.geodesy import LocalFrame  # noqa: E402
+from autopilot.geodesy import HomeGeodesy  # noqa: E402
 from autopilot.navigation.mission import MissionStore  # noqa: E402
 from autopilot.navigation.reference import has_state  # noqa: E402
 from autopilot.plan_publisher import PlanPublisher  # noqa: E402
-from autopilot.parameters import ParameterRegistry  # noqa: E402
+from autopilot.param_registry import ParameterRegistry  # noqa: E402
 from autopilot.plant_session import PlantClock, PlantSession, SensorFreshness, TruthCache  # noqa: E402
-from autopilot.sim_params import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
+from autopilot.sim_forwarder import SimForwarder  # noqa: E402,F401  (re-exported: the process's SIM owner)
 
 if TYPE_CHECKING:  # imported where used at run time (the flight core and the link load late)
     from autopilot.flight_core import FlightCore
@@ -138,7 +138,7 @@ class AutopilotProcess:
             config = dataclasses.replace(config, estimator=dataclasses.replace(config.estimator, kind=estimator))
         self.registry = ParameterRegistry(config)
         nav_cfg = self.registry.section("navigation")
-        self.store = MissionStore(LocalFrame.from_config(config.home), nav_cfg)
+        self.store = MissionStore(HomeGeodesy.from_config(config.home), nav_cfg)
         self.planner = NavigationPlanner(nav_cfg)
         ini = config.scenario.initial
         self.commander = Commander(self.registry.section("failsafe"), self.planner, self.store,
@@ -156,7 +156,7 @@ class AutopilotProcess:
         self.endpoint = endpoint
         # the server subscribes itself and the mission store (home, navigation) to the registry
         self.sim = SimForwarder(self.registry)
-        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.frame,
+        self.server = MavlinkServer(self.endpoint, self.commander, self.store, self.registry, self.store.geodesy,
                                     on_calibrate=self._calibrate, on_param_same_value=self.sim.set_again)
         link = config.link
         # direct link: the plant's default endpoint; routed (link.router): the router
@@ -187,9 +187,9 @@ class AutopilotProcess:
         return self.registry.config
 
     @property
-    def frame_geo(self) -> LocalFrame:
+    def geodesy(self) -> HomeGeodesy:
         """The home geodesy in force (shared by the MAVLink server and the mission store)."""
-        return self.server.frame
+        return self.server.geodesy
 
     def _new_core(self, config: Config) -> FlightCore:
         """A flight core (estimator, MPCs, mixer) for ``config``; raises if it cannot be built."""
@@ -402,11 +402,11 @@ class AutopilotProcess:
                 self.sim.plant_connected(link)
             last = self.plant.answered(msg)
             if last is not None:
-                if msg.frame.frame == last.frame:
+                if msg.number == last.frame:
                     link.send_command(msg, last.omega)  # lockstep re-send: same answer
                 self.stats.resends += 1
                 continue
-            if fresh and msg.frame.frame <= fresh[-1].frame.frame:
+            if fresh and msg.number <= fresh[-1].number:
                 continue  # a re-send of a frame already waiting
             fresh.append(msg)
         if not fresh:
@@ -419,7 +419,7 @@ class AutopilotProcess:
             self.stats.estimate_only += len(plan.estimate_only)
             for msg in plan.estimate_only:
                 self.sensors.note(msg.frame)
-                truth = (self.truth.decode(self.truth.by_frame.get(msg.frame.frame))
+                truth = (self.truth.decode(self.truth.by_frame.get(msg.number))
                          if self.estimator_kind == "truth" else None)
                 try:
                     self.core.observe(msg.frame, truth)

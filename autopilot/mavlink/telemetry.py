@@ -25,8 +25,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from autopilot import frames  # noqa: E402
 from autopilot.control.plan import ControllerPlan  # noqa: E402
 from autopilot.modes import FlightMode  # noqa: E402
-from autopilot.nav_state import NavState  # noqa: E402
-from autopilot.geodesy import LocalFrame  # noqa: E402
+from autopilot.estimator_interface import NavState  # noqa: E402
+from autopilot.geodesy import HomeGeodesy  # noqa: E402
 from autopilot.samples import TruthState  # noqa: E402
 
 def _boot_ms(s: "VehicleSnapshot") -> int:
@@ -172,8 +172,8 @@ class TelemetryBuilder:
     """Builds MAVLink messages from a snapshot. ``mav`` is any pymavlink ``MAVLink`` object
     (only its ``*_encode`` methods are used; packing happens per link in the endpoint)."""
 
-    def __init__(self, local_frame: LocalFrame, mav: Any | None = None) -> None:
-        self.frame = local_frame
+    def __init__(self, geodesy: HomeGeodesy, mav: Any | None = None) -> None:
+        self.geodesy = geodesy  # home: global positions of the local ENU ones
         self.mav = mav or mavlink.MAVLink(None)
 
     def build(self, name: str, s: VehicleSnapshot, wall_unix_s: float = 0.0) -> Any | None:
@@ -245,7 +245,7 @@ class TelemetryBuilder:
         )
 
     def _home_position(self, s: VehicleSnapshot, _w: float) -> Any:
-        home = self.frame.home
+        home = self.geodesy.home
         return self.mav.home_position_encode(
             int(round(home.lat_deg * 1e7)), int(round(home.lon_deg * 1e7)), int(round(home.alt_amsl_m * 1000)),
             0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, s.t_us,
@@ -276,7 +276,7 @@ class TelemetryBuilder:
     def _global_position_int(self, s: VehicleSnapshot, _w: float) -> Any | None:
         if s.nav is None:
             return None
-        lat, lon, alt_amsl = self.frame.enu_to_global_int(s.nav.pos_m, relative_alt=False)
+        lat, lon, alt_amsl = self.geodesy.enu_to_global_int(s.nav.pos_m, relative_alt=False)
         v = frames.enu_to_ned(s.nav.vel_m_s)
         yaw = frames.euler_enu_flu_to_ned_frd(s.nav.euler_rad)[2]
         hdg = _clamp_int(math.degrees(yaw) % 360.0 * 100, 0, 35999)
@@ -291,7 +291,7 @@ class TelemetryBuilder:
         pos = s.position_fix_m if s.position_fix_m is not None else (s.nav.pos_m if s.nav is not None else None)
         if pos is None:
             return self.mav.gps_raw_int_encode(s.t_us, mavlink.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
-        lat, lon, alt = self.frame.enu_to_global_int(pos, relative_alt=False)
+        lat, lon, alt = self.geodesy.enu_to_global_int(pos, relative_alt=False)
         fix = mavlink.GPS_FIX_TYPE_RTK_FIXED if s.health.position_ok and s.health.plant_link_ok else mavlink.GPS_FIX_TYPE_NO_FIX
         vel, cog = 65535, 65535
         if s.nav is not None:
@@ -380,7 +380,7 @@ class TelemetryBuilder:
         q = _ned_quat(tr.euler_rad)
         roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(tr.euler_rad)
         gx, gy, gz = frames.flu_to_frd(tr.body_rates_rad_s)
-        g = self.frame.enu_to_global(tr.pos_m)
+        g = self.geodesy.enu_to_global(tr.pos_m)
         vn, ve, vd = frames.enu_to_ned(tr.vel_m_s)
         return self.mav.sim_state_encode(
             *q, roll, pitch, yaw, 0.0, 0.0, 0.0, gx, gy, gz,
