@@ -6,6 +6,11 @@
 * ``fig4_xyz.png``       the paper's Fig. 4 style: x, y, z against helix time, flown vs reference
   (Eq. 19) and, when recorded, the autopilot's own reference POSITION_TARGET_LOCAL_NED;
 * ``tracking_error.png`` distance to the true continuous helix against time;
+* ``fig_prediction_fan.png`` the prediction fan, when the log has the MPC's plans
+  (TRAJECTORY_REPRESENTATION_WAYPOINTS in a .tlog, or ``<stem>-plan.csv`` beside a CSV): a top
+  view of the reference and the flown path with the plan at :data:`FAN_INSTANTS` instants evenly
+  spaced over the helix window, each also in a close-up around the vehicle (its estimate at the
+  plan's time, from which the plan starts), and every plan of the window as a faint fan;
 * ``summary.json``       RMS / max / mean distance to the helix in the helix window, flight time.
 
 Frames: MAVLink telemetry is NED (x north, y east, z down); the figures use the paper's ENU frame
@@ -53,11 +58,14 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 
 from gcs_tools.helix_path import Helix, distance_to_helix  # noqa: E402
+from gcs_tools.plan import Plan, plans_from_tlog  # noqa: E402
 
 AIRBORNE_HEIGHT_M = 0.1
 #: The window is marked invalid (``helix_window_valid`` false) when the flight passes farther than
 #: this from the helix's first or last point, covers under half the helix time, or has < 10 samples.
 WINDOW_MISS_LIMIT_M = 0.25
+#: How many plans the prediction fan shows in close-up (evenly spaced over the helix window).
+FAN_INSTANTS = 6
 
 
 @dataclass(frozen=True)
@@ -192,6 +200,114 @@ def summarize(tel: Telemetry, helix: Helix) -> dict[str, Any]:
     return out
 
 
+def plans_from_csv(path: str | Path) -> list[Plan]:
+    """The plans of a plan CSV (``gcs_tools.record.PlanCsvWriter``), in file order."""
+    by_t: dict[str, list[dict[str, str]]] = {}
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            by_t.setdefault(r["t_plan_s"], []).append(r)
+    plans = []
+    for t, rows in by_t.items():
+        rows.sort(key=lambda r: int(r["point"]))
+        pos = np.array([[_f(r["x_ned_m"]), _f(r["y_ned_m"]), _f(r["z_ned_m"])] for r in rows])
+        vel = np.array([[_f(r["vx_ned_m_s"]), _f(r["vy_ned_m_s"]), _f(r["vz_ned_m_s"])] for r in rows])
+        plans.append(Plan(float(t), pos, vel, np.array([_f(r["yaw_rad"]) for r in rows])))
+    return plans
+
+
+def load_plans(path: str | Path) -> list[Plan]:
+    """The MPC's plans of a flight log: from a .tlog itself, or ``<stem>-plan.csv`` beside a CSV
+    (empty when the log has none: a vehicle that does not send them)."""
+    p = Path(path)
+    if p.suffix.lower() in (".tlog", ".bin_tlog"):
+        return plans_from_tlog(p)
+    side = p.with_name(p.stem + "-plan.csv")
+    return plans_from_csv(side) if side.is_file() else []
+
+
+def fan_instants(plans: list[Plan], t0_s: float, t1_s: float, n: int = FAN_INSTANTS) -> list[Plan]:
+    """``n`` plans made in [t0_s, t1_s] (vehicle s), the nearest to ``n`` evenly spaced times
+    (fewer when the window holds fewer plans), in time order."""
+    inside = [p for p in plans if t0_s <= p.t_s <= t1_s]
+    if not inside or n <= 0:
+        return []
+    ts = np.array([p.t_s for p in inside])
+    picks = sorted({int(np.argmin(np.abs(ts - t))) for t in np.linspace(t0_s, t1_s, n)})
+    return [inside[i] for i in picks]
+
+
+def _at(track: Track, t_s: float) -> np.ndarray:
+    """The track's position (ENU m) at ``t_s``, interpolated per axis."""
+    return np.array([np.interp(t_s, track.t_s, track.enu_m[:, k]) for k in range(3)])
+
+
+def make_fan_figure(tel: Telemetry, plans: list[Plan], helix: Helix, summary: dict[str, Any],
+                    path: Path, n: int = FAN_INSTANTS) -> dict[str, Any] | None:
+    """Write the prediction fan (see the module docstring) to ``path``; returns what it shows
+    (the instants, points per plan, the plans in the window) or None when the window holds no plan."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tr = tel.flown
+    assert tr is not None
+    t0, t1 = summary["window_start_s"], summary["window_end_s"]
+    window = [p for p in plans if t0 <= p.t_s <= t1]
+    picks = fan_instants(plans, t0, t1, n)
+    if not picks:
+        return None
+    origin_track = tel.local if tel.local is not None and len(tel.local) > 1 else tr
+    ref = helix.position_enu_m(np.linspace(0.0, helix.duration_s, 2000))
+    cols = min(len(picks), 3)
+    rows = 1 + (len(picks) + cols - 1) // cols
+    fig = plt.figure(figsize=(4.0 * cols + 1.0, 4.2 * rows))
+    gs = fig.add_gridspec(rows, cols, height_ratios=[1.6] + [1.0] * (rows - 1))
+    ax = fig.add_subplot(gs[0, :])
+    ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference helix (Eq. 19)")
+    ax.plot(tr.enu_m[:, 0], tr.enu_m[:, 1], color="tab:blue", lw=0.9, label=f"flown ({summary['source']})")
+    for k, p in enumerate(window):
+        e = p.enu_m
+        ax.plot(e[:, 0], e[:, 1], color="tab:orange", lw=0.6, alpha=0.35,
+                label="every plan in the helix window" if k == 0 else None)
+    for k, p in enumerate(picks):
+        o = _at(origin_track, p.t_s)
+        ax.annotate(str(k + 1), o[:2], textcoords="offset points", xytext=(6, 6), fontsize=9, color="tab:red")
+        ax.plot([o[0]], [o[1]], "o", color="tab:red", ms=4)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_title(f"Prediction fan: the outer MPC's plan ({len(window)} plans of {len(picks[0])} points "
+                 "in the helix window), top view")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    for k, p in enumerate(picks):
+        a = fig.add_subplot(gs[1 + k // cols, k % cols])
+        e = p.enu_m
+        o = _at(origin_track, p.t_s)
+        span = max(0.05, 1.5 * float(np.max(np.linalg.norm(e[:, :2] - o[:2], axis=1))))
+        near = np.linalg.norm(ref[:, :2] - o[:2], axis=1) < 3 * span
+        a.plot(ref[near, 0], ref[near, 1], "k--", lw=1.0)
+        m = (tr.t_s >= p.t_s - 2.0) & (tr.t_s <= p.t_s + 2.0)
+        a.plot(tr.enu_m[m, 0], tr.enu_m[m, 1], color="tab:blue", lw=1.0)
+        a.plot([o[0], *e[:, 0]], [o[1], *e[:, 1]], "-", color="tab:orange", lw=1.2)
+        a.plot(e[:, 0], e[:, 1], "o", color="tab:orange", ms=4, label=f"plan ({len(p)} points)")
+        a.plot([o[0]], [o[1]], "o", color="tab:red", ms=5, label="vehicle (estimate) at plan time")
+        a.set_xlim(o[0] - span, o[0] + span)
+        a.set_ylim(o[1] - span, o[1] + span)
+        a.set_aspect("equal")
+        a.set_title(f"{k + 1}: t = {p.t_s - summary['reference_t0_s']:.1f} s, z {e[-1, 2]:.2f} m", fontsize=9)
+        a.tick_params(labelsize=7)
+        a.grid(True, alpha=0.3)
+        if k == 0:
+            a.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return {"plans_in_window": len(window), "points_per_plan": len(picks[0]),
+            "instants_s": [round(p.t_s - summary["reference_t0_s"], 3) for p in picks]}
+
+
 def _helix_from_metadata(path: Path) -> Helix | None:
     for cand in (path.with_suffix(".json"), path.parent / "helix.json"):
         if cand.is_file():
@@ -288,6 +404,12 @@ def make_report(path: str | Path, out_dir: str | Path | None = None, helix: Heli
     tel = telemetry_from_rows(load_rows(p))
     summary = summarize(tel, helix)
     files = make_figures(tel, helix, out, summary)
+    plans = load_plans(p)
+    if plans:
+        fan = make_fan_figure(tel, plans, helix, summary, out / "fig_prediction_fan.png")
+        if fan is not None:
+            files["prediction_fan"] = out / "fig_prediction_fan.png"
+            summary["prediction_fan"] = fan
     summary["input"] = str(p)
     summary["files"] = {k: str(v) for k, v in files.items()}
     sp = out / "summary.json"

@@ -1,4 +1,4 @@
-"""Telemetry recorder (``gcs-record``): a .tlog plus a CSV of the flight-relevant messages.
+"""Telemetry recorder (``gcs-record``): a .tlog, a CSV of the flight-relevant messages, a CSV of the plans.
 
 Library use (what ``gcs-helix --out DIR`` does)::
 
@@ -39,6 +39,21 @@ lat_deg, lon_deg  SIM_STATE position (deg, from lat_int/lon_int when filled), al
 type_mask,        POSITION_TARGET_LOCAL_NED's bitmask and MAV_FRAME; ignored fields are left empty
 coordinate_frame
 ================= ===============================================================================
+
+The plan CSV (``<stem>-plan.csv``: one row per predicted point of every outer-MPC plan)
+------------------------------------------------------------------------------------------
+================= ===============================================================================
+column            meaning
+================= ===============================================================================
+t_recv_s          wall-clock receive time, s since the Unix epoch
+t_plan_s          when the vehicle made the plan: TRAJECTORY_REPRESENTATION_WAYPOINTS.time_usec, s
+                  (the vehicle's clock; simulated time under SITL)
+point             index of the predicted point, 0 = the nearest in time
+x_ned_m ...       predicted position, local NED of home, m (``docs/mavlink.md``)
+vx_ned_m_s ...    predicted velocity NED, m/s
+e_m, n_m, u_m     the same position in ENU, m
+yaw_rad           the reference yaw, rad (from north, clockwise)
+================= ===============================================================================
 """
 
 from __future__ import annotations
@@ -59,6 +74,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from gcs_tools.api import GcsError, Home, SimState, Vehicle, connect, mavlink  # noqa: E402
 from gcs_tools.geodesy import latlon_to_enu  # noqa: E402
 from gcs_tools.link import add_signing_arguments, signing_key  # noqa: E402
+from gcs_tools.plan import plan_from_msg  # noqa: E402
 
 CSV_COLUMNS: tuple[str, ...] = (
     "t_recv_s", "t_boot_s", "msg",
@@ -67,6 +83,13 @@ CSV_COLUMNS: tuple[str, ...] = (
     "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s",
     "lat_deg", "lon_deg", "alt_amsl_m",
     "type_mask", "coordinate_frame",
+)
+
+#: Columns of the plan CSV (``<stem>-plan.csv``, see the module docstring).
+PLAN_CSV_COLUMNS: tuple[str, ...] = (
+    "t_recv_s", "t_plan_s", "point",
+    "x_ned_m", "y_ned_m", "z_ned_m", "vx_ned_m_s", "vy_ned_m_s", "vz_ned_m_s",
+    "e_m", "n_m", "u_m", "yaw_rad",
 )
 
 #: Message types in the CSV.
@@ -80,6 +103,7 @@ STREAMS: tuple[tuple[int, float], ...] = (
     (mavlink.MAVLINK_MSG_ID_ATTITUDE, 1.0),
     (mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 1.0),
     (mavlink.MAVLINK_MSG_ID_SIM_STATE, 1.0),
+    (mavlink.MAVLINK_MSG_ID_TRAJECTORY_REPRESENTATION_WAYPOINTS, 0.4),  # the MPC's plan (10 Hz at 25)
     (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.4),
     (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 0.2),
 )
@@ -222,6 +246,44 @@ class CsvWriter:
         self._f.close()
 
 
+class PlanCsvWriter:
+    """The plan CSV (see the module docstring): the points of every plan from one vehicle
+    (``vehicle_sysid``; None: any system but 255, the usual ground station)."""
+
+    def __init__(self, path: str | Path, vehicle_sysid: int | None = None) -> None:
+        self.path = Path(path)
+        self.vehicle_sysid = vehicle_sysid
+        self._f = open(self.path, "w", newline="")
+        self._w = csv.DictWriter(self._f, fieldnames=PLAN_CSV_COLUMNS, restval="")
+        self._w.writeheader()
+        self.count = 0  # plans written
+
+    def write(self, msg: Any, t_recv_s: float | None = None) -> None:
+        """Write the points of ``msg`` if it is a plan of the vehicle (else nothing)."""
+        src = msg.get_srcSystem()
+        if (self.vehicle_sysid is not None and src != self.vehicle_sysid) or (
+                self.vehicle_sysid is None and src == 255):
+            return
+        plan = plan_from_msg(msg)
+        if plan is None:
+            return
+        t = time.time() if t_recv_s is None else t_recv_s
+        enu = plan.enu_m
+        for i in range(len(plan)):
+            r: dict[str, Any] = {"t_recv_s": f"{t:.6f}", "t_plan_s": f"{plan.t_s:.6f}", "point": i}
+            _put_pos(r, *plan.pos_ned_m[i])
+            _put_vel(r, *plan.vel_ned_m_s[i])
+            _put(r, e_m=enu[i, 0], n_m=enu[i, 1], u_m=enu[i, 2], yaw_rad=plan.yaw_rad[i])
+            self._w.writerow(r)
+        self.count += 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
 def rows_from_tlog(path: str | Path, vehicle_sysid: int | None = None) -> Iterator[dict[str, Any]]:
     """CSV rows (as dicts) built from a .tlog, exactly as the live recorder would write them."""
     from pymavlink import mavutil
@@ -269,8 +331,9 @@ def request_streams(vehicle: Vehicle, rate_hz: float = 25.0) -> list[str]:
 
 
 class Recorder:
-    """Records everything the vehicle's link carries to ``<out_dir>/<stem>.tlog`` and the CSV
-    ``<out_dir>/<stem>.csv`` while the link is pumped (single-threaded, no races)."""
+    """Records everything the vehicle's link carries to ``<out_dir>/<stem>.tlog``, the CSV
+    ``<out_dir>/<stem>.csv`` and the MPC's plans to ``<out_dir>/<stem>-plan.csv`` while the link
+    is pumped (single-threaded, no races)."""
 
     def __init__(self, vehicle: Vehicle, out_dir: str | Path, stem: str = "flight",
                  rate_hz: float = 25.0, log_sent: bool = True) -> None:
@@ -281,8 +344,10 @@ class Recorder:
         self.log_sent = log_sent
         self.tlog_path = self.out_dir / f"{stem}.tlog"
         self.csv_path = self.out_dir / f"{stem}.csv"
+        self.plan_csv_path = self.out_dir / f"{stem}-plan.csv"
         self.tlog: TlogWriter | None = None
         self.csv: CsvWriter | None = None
+        self.plan_csv: PlanCsvWriter | None = None
         self.refused: list[str] = []
         self._last_flush = 0.0
 
@@ -290,13 +355,15 @@ class Recorder:
         if msg.get_msgId() == mavlink.MAVLINK_MSG_ID_SETUP_SIGNING:
             return  # a signing key never goes into a log (MAVLink signing spec)
         t = getattr(msg, "_timestamp", None) or time.time()
-        assert self.tlog is not None and self.csv is not None
+        assert self.tlog is not None and self.csv is not None and self.plan_csv is not None
         self.tlog.write(msg, t)
         self.csv.write(msg, t)
+        self.plan_csv.write(msg, t)
         if t - self._last_flush > 2.0:
             self._last_flush = t
             self.tlog.flush()
             self.csv.flush()
+            self.plan_csv.flush()
 
     def _on_tx(self, msg: Any) -> None:
         assert self.tlog is not None
@@ -309,6 +376,7 @@ class Recorder:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.tlog = TlogWriter(self.tlog_path)
         self.csv = CsvWriter(self.csv_path, vehicle_sysid=self.vehicle.target_system or None)
+        self.plan_csv = PlanCsvWriter(self.plan_csv_path, vehicle_sysid=self.vehicle.target_system or None)
         self.vehicle.add_listener(self._on_rx)
         if self.log_sent:
             self.vehicle.add_listener(self._on_tx, sent=True)
@@ -319,7 +387,7 @@ class Recorder:
         """Detach and close the files."""
         self.vehicle.remove_listener(self._on_rx)
         self.vehicle.remove_listener(self._on_tx)
-        for f in (self.tlog, self.csv):
+        for f in (self.tlog, self.csv, self.plan_csv):
             if f is not None:
                 f.close()
 
@@ -364,6 +432,7 @@ def main(argv: list[str] | None = None) -> int:
         v.close()
     print(f"tlog: {rec.tlog_path} ({rec.tlog.count if rec.tlog else 0} messages)")
     print(f"csv:  {rec.csv_path} ({rec.csv.count if rec.csv else 0} rows)")
+    print(f"plan: {rec.plan_csv_path} ({rec.plan_csv.count if rec.plan_csv else 0} plans)")
     return 0
 
 
