@@ -10,8 +10,10 @@ Pure (no I/O beyond reading a .tlog): pymavlink messages in, typed values out. T
 * DEBUG_VECT named ``DIST_ACC``: the disturbance-acceleration estimate d (north, east, down,
   m/s^2): :func:`disturbance_ned`.
 * NAMED_VALUE_FLOAT named ``THR_GAIN``: the thrust-gain estimate (1 = nominal): :func:`thrust_gain`.
-* the rotor speeds (rpm): ESC_STATUS (291) when the dialect has it, else ArduPilot's
-  ESC_TELEMETRY_1_TO_4 or RAW_RPM (one rotor per message, ``index``): :func:`rotor_rpm`.
+* ACTUATOR_OUTPUT_STATUS (375): the commanded rotor speeds, ``actuator[0..3]`` in **rad/s**
+  (this project's vehicle: ESC_STATUS is not in pymavlink's dialect); also read, in rpm, from
+  ESC_STATUS (291) when a dialect has it, ArduPilot's ESC_TELEMETRY_1_TO_4 and RAW_RPM (one
+  rotor per message, ``index``): :func:`rotor_rpm`.
 
 Frames: NED at the wire, the paper's ENU (east, north, up) for figures and the web view:
 ``enu = (y_ned, x_ned, -z_ned)``.
@@ -30,7 +32,10 @@ import numpy as np
 DIST_NAME = "DIST_ACC"
 GAIN_NAME = "THR_GAIN"
 #: Message types that carry rotor speeds (rpm), in order of preference.
-ROTOR_MESSAGES = ("ESC_STATUS", "ESC_TELEMETRY_1_TO_4", "RAW_RPM")
+ROTOR_MESSAGES = ("ACTUATOR_OUTPUT_STATUS", "ESC_STATUS", "ESC_TELEMETRY_1_TO_4", "RAW_RPM")
+#: rad/s -> rpm
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+ROTORS = 4
 #: Every message type this module reads.
 PLAN_MESSAGES = ("TRAJECTORY_REPRESENTATION_WAYPOINTS", "DEBUG_VECT", "NAMED_VALUE_FLOAT", *ROTOR_MESSAGES)
 
@@ -108,11 +113,19 @@ def thrust_gain(msg: Any) -> tuple[float, float] | None:
 
 def rotor_rpm(msg: Any) -> tuple[int, list[float]] | None:
     """(first rotor index from 0, speeds in rpm) of a rotor-speed message (see the module
-    docstring), else None. ESC_STATUS and ESC_TELEMETRY_1_TO_4 carry four rotors from
-    ``index`` (0 for the telemetry message); RAW_RPM one rotor, its ``index``."""
+    docstring), else None. ACTUATOR_OUTPUT_STATUS carries rotors 1..4 in rad/s (converted; only
+    the outputs its ``active`` mask names, at most :data:`ROTORS`); ESC_STATUS and
+    ESC_TELEMETRY_1_TO_4 four rotors from ``index`` (0 for the telemetry message) in rpm;
+    RAW_RPM one rotor, its ``index``."""
     if msg is None:
         return None
     t = msg.get_type()
+    if t == "ACTUATOR_OUTPUT_STATUS":
+        active = int(msg.active)
+        n = 0
+        while n < min(ROTORS, len(msg.actuator)) and active & (1 << n):
+            n += 1
+        return (0, [float(v) * RAD_S_TO_RPM for v in msg.actuator[:n]]) if n else None
     if t == "ESC_STATUS":
         return int(getattr(msg, "index", 0)), [float(v) for v in msg.rpm]
     if t == "ESC_TELEMETRY_1_TO_4":

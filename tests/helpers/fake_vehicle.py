@@ -39,11 +39,10 @@ MODE_AUTO, MODE_GUIDED, MODE_LAND = 3, 4, 9
 
 
 def rotor_message(mav: Any, t_s: float, rpm: list[float]) -> Any:
-    """The rotor-speed message of this dialect: ESC_STATUS when pymavlink has it, else
-    ESC_TELEMETRY_1_TO_4 (what :func:`gcs_tools.plan.rotor_rpm` reads either way)."""
-    if hasattr(mav, "esc_status_encode"):
-        return mav.esc_status_encode(0, int(t_s * 1e6), [int(r) for r in rpm], [0.0] * 4, [0.0] * 4)
-    return mav.esc_telemetry_1_to_4_encode([0] * 4, [0] * 4, [0] * 4, [0] * 4, [int(r) for r in rpm], [0] * 4)
+    """The rotor speeds as the project's vehicle sends them: ACTUATOR_OUTPUT_STATUS, rotors 1..4
+    in rad/s (``docs/mavlink.md``)."""
+    rad_s = [r * 2.0 * math.pi / 60.0 for r in rpm]
+    return mav.actuator_output_status_encode(int(t_s * 1e6), 0b1111, rad_s + [0.0] * 28)
 
 
 def helix_flight(helix: Helix, dt_s: float = 0.1, sysid: int = 1, mode: int = MODE_AUTO,

@@ -71,6 +71,9 @@ def test_estimates_and_rotor_speeds():
     assert rotor_rpm(mav.esc_telemetry_1_to_4_encode([0] * 4, [0] * 4, [0] * 4, [0] * 4, [1, 2, 3, 4], [0] * 4)) \
         == (0, [1.0, 2.0, 3.0, 4.0])
     assert rotor_rpm(mav.raw_rpm_encode(2, 5000.0)) == (2, [5000.0])
+    first, rpm = rotor_rpm(mav.actuator_output_status_encode(1, 0b1111, [2 * math.pi * 100 / 60] * 4 + [0.0] * 28))
+    assert first == 0 and rpm == pytest.approx([100.0] * 4)  # rad/s on the wire, rpm here
+    assert rotor_rpm(mav.actuator_output_status_encode(1, 0, [0.0] * 32)) is None
 
 
 def test_plan_csv_and_tlog_give_the_same_plans(tmp_path):
