@@ -22,7 +22,7 @@ if [ ! -f "$stamp" ]; then
   echo "setup: installing the project and its dependencies into .venv" >&2
   .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip >/dev/null 2>&1 || true
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -e '.[test]' 2>&1 | grep -v '^WARNING: Location' || true
-  .venv/bin/python -c 'import numpy, osqp, zenoh, pymavlink, filterpy, scipy, matplotlib, cryptography, pytest' \
+  .venv/bin/python -c 'import numpy, osqp, zenoh, pymavlink, filterpy, scipy, matplotlib, cryptography, aiohttp, playwright, pytest' \
     || { echo "setup: dependency import failed" >&2; exit 1; }
   rm -f .venv/.installed-*
   touch "$stamp"
@@ -41,6 +41,20 @@ if [ ! -f "$mp_stamp" ]; then
     || { echo "setup: MAVProxy import failed" >&2; exit 1; }
   rm -f .venv/.installed-mavproxy-*
   touch "$mp_stamp"
+fi
+# The browser of the gcs-web tests and of the main job's screenshot: Debian's chromium, driven by
+# Playwright by its path (nothing downloads a browser build). Installed with apt when we are root
+# and it is missing; otherwise the browser tests skip, saying why (tests/helpers/browser.py).
+if ! command -v chromium >/dev/null 2>&1 && [ -z "${SETUP_NO_BROWSER:-}" ]; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "setup: installing chromium (apt) for the gcs-web browser tests" >&2
+    export DEBIAN_FRONTEND=noninteractive
+    { apt-get install -y -q chromium >/dev/null 2>&1 \
+        || { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium >/dev/null 2>&1; }; } \
+      || echo "setup: warning: could not install chromium; the gcs-web browser tests will skip" >&2
+  else
+    echo "setup: note: no chromium (install Debian's 'chromium' package); the gcs-web browser tests will skip" >&2
+  fi
 fi
 # Compiled kernels (numba, cache=True): compile them once here, so that no stack process or test
 # pays the first compile (tens of seconds on this kind of machine) and concurrent first starts do
