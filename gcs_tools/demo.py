@@ -6,11 +6,16 @@
     python -m gcs_tools.demo --disturbed          # ground-disturbed: gusts, drag, +-40 % parameters
     python -m gcs_tools.demo --speedup 1          # lockstep at real time, to watch with another ground station
 
-Steps: ``sim-vehicle`` (plant + autopilot processes) -> ``gcs-helix`` (upload, verify, arm, take
-off, fly, land; records a tlog and CSV, plots Fig. 3/4-style PNGs) -> stop the stack -> print where
-the tlog, CSV, figures and ``summary.json`` are, with RMS/max distance to the true helix, flight
-time and real-time factor. Only process management lives here; the flying is done over MAVLink by
-``gcs_tools.helix`` exactly as a user would do it by hand.
+Steps: ``sim-vehicle`` (plant + autopilot processes) -> ``gcs-web`` (the live view, its URL
+printed: opening it is optional, nothing waits for a browser) -> ``gcs-helix`` (upload, verify,
+arm, take off, fly, land; records a tlog and CSV, plots Fig. 3/4-style PNGs and the prediction
+fan) -> stop the stack -> print where the tlog, CSV, figures and ``summary.json`` are, with
+RMS/max distance to the true helix, flight time, real-time factor and the autopilot's loop
+figures. While the helix flies, headless Chromium (when the machine has it: ``scripts/setup.sh``
+installs it) takes ``web-view-helix.png`` of the live view halfway through the mission.
+Only process management lives here; the flying is done over MAVLink by ``gcs_tools.helix``
+exactly as a user would do it by hand, and the live view is a ground station like any other.
+``--no-web`` runs without gcs-web (to compare the loop figures).
 """
 
 from __future__ import annotations
@@ -19,7 +24,9 @@ import argparse
 import csv
 import json
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -55,6 +62,57 @@ def _sim_time_s(truth_csv: Path) -> float | None:
     return float(last["t_s"]) if last else None
 
 
+#: JavaScript (on the page's ``window.gcs``) true halfway through the mission with a plan drawn:
+#: when the main job's screenshot is taken.
+SCREENSHOT_WHEN = ("(() => { const s = window.gcs.status('v0'); const p = window.gcs.plan('v0');"
+                   " return !!(s && s.mode === 'AUTO' && s.mission_total > 0 && s.mission_seq >= s.mission_total / 2"
+                   " && p && p.points.length > 0); })()")
+#: Wall-clock bound (s) for gcs-web to print its URL.
+WEB_START_LIMIT_S = 30.0
+
+
+def loop_figures(autopilot_log: Path) -> dict:
+    """The autopilot's loop figures from its final log line (``autopilot stopped: ...``): frames,
+    skipped frames, loop step wall ms p50/p99/max and CPU ms p50/p99 (empty when not there)."""
+    if not autopilot_log.exists():
+        return {}
+    lines = [ln for ln in autopilot_log.read_text(errors="replace").splitlines() if "autopilot stopped:" in ln]
+    if not lines:
+        return {}
+    line, out = lines[-1], {}
+    for key, pat in (("frames", r"frames (\d+)"), ("skipped", r"skipped (\d+)")):
+        m = re.search(pat, line)
+        if m:
+            out[key] = int(m.group(1))
+    m = re.search(r"loop step ms p50 ([0-9.]+) p99 ([0-9.]+) max ([0-9.]+)", line)
+    if m:
+        out.update(step_ms_p50=float(m.group(1)), step_ms_p99=float(m.group(2)), step_ms_max=float(m.group(3)))
+    m = re.search(r"cpu ms p50 ([0-9.]+) p99 ([0-9.]+)", line)
+    if m:
+        out.update(step_cpu_ms_p50=float(m.group(1)), step_cpu_ms_p99=float(m.group(2)))
+    return out
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def _wait_for_url(log: Path, proc: subprocess.Popen, timeout_s: float) -> str | None:
+    """The URL gcs-web printed in ``log`` (None if it exited or did not within ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        m = re.search(r"live view at (http://\S+)", log.read_text(errors="replace") if log.exists() else "")
+        if m:
+            return m.group(1)
+        time.sleep(0.1)
+    return None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run-demo", description="Fly the paper's helix through the full SITL stack.")
     p.add_argument("--scenario", default=None, help="scenario (default ground-start; --disturbed: ground-disturbed)")
@@ -70,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout-s", type=float, default=900.0, help="wall-clock limit of the flight")
     p.add_argument("--helix-duration", type=float, default=None, metavar="S",
                    help="helix time span in s (gcs-helix --duration; default 60, the paper's; 15 flies it 4x as fast)")
+    p.add_argument("--web-port", type=int, default=8080,
+                   help="port of the live view (gcs-web; default 8080, any free port when that one is taken)")
+    p.add_argument("--no-web", action="store_true", help="fly without the live view (and without its screenshot)")
     return p
 
 
@@ -93,13 +154,36 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"demo: starting the stack ({scenario}, speedup {args.speedup}, seed {args.seed})", flush=True)
     t_wall0 = time.monotonic()
+    web = shot = None
+    web_url = None
+    shot_path = out / "web-view-helix.png"
     with open(stack_dir / "sim-vehicle.log", "w") as sim_log:
         sim = start_group(sim_cmd, env=env, stdout=sim_log, stderr=subprocess.STDOUT, stdin=None)
         try:
+            if not args.no_web:
+                web_port = args.web_port if _port_free(args.web_port) else 0
+                web_log = stack_dir / "gcs-web.log"
+                web = start_group([sys.executable, "-m", "gcs_tools.web", "--connect", f"tcp:127.0.0.1:{tcp_port}",
+                                   "--port", str(web_port), "--connect-timeout-s", "60"],
+                                  env=env, stdout=open(web_log, "w"), stderr=subprocess.STDOUT, stdin=None)
+                web_url = _wait_for_url(web_log, web, WEB_START_LIMIT_S)
+                if web_url:
+                    print(f"demo: live view at {web_url} (open it in a browser to watch; optional)", flush=True)
+                    shot = start_group([sys.executable, "-m", "gcs_tools.web.browser", web_url, str(shot_path),
+                                        "--wait-js", SCREENSHOT_WHEN, "--timeout-s", str(args.timeout_s)],
+                                       env=env, stdout=open(stack_dir / "screenshot.log", "w"),
+                                       stderr=subprocess.STDOUT, stdin=None)
+                else:
+                    print(f"demo: warning: gcs-web did not start (see {web_log}); flying without the live view",
+                          file=sys.stderr, flush=True)
             t_fly0 = time.monotonic()
             helix = subprocess.run(helix_cmd, env=env, check=False)
             t_fly1 = time.monotonic()
         finally:
+            if shot is not None:  # it ends by itself once it has the picture; the flight is over now
+                stop_group(shot, signal_first=signal.SIGTERM, timeout_s=5.0, whole_group=True, kill_wait_s=None)
+            if web is not None:
+                stop_group(web, signal_first=signal.SIGINT, timeout_s=10.0, whole_group=True, kill_wait_s=None)
             sim_code = _stop(sim)
     wall_total_s = time.monotonic() - t_wall0
 
@@ -117,12 +201,16 @@ def main(argv: list[str] | None = None) -> int:
         summary["real_time_factor"] = round(sim_s / max(t_fly1 - t_wall0, 1e-9), 2)
     summary["gcs_helix_exit_code"] = helix.returncode
     summary["sim_vehicle_exit_code"] = sim_code
+    summary["live_view"] = {"url": web_url, "screenshot": str(shot_path) if shot_path.exists() else None} \
+        if not args.no_web else None
+    summary["autopilot_loop"] = loop_figures(stack_dir / "autopilot.log")
     summary_path.write_text(json.dumps(summary, indent=2) + "\n")
 
     print("", flush=True)
     print(f"demo: results in {out}")
-    for name in ("helix.tlog", "helix.csv", "fig3_helix_3d.png", "fig4_xyz.png", "tracking_error.png",
-                 "summary.json", "helix.waypoints", "helix.plan"):
+    for name in ("helix.tlog", "helix.csv", "helix-plan.csv", "fig3_helix_3d.png", "fig4_xyz.png",
+                 "fig_prediction_fan.png", "tracking_error.png", "web-view-helix.png", "summary.json",
+                 "helix.waypoints", "helix.plan"):
         path = out / name
         if path.exists():
             print(f"  {name:22s} {path}")
@@ -130,6 +218,12 @@ def main(argv: list[str] | None = None) -> int:
     for key in ("rms_distance_m", "max_distance_m", "flight_time_s", "real_time_factor", "wall_time_total_s"):
         if key in summary:
             print(f"  {key:22s} {summary[key]}")
+    loop = summary["autopilot_loop"]
+    if loop:
+        print(f"  {'autopilot loop':22s} step ms p50 {loop.get('step_ms_p50')} p99 {loop.get('step_ms_p99')} "
+              f"max {loop.get('step_ms_max')}, skipped {loop.get('skipped')} of {loop.get('frames')} frames")
+    if web_url and not shot_path.exists():
+        print(f"  {'live view screenshot':22s} none: {(stack_dir / 'screenshot.log').read_text(errors='replace').strip()}")
     if helix.returncode != 0:
         print(f"demo: gcs-helix failed with exit code {helix.returncode}; see {stack_dir} for the stack logs",
               file=sys.stderr)

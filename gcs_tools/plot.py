@@ -8,9 +8,11 @@
 * ``tracking_error.png`` distance to the true continuous helix against time;
 * ``fig_prediction_fan.png`` the prediction fan, when the log has the MPC's plans
   (TRAJECTORY_REPRESENTATION_WAYPOINTS in a .tlog, or ``<stem>-plan.csv`` beside a CSV): a top
-  view of the reference and the flown path with the plan at :data:`FAN_INSTANTS` instants evenly
-  spaced over the helix window, each also in a close-up around the vehicle (its estimate at the
-  plan's time, from which the plan starts), and every plan of the window as a faint fan;
+  view of the reference and the flown path with the plan at :data:`FAN_INSTANTS` instants (the
+  middles of equal parts of the helix window), each also in a close-up around the vehicle (its
+  estimate LOCAL_POSITION_NED at the plan's time, from which the plan starts, and the estimated
+  path 2 s either side: SIM_STATE's 1e-7 degree steps, ~1 cm, would show as stairs at that
+  scale), and every plan of the window as a faint fan;
 * ``summary.json``       RMS / max / mean distance to the helix in the helix window, flight time.
 
 Frames: MAVLink telemetry is NED (x north, y east, z down); the figures use the paper's ENU frame
@@ -226,13 +228,15 @@ def load_plans(path: str | Path) -> list[Plan]:
 
 
 def fan_instants(plans: list[Plan], t0_s: float, t1_s: float, n: int = FAN_INSTANTS) -> list[Plan]:
-    """``n`` plans made in [t0_s, t1_s] (vehicle s), the nearest to ``n`` evenly spaced times
-    (fewer when the window holds fewer plans), in time order."""
+    """``n`` plans made in [t0_s, t1_s] (vehicle s): the nearest to the middles of ``n`` equal
+    parts of the window (fewer when the window holds fewer plans), in time order. The middles
+    keep the instants off the window's ends (the arrival at the first point, the stop at the last)."""
     inside = [p for p in plans if t0_s <= p.t_s <= t1_s]
     if not inside or n <= 0:
         return []
     ts = np.array([p.t_s for p in inside])
-    picks = sorted({int(np.argmin(np.abs(ts - t))) for t in np.linspace(t0_s, t1_s, n)})
+    middles = t0_s + (np.arange(n) + 0.5) * (t1_s - t0_s) / n
+    picks = sorted({int(np.argmin(np.abs(ts - t))) for t in middles})
     return [inside[i] for i in picks]
 
 
@@ -288,8 +292,9 @@ def make_fan_figure(tel: Telemetry, plans: list[Plan], helix: Helix, summary: di
         span = max(0.05, 1.5 * float(np.max(np.linalg.norm(e[:, :2] - o[:2], axis=1))))
         near = np.linalg.norm(ref[:, :2] - o[:2], axis=1) < 3 * span
         a.plot(ref[near, 0], ref[near, 1], "k--", lw=1.0)
-        m = (tr.t_s >= p.t_s - 2.0) & (tr.t_s <= p.t_s + 2.0)
-        a.plot(tr.enu_m[m, 0], tr.enu_m[m, 1], color="tab:blue", lw=1.0)
+        m = (origin_track.t_s >= p.t_s - 2.0) & (origin_track.t_s <= p.t_s + 2.0)
+        a.plot(origin_track.enu_m[m, 0], origin_track.enu_m[m, 1], color="tab:cyan", lw=1.0,
+               label="estimated path, 2 s either side")
         a.plot([o[0], *e[:, 0]], [o[1], *e[:, 1]], "-", color="tab:orange", lw=1.2)
         a.plot(e[:, 0], e[:, 1], "o", color="tab:orange", ms=4, label=f"plan ({len(p)} points)")
         a.plot([o[0]], [o[1]], "o", color="tab:red", ms=5, label="vehicle (estimate) at plan time")

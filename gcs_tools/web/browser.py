@@ -77,7 +77,7 @@ def screenshot(url: str, out: str | Path, wait_js: str | None = None, timeout_s:
         if wait_js:
             page.wait_for_function(wait_js, timeout=timeout_s * 1000, polling=200)
         page.wait_for_function("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(true))))")
-        page.screenshot(path=str(out))
+        page.screenshot(path=str(out), full_page=True)
         return list(page.console_problems)
 
 

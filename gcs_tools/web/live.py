@@ -31,6 +31,9 @@ from gcs_tools.web.model import VehicleModel
 RECONNECT_S = 2.0
 #: Seconds between mission downloads while the vehicle refuses them (an upload in progress).
 MISSION_RETRY_S = 3.0
+#: Parameters read once per connection, so the page shows the weather before anyone changes it
+#: (changes arrive as PARAM_VALUE on every link); a vehicle without them just does not answer.
+SHOWN_AT_CONNECT = ("SIM_WIND_SPD", "SIM_WIND_DIR", "SIM_GUST_SPD", "SYS_FAILURE_EN")
 _RELATIVE_FRAMES = {mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
 
 
@@ -123,6 +126,11 @@ class VehicleLink(threading.Thread):
             self.model.on_message(hb)
         v.add_listener(self.model.on_message)
         try:
+            for name in SHOWN_AT_CONNECT:  # the PARAM_VALUE answers reach the model as they arrive
+                try:
+                    v.params.get(name, timeout_s=0.5, retries=0)
+                except GcsError:
+                    pass
             while not self._stopping.is_set():
                 v.recv(0.1)
                 v.check_link()

@@ -47,7 +47,7 @@ import os
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -260,15 +260,21 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-async def serve(server: WebServer, host: str, port: int, stop: asyncio.Event) -> None:
-    """Serve ``server`` until ``stop`` is set; prints the URL (with the port actually bound)."""
+async def serve(server: WebServer, host: str, port: int, stop: asyncio.Event,
+                started: Callable[[str], None] | None = None) -> None:
+    """Serve ``server`` until ``stop`` is set; prints the URL (with the port actually bound) and
+    then calls ``started(url)``."""
+    out = sys.stdout  # the real one: pymavlink's connect redirects sys.stdout process-wide for a moment
     runner = web.AppRunner(server.app, handle_signals=False, access_log=None)
     await runner.setup()
     site = web.TCPSite(runner, host, port)
     await site.start()
     bound = runner.addresses[0][1] if runner.addresses else port
     shown = f"[{host}]" if ":" in host else host
-    print(f"gcs-web: live view at http://{shown}:{bound}/", flush=True)
+    url = f"http://{shown}:{bound}/"
+    print(f"gcs-web: live view at {url}", file=out, flush=True)
+    if started is not None:
+        started(url)
     try:
         await stop.wait()
     finally:
@@ -298,10 +304,8 @@ def main(argv: list[str] | None = None) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
-        if fleet is not None:
-            fleet.start()
-        try:
-            await serve(server, a.host, a.port, stop)
+        try:  # the links start once the page can be served (and the URL is printed)
+            await serve(server, a.host, a.port, stop, started=lambda _url: fleet.start() if fleet else None)
         finally:
             if fleet is not None:
                 await loop.run_in_executor(None, fleet.stop)

@@ -96,11 +96,9 @@ def test_plan_csv_and_tlog_give_the_same_plans(tmp_path):
 def test_fan_instants_are_spread_over_the_window():
     helix = Helix(20.0, 1.0)
     plans = [plan_from_msg(msg) for _, msg in _plans(helix_flight(helix))]
-    picks = fan_instants(plans, 12.0, 28.0, 6)
-    assert len(picks) == 6
+    picks = fan_instants(plans, 12.0, 24.0, 6)  # the middles of six 2 s parts
     ts = [p.t_s for p in picks]
-    assert ts == sorted(ts) and ts[0] == pytest.approx(12.0) and ts[-1] == pytest.approx(28.0)
-    np.testing.assert_allclose(np.diff(ts), 16.0 / 5, atol=0.11)
+    assert ts == pytest.approx([13.0, 15.0, 17.0, 19.0, 21.0, 23.0], abs=0.051)
     assert fan_instants(plans, 100.0, 200.0) == []
 
 

@@ -87,7 +87,7 @@ function initScene() {
   scene.background = new THREE.Color("#0b0f14");
   const camera = new THREE.PerspectiveCamera(50, box.clientWidth / Math.max(1, box.clientHeight), 0.01, 500);
   camera.up.set(0, 0, 1);
-  camera.position.set(-3.5, -4.5, 4.0);
+  camera.position.set(-2.4, -3.1, 3.0);
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.set(0, 0, 1.2);
   controls.update();
