@@ -50,13 +50,12 @@ def helix_flight(helix: Helix, dt_s: float = 0.1, sysid: int = 1, mode: int = MO
     """(vehicle time s, message) of a flight exactly on ``helix`` from helix time 0 to its end,
     every ``dt_s``: LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED, ATTITUDE, the plan, DIST_ACC,
     THR_GAIN, rotor speeds; HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE and HOME_POSITION every
-    second, a STATUSTEXT at the start. Vehicle time starts at 10 s (time since boot)."""
+    second, a STATUSTEXT after the first HEARTBEAT. Vehicle time starts at 10 s (time since boot)."""
     mav = m.MAVLink(None, srcSystem=sysid, srcComponent=1)
     out: list[tuple[float, Any]] = []
     t_boot0 = 10.0
     base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
     sensors = m.MAV_SYS_STATUS_SENSOR_3D_GYRO | m.MAV_SYS_STATUS_SENSOR_GPS | m.MAV_SYS_STATUS_PREARM_CHECK
-    out.append((t_boot0, mav.statustext_encode(m.MAV_SEVERITY_INFO, b"Mission started")))
     for k, th in enumerate(np.arange(0.0, helix.duration_s + 1e-9, dt_s)):
         t = t_boot0 + float(th)
         tb = int(round(t * 1000))
@@ -69,6 +68,8 @@ def helix_flight(helix: Helix, dt_s: float = 0.1, sysid: int = 1, mode: int = MO
             out.append((t, mav.extended_sys_state_encode(0, m.MAV_LANDED_STATE_IN_AIR)))
             out.append((t, mav.home_position_encode(int(HOME[0] * 1e7), int(HOME[1] * 1e7), int(HOME[2] * 1000),
                                                     0, 0, 0, [1, 0, 0, 0], 0, 0, 0)))
+            if k == 0:
+                out.append((t, mav.statustext_encode(m.MAV_SEVERITY_INFO, b"Mission started")))
         out.append((t, mav.local_position_ned_encode(tb, n, e, -u, 0.0, 0.0, 0.0)))
         out.append((t, mav.position_target_local_ned_encode(tb, m.MAV_FRAME_LOCAL_NED, 0b110111111000,
                                                             n, e, -u, 0, 0, 0, 0, 0, 0, 0, 0)))
@@ -81,6 +82,9 @@ def helix_flight(helix: Helix, dt_s: float = 0.1, sysid: int = 1, mode: int = MO
         out.append((t, mav.debug_vect_encode(b"DIST_ACC", int(t * 1e6), 0.1, -0.2, 0.05)))
         out.append((t, mav.named_value_float_encode(tb, b"THR_GAIN", 1.02)))
         out.append((t, rotor_message(mav, t, [6000.0 + 10 * j for j in range(4)])))
+    for _, msg in out:  # packed: the header (system, component) is what a receiver reads
+        msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
     return out
 
 
