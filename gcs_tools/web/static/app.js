@@ -286,20 +286,30 @@ const LANDED = ["undefined", "on ground", "in air", "taking off", "landing"];
 const SYS_STATE = ["uninit", "boot", "calibrating", "standby", "active", "critical", "emergency", "poweroff", "terminating"];
 
 function renderVehicles() {
+  // one button per vehicle, kept across renders (rebuilt only when the set of vehicles changes,
+  // so a click always lands); its mode and selection are updated in place
   const nav = $("vehicles");
   const all = tracks();
   const keys = Object.keys(all);
   if (!app.selected || !all[app.selected]) app.selected = keys[0] || null;
-  nav.replaceChildren(...keys.map((k, i) => {
-    const tr = all[k];
-    const st = tr.statusAt(cursorT());
-    const b = document.createElement("button");
-    b.dataset.vehicle = k;
-    b.className = k === app.selected ? "sel" : "";
-    b.innerHTML = `<span class="sw" style="background:${COLORS[i % COLORS.length]}"></span>${k} <span class="mode">${st.mode || "-"}</span>`;
-    b.onclick = () => { app.selected = k; app.dirty = true; };
-    return b;
-  }));
+  if (nav.dataset.keys !== keys.join(",")) {
+    nav.dataset.keys = keys.join(",");
+    nav.replaceChildren(...keys.map((k, i) => {
+      const b = document.createElement("button");
+      b.dataset.vehicle = k;
+      b.innerHTML = `<span class="sw" style="background:${COLORS[i % COLORS.length]}"></span>${k} <span class="mode"></span>`;
+      b.onclick = () => { app.selected = k; app.dirty = true; };
+      return b;
+    }));
+  }
+  for (const b of nav.children) {
+    const tr = all[b.dataset.vehicle];
+    const mode = (tr && tr.statusAt(cursorT()).mode) || "-";
+    const m = b.querySelector(".mode");
+    if (m.textContent !== mode) m.textContent = mode;
+    const cls = b.dataset.vehicle === app.selected ? "sel" : "";
+    if (b.className !== cls) b.className = cls;
+  }
 }
 
 function renderSide() {
@@ -500,6 +510,14 @@ window.gcs = {
     if (!o || !o.quad.visible) return null;
     const p = new THREE.Vector3(); o.quad.getWorldPosition(p);
     return [p.x, p.y, p.z];
+  },
+  /** the vehicle's reported position (world ENU) in the last row at or before vehicle time t */
+  rowAt(key, t) {
+    const tr = tracks()[key];
+    const n = tr ? tr.upto(t) : 0;
+    if (!n) return null;
+    const r = tr.rows[n - 1], c = tr.col, off = tr.status.offset || [0, 0, 0];
+    return { t: r[0], p: [r[c.x] + off[0], r[c.y] + off[1], r[c.z] + off[2]] };
   },
   setCursor(t) { app.view = "replay"; app.cursor = t; $("replay-slider").value = String(t); app.dirty = true; },
   plotPoints(id) { const p = plots[id]; return p ? p.chart.data[0].length : 0; },
