@@ -12,7 +12,9 @@ arm, take off, fly, land; records a tlog and CSV, plots Fig. 3/4-style PNGs and 
 fan) -> stop the stack -> print where the tlog, CSV, figures and ``summary.json`` are, with
 RMS/max distance to the true helix, flight time, real-time factor and the autopilot's loop
 figures. While the helix flies, headless Chromium (when the machine has it: ``scripts/setup.sh``
-installs it) takes ``web-view-helix.png`` of the live view halfway through the mission.
+installs it) has the live view open, from before the take-off to the landing (the loop figures
+are those of a flight watched in the browser), and takes ``web-view-helix.png`` of it halfway
+through the mission.
 Only process management lives here; the flying is done over MAVLink by ``gcs_tools.helix``
 exactly as a user would do it by hand, and the live view is a ground station like any other.
 ``--no-web`` runs without gcs-web (to compare the loop figures).
@@ -156,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     t_wall0 = time.monotonic()
     web = shot = None
     web_url = None
+    logs: list = []  # the log files of gcs-web and the screenshot, closed at the end
     shot_path = out / "web-view-helix.png"
     with open(stack_dir / "sim-vehicle.log", "w") as sim_log:
         sim = start_group(sim_cmd, env=env, stdout=sim_log, stderr=subprocess.STDOUT, stdin=None)
@@ -163,16 +166,17 @@ def main(argv: list[str] | None = None) -> int:
             if not args.no_web:
                 web_port = args.web_port if _port_free(args.web_port) else 0
                 web_log = stack_dir / "gcs-web.log"
+                logs.append(open(web_log, "w"))
                 web = start_group([sys.executable, "-m", "gcs_tools.web", "--connect", f"tcp:127.0.0.1:{tcp_port}",
                                    "--port", str(web_port), "--connect-timeout-s", "60"],
-                                  env=env, stdout=open(web_log, "w"), stderr=subprocess.STDOUT, stdin=None)
+                                  env=env, stdout=logs[-1], stderr=subprocess.STDOUT, stdin=None)
                 web_url = _wait_for_url(web_log, web, WEB_START_LIMIT_S)
                 if web_url:
                     print(f"demo: live view at {web_url} (open it in a browser to watch; optional)", flush=True)
+                    logs.append(open(stack_dir / "screenshot.log", "w"))
                     shot = start_group([sys.executable, "-m", "gcs_tools.web.browser", web_url, str(shot_path),
-                                        "--wait-js", SCREENSHOT_WHEN, "--timeout-s", str(args.timeout_s)],
-                                       env=env, stdout=open(stack_dir / "screenshot.log", "w"),
-                                       stderr=subprocess.STDOUT, stdin=None)
+                                        "--wait-js", SCREENSHOT_WHEN, "--timeout-s", str(args.timeout_s), "--hold"],
+                                       env=env, stdout=logs[-1], stderr=subprocess.STDOUT, stdin=None)
                 else:
                     print(f"demo: warning: gcs-web did not start (see {web_log}); flying without the live view",
                           file=sys.stderr, flush=True)
@@ -180,11 +184,13 @@ def main(argv: list[str] | None = None) -> int:
             helix = subprocess.run(helix_cmd, env=env, check=False)
             t_fly1 = time.monotonic()
         finally:
-            if shot is not None:  # it ends by itself once it has the picture; the flight is over now
-                stop_group(shot, signal_first=signal.SIGTERM, timeout_s=5.0, whole_group=True, kill_wait_s=None)
+            if shot is not None:  # the page stayed open the whole flight (--hold): close it now
+                stop_group(shot, signal_first=signal.SIGTERM, timeout_s=10.0, whole_group=False, kill_wait_s=None)
             if web is not None:
                 stop_group(web, signal_first=signal.SIGINT, timeout_s=10.0, whole_group=True, kill_wait_s=None)
             sim_code = _stop(sim)
+            for fh in logs:
+                fh.close()
     wall_total_s = time.monotonic() - t_wall0
 
     summary_path = out / "summary.json"

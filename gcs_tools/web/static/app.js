@@ -87,7 +87,7 @@ function initScene() {
   scene.background = new THREE.Color("#0b0f14");
   const camera = new THREE.PerspectiveCamera(50, box.clientWidth / Math.max(1, box.clientHeight), 0.01, 500);
   camera.up.set(0, 0, 1);
-  camera.position.set(-2.4, -3.1, 3.0);
+  camera.position.set(-1.8, -2.4, 2.4);
   const controls = new OrbitControls(camera, renderer.domElement);
   controls.target.set(0, 0, 1.2);
   controls.update();
@@ -158,7 +158,7 @@ function vehicleGroup(key, index) {
     mission: lineObject(0x9a7bff, 2000, false),
     missionPts: pointsObject(0x9a7bff, 2000, 5),
     plan: lineObject(0xff9f1c, 64, false),
-    planPts: pointsObject(0xff9f1c, 64, 7),
+    planPts: pointsObject(0xff9f1c, 64, 9),
     quad: quadModel(color),
     missionKey: "",
   };
