@@ -263,3 +263,76 @@ def test_static_folder_ships_the_libraries_with_their_licences():
     assert set(versions) == {"three", "uplot"}
     html = (STATIC_DIR / "index.html").read_text()
     assert "http://" not in html and "https://" not in html  # no CDN: everything from /static
+
+
+# -- the link thread and the actions on a stand-in vehicle ------------------------------------
+class _StubVehicle:
+    """The verbs :func:`actions.run` uses, recorded."""
+
+    def __init__(self, mode: str = "STABILIZE", armed: bool = False) -> None:
+        self.mode, self.armed, self.calls = mode, armed, []
+        self.params = self
+
+    def set_mode(self, name):
+        self.calls.append(("mode", name))
+        self.mode = name
+
+    def arm(self):
+        self.calls.append(("arm",))
+        self.armed = True
+
+    def takeoff(self, alt):
+        self.calls.append(("takeoff", alt))
+
+    def get(self, name):
+        self.calls.append(("get", name))
+        return 0.0, 9
+
+    def set(self, name, value):
+        self.calls.append(("set", name, value))
+        return value
+
+    def command_long(self, cmd, params):
+        self.calls.append(("command", cmd, list(params)))
+
+
+def test_actions_run_the_documented_verbs():
+    v = _StubVehicle()
+    assert actions.run(v, "takeoff", {"alt_m": 1.5}) == "taking off to 1.5 m"
+    assert v.calls == [("mode", "GUIDED"), ("arm",), ("takeoff", 1.5)]
+    v = _StubVehicle(mode="AUTO")
+    actions.run(v, "arm", {})
+    assert v.calls == [("arm",)]  # AUTO stays AUTO
+    v = _StubVehicle()
+    args = actions.check("inject_failure", {"unit": "baro", "type": "off"})
+    assert actions.run(v, "inject_failure", args) == "failure injected: baro off (instance 0)"
+    assert v.calls == [("get", "SYS_FAILURE_EN"), ("set", "SYS_FAILURE_EN", 1.0),
+                       ("command", m.MAV_CMD_INJECT_FAILURE, [m.FAILURE_UNIT_SENSOR_BARO, m.FAILURE_TYPE_OFF, 0])]
+
+
+def test_live_fleet_signs_its_links_and_reports_no_vehicle():
+    from gcs_tools.errors import NoHeartbeat
+    from gcs_tools.web.live import LiveFleet
+
+    seen = []
+    done = concurrent.futures.Future()
+
+    def factory(conn, timeout_s, signing_key):
+        seen.append((conn, signing_key))
+        if not done.done():
+            done.set_result(True)
+        raise NoHeartbeat("nobody there")
+
+    fleet = LiveFleet(["tcp:127.0.0.1:1", "tcp:127.0.0.1:2"], signing_key=b"k" * 32, vehicle_factory=factory)
+    assert list(fleet.models) == ["v0", "v1"] and fleet.models["v0"].status["signing"] is True
+    fleet.start()
+    try:
+        done.result(timeout=10)
+        fut = fleet.links["v0"].submit("arm", {})
+        with pytest.raises(Exception, match="no link to the vehicle"):
+            fut.result(timeout=10)  # failed on the next attempt, not left hanging
+    finally:
+        fleet.stop()
+    assert all(key == b"k" * 32 for _, key in seen)
+    assert fleet.models["v0"].status["link"] == "no vehicle"
+    assert not any(link.is_alive() for link in fleet.links.values())
