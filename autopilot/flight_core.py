@@ -71,7 +71,7 @@ from autopilot.control.mixer import Mixer
 from autopilot.control.plan import ControllerPlan
 from autopilot.control.position_mpc import PositionMpc
 from autopilot.nav_state import NavState, StateEstimator
-from autopilot.navigation.reference import HelixReference, HoverReference, LevelReference, ReferenceSource
+from autopilot.navigation.reference import ReferenceSource, is_level_reference
 from autopilot.samples import RotorCommand, SensorFrame, TruthState
 
 if TYPE_CHECKING:
@@ -119,7 +119,6 @@ class TimingStats:
 
 #: Reference sources whose preview is a pure function of the time (no state changes between the
 #: step and a later read of ``reference_m``): for these ``reference_m`` is evaluated on read.
-_PURE_REFERENCES = frozenset({HelixReference, HoverReference})
 
 #: Lift-off detection after a takeoff from the ground (height above the ground, climb speed).
 LIFTOFF_HEIGHT_M = 0.1
@@ -184,14 +183,12 @@ class FlightCore:
         self._reference_m = value
 
     def _set_reference_time(self, t_s: float) -> None:
-        """``reference_m`` at ``t_s``: deferred to the first read for a pure reference source,
-        evaluated now for any other (a trajectory may change before it is read)."""
-        ref = self.reference
-        if type(ref) in _PURE_REFERENCES:  # exact types: a subclass may keep state
-            self._reference_at = (ref, t_s)
-            self._reference_m = None
-        else:
-            self._reference_m = ref.preview(t_s, 0.0, 1)[0]
+        """``reference_m`` at ``t_s``, deferred to its first read (most frames nobody reads it:
+        one preview per frame was ~10 % of the frame path). A trajectory that keeps state may
+        answer differently once its ``update`` ran, so a reader reads it in the same frame before
+        the commander's step (the process logs it so; ``sitl.evaluate`` has no commander)."""
+        self._reference_at = (self.reference, t_s)
+        self._reference_m = None
 
     def reset(self) -> None:
         self.estimator.reset()
@@ -211,7 +208,7 @@ class FlightCore:
         self.last_outer_result = None
         self._outer_step_ref: tuple[int, np.ndarray] | None = None
         self._inner_step_us = 0
-        self._plan_cache: tuple[int, int, ControllerPlan] | None = None
+        self._plan_cache: tuple[int, ControllerPlan] | None = None  # (outer step us, its plan)
         self.hover_thrust_n = self._hover_u1  # learnt in flight (low-pass of U1)
         self.spool_thrust_n = self._hover_u1  # the spool-up thrust of the last release (N)
         self.thrust_ratio = 1.0  # U1 / hover_thrust_n (0 while held on the ground)
@@ -311,15 +308,15 @@ class FlightCore:
         """Both MPCs' predictions at their last steps (world ENU; see
         :class:`~autopilot.control.plan.ControllerPlan`), or None while the controllers are held
         (on the ground, motors off) or before their first steps. Computed from the MPCs' step
-        data on the first call after a step (read-only: the steps do not use it) and kept until
-        the next one, so any number of readers costs one prediction per step."""
+        data on the first call after an outer step (read-only: the steps do not use it; the
+        inner prediction is the one of the inner step at that call) and kept until the next
+        outer step, so any number of readers costs at most one prediction per outer step."""
         outer_res, inner_res, step = self.last_outer_result, self.last_inner_result, self._outer_step_ref
         if self.held or outer_res is None or inner_res is None or step is None:
             return None
-        key = (step[0], self._inner_step_us)
         cached = self._plan_cache
-        if cached is not None and cached[:2] == key:
-            return cached[2]
+        if cached is not None and cached[0] == step[0]:
+            return cached[1]
         pos, vel = self.outer.predicted_path(outer_res)
         y_inner = self.inner.mpc.predict(inner_res.plan)
         plan = ControllerPlan(
@@ -328,7 +325,7 @@ class FlightCore:
             yaw_rad=float(self.attitude_ref_rad[2]), inner_t_us=self._inner_step_us,
             inner_dt_s=self.inner_period_us * 1e-6, attitude_rad=y_inner[:, :3].copy(),
             body_rates_rad_s=y_inner[:, 3:6].copy(), inner_inputs=np.array(inner_res.plan, dtype=float))
-        self._plan_cache = (key[0], key[1], plan)
+        self._plan_cache = (step[0], plan)
         return plan
 
     # ------------------------------------------------------------------------------------------
@@ -417,7 +414,7 @@ class FlightCore:
         ref = self.reference.preview(t_s + self.outer_dt_s, self.outer_dt_s, o.hp)
         d = None if self.spooling else nav.disturbance_accel_m_s2  # not compensated on the ground
         pos, vel = nav.pos_m, nav.vel_m_s
-        level_ref = self.reference if isinstance(self.reference, LevelReference) else None
+        level_ref = self.reference if is_level_reference(self.reference) else None
         level = self.imu_failed or (level_ref is not None and bool(level_ref.level_attitude))
         self.level_flight = level
         if level:
