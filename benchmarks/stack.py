@@ -286,12 +286,15 @@ def bench_evaluate(estimator: str, duration_s: float = 20.0, scenario: str = "pa
     return {"scenario": scenario, "estimator": estimator, "duration_s": duration_s, **{k: res.get(k) for k in keep}}
 
 
-def bench_helix(speedup: str = "max", instance: int = 9) -> dict:
-    """The main job (``gcs_tools.demo``: sim-vehicle + gcs-helix, the paper's helix as a mission)."""
+def bench_helix(speedup: str = "max", instance: int = 9, web: bool = False) -> dict:
+    """The main job (``gcs_tools.demo``: sim-vehicle + gcs-helix, the paper's helix as a mission),
+    without the live view unless ``web`` (``--no-web``: the figures stay comparable with the runs
+    before gcs-web; ``docs/web.md`` has the loop figures with the page open)."""
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         r = subprocess.run([sys.executable, "-m", "gcs_tools.demo", "--speedup", speedup, "--instance", str(instance),
-                            "--out", tmp], cwd=str(REPO_ROOT), env=dict(os.environ, OPENBLAS_NUM_THREADS="1",
+                            "--out", tmp, *(() if web else ("--no-web",))],
+                           cwd=str(REPO_ROOT), env=dict(os.environ, OPENBLAS_NUM_THREADS="1",
                                                                           MAVLINK20="1"),
                            capture_output=True, text=True, timeout=1800)
         wall = time.perf_counter() - t0
