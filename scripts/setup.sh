@@ -44,7 +44,7 @@ if [ ! -f "$mp_stamp" ]; then
 fi
 # The browser of the gcs-web tests and of the main job's screenshot: Debian's chromium, driven by
 # Playwright by its path (nothing downloads a browser build). Installed with apt when we are root
-# and it is missing; otherwise the browser tests skip, saying why (tests/helpers/browser.py).
+# and it is missing; otherwise the browser tests skip, saying why (gcs_tools/web/browser.py).
 if ! command -v chromium >/dev/null 2>&1 && [ -z "${SETUP_NO_BROWSER:-}" ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     echo "setup: installing chromium (apt) for the gcs-web browser tests" >&2
