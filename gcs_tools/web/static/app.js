@@ -109,12 +109,13 @@ function initScene() {
   controls.addEventListener("change", () => { app.dirty = true; });
 }
 
-function lineObject(color, maxPoints, dashed) {
+function lineObject(color, maxPoints, dashed, opacity = 1.0) {
   const geom = new THREE.BufferGeometry();
   geom.setAttribute("position", new THREE.BufferAttribute(new Float32Array(maxPoints * 3), 3));
   geom.setDrawRange(0, 0);
-  const mat = dashed ? new THREE.LineDashedMaterial({ color, dashSize: 0.06, gapSize: 0.04 })
-                     : new THREE.LineBasicMaterial({ color });
+  const look = { color, transparent: opacity < 1, opacity };
+  const mat = dashed ? new THREE.LineDashedMaterial({ ...look, dashSize: 0.06, gapSize: 0.04 })
+                     : new THREE.LineBasicMaterial(look);
   return new THREE.Line(geom, mat);
 }
 
@@ -155,7 +156,7 @@ function vehicleGroup(key, index) {
     group, color,
     flown: lineObject(color, MAX_PATH, false),
     ref: lineObject(0xe0e0e0, MAX_PATH, true),
-    mission: lineObject(0x9a7bff, 2000, false),
+    mission: lineObject(0x9a7bff, 2000, false, 0.4),   // faint: the flown path is drawn along it
     missionPts: pointsObject(0x9a7bff, 2000, 5),
     plan: lineObject(0xff9f1c, 64, false),
     planPts: pointsObject(0xff9f1c, 64, 9),
