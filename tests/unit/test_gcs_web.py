@@ -117,7 +117,7 @@ def test_model_keeps_the_weather_parameters_reported():
     a = _Sender(1)
     model.on_message(a.heartbeat(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_GENERIC, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3))
     model.on_message(a.param_value(b"SIM_WIND_SPD", 4.5, m.MAV_PARAM_TYPE_REAL32, 10, 1))
-    model.on_message(a.param_value(b"NAV_SPEED", 1.0, m.MAV_PARAM_TYPE_REAL32, 10, 2))
+    model.on_message(a.param_value(b"NAV_CRUISE_SPEED", 1.0, m.MAV_PARAM_TYPE_REAL32, 10, 2))
     assert model.take_update()["status"]["params"] == {"SIM_WIND_SPD": 4.5}
 
 
@@ -125,7 +125,7 @@ def test_model_keeps_the_weather_parameters_reported():
     ("fly_away", {}, "unknown action"),
     ("takeoff", {"alt_m": "high"}, "finite number"),
     ("takeoff", {"alt_m": 0.05}, "within"),
-    ("set_params", {"params": {"FS_GCS_ENABLE": 0}}, "cannot be set"),
+    ("set_params", {"params": {"FS_GCS_ACT": 0}}, "cannot be set"),
     ("set_params", {"params": {}}, "non-empty"),
     ("set_params", {"params": {"SIM_WIND_SPD": float("nan")}}, "finite"),
     ("inject_failure", {"unit": "warp_drive", "type": "off"}, "unknown failure unit"),
