@@ -141,10 +141,17 @@ def _hover_once(tmp_path: Path, repro: str, free_running: bool) -> str:
                 try:
                     v.arm_when_ready(timeout_s=40.0)
                 except ArmingRefused as exc:
-                    if "control loop overrunning" not in exc.reason:
+                    # every refusal of the attempts, not only the last one: a starved loop skips
+                    # frames, the EKF bridges the IMU gaps with an inflated covariance, and the
+                    # refusals alternate between "control loop overrunning" and "estimator not
+                    # converged" (seen in CI: 84-87 % of frames skipped, the last refusal the
+                    # estimator's). Not starved (no overrun refusal at all): a real failure.
+                    refusals = [t.text for t in v.statustexts if t.text.startswith("Arm: ")]
+                    if not any("control loop overrunning" in t for t in refusals):
                         raise
                     # the machine cannot run a real-time loop: refusing to take off is the safe outcome
-                    return f"{NOT_REACHED} {repro}: arming refused, the loop overruns before any flight ({exc.reason})"
+                    return (f"{NOT_REACHED} {repro}: arming refused, the loop overruns before any flight "
+                            f"({exc.reason}; refusals: {sorted(set(refusals))})")
                 try:
                     v.takeoff(HOVER_ALT_M, wait_s=40, tol_m=0.05)
                 except WaitTimeout:
