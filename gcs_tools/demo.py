@@ -11,10 +11,10 @@ printed: opening it is optional, nothing waits for a browser) -> ``gcs-helix`` (
 arm, take off, fly, land; records a tlog and CSV, plots Fig. 3/4-style PNGs and the prediction
 fan) -> stop the stack -> print where the tlog, CSV, figures and ``summary.json`` are, with
 RMS/max distance to the true helix, flight time, real-time factor and the autopilot's loop
-figures. While the helix flies, headless Chromium (when the machine has it: ``scripts/setup.sh``
-installs it) has the live view open, from before the take-off to the landing (the loop figures
-are those of a flight watched in the browser), and takes ``web-view-helix.png`` of it halfway
-through the mission.
+figures. gcs-web runs the whole flight (a ground station like any other); headless Chromium
+(when the machine has it: ``scripts/setup.sh`` installs it) opens the live view only halfway
+through the mission, takes ``web-view-helix.png`` and closes (:class:`ScreenshotAtHalfway`: a
+browser rendering the page the whole flight took the machine's cores from the lockstep stack).
 Only process management lives here; the flying is done over MAVLink by ``gcs_tools.helix``
 exactly as a user would do it by hand, and the live view is a ground station like any other.
 ``--no-web`` runs without gcs-web (to compare the loop figures).
@@ -31,9 +31,12 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+import urllib.request
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 from sitl.process_group import start_group, stop_group
 
@@ -71,6 +74,61 @@ SCREENSHOT_WHEN = ("(() => { const s = window.gcs.status('v0'); const p = window
                    " && p && p.points.length > 0); })()")
 #: Wall-clock bound (s) for gcs-web to print its URL.
 WEB_START_LIMIT_S = 30.0
+
+
+#: How often the main job asks gcs-web whether the screenshot is due (s, wall clock).
+SCREENSHOT_POLL_S = 1.0
+
+
+def screenshot_due(status: dict) -> bool:
+    """gcs-web's ``/api/status`` of the first vehicle says: AUTO, past half of the mission, a plan
+    received (the condition of :data:`SCREENSHOT_WHEN`, checked on the server's side)."""
+    v = next(iter(status.values()), None) if status else None
+    if not v:
+        return False
+    seq, total = v.get("mission_seq"), v.get("mission_total")
+    return bool(v.get("mode") == "AUTO" and total and seq is not None and seq >= total / 2 and v.get("plans"))
+
+
+class ScreenshotAtHalfway(threading.Thread):
+    """Takes ``web-view-helix.png`` halfway through the mission: polls gcs-web's cheap
+    ``/api/status`` and only then starts headless Chromium on the page (the page loads the
+    whole history from the snapshot), waits for :data:`SCREENSHOT_WHEN`, writes the PNG and
+    closes. A browser kept open the whole flight rendered the page in software on the machine's
+    cores and slowed the lockstep flight from x2.8 to x0.25 real time on 2 cores."""
+
+    def __init__(self, url: str, out: Path, env: dict, log: Any, timeout_s: float) -> None:
+        super().__init__(name="screenshot", daemon=True)
+        self.url, self.out, self.env, self.log, self.timeout_s = url, out, env, log, timeout_s
+        self._cancel = threading.Event()
+        self.proc: subprocess.Popen | None = None
+
+    def run(self) -> None:
+        deadline = time.monotonic() + self.timeout_s
+        while not self._cancel.is_set() and time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(self.url.rstrip("/") + "/api/status", timeout=5.0) as r:
+                    status = json.loads(r.read())
+            except (OSError, ValueError):
+                status = {}
+            if screenshot_due(status):
+                break
+            self._cancel.wait(SCREENSHOT_POLL_S)
+        else:
+            return
+        if self._cancel.is_set():
+            return
+        self.proc = start_group([sys.executable, "-m", "gcs_tools.web.browser", self.url, str(self.out),
+                                 "--wait-js", SCREENSHOT_WHEN, "--timeout-s", "60"],
+                                env=self.env, stdout=self.log, stderr=subprocess.STDOUT, stdin=None)
+        self.proc.wait()
+
+    def stop(self) -> None:
+        """Stop waiting; end a browser still running (bounded)."""
+        self._cancel.set()
+        if self.proc is not None and self.proc.poll() is None:
+            stop_group(self.proc, signal_first=signal.SIGTERM, timeout_s=10.0, whole_group=False, kill_wait_s=None)
+        self.join(timeout=15.0)
 
 
 def loop_figures(autopilot_log: Path) -> dict:
@@ -174,9 +232,8 @@ def main(argv: list[str] | None = None) -> int:
                 if web_url:
                     print(f"demo: live view at {web_url} (open it in a browser to watch; optional)", flush=True)
                     logs.append(open(stack_dir / "screenshot.log", "w"))
-                    shot = start_group([sys.executable, "-m", "gcs_tools.web.browser", web_url, str(shot_path),
-                                        "--wait-js", SCREENSHOT_WHEN, "--timeout-s", str(args.timeout_s), "--hold"],
-                                       env=env, stdout=logs[-1], stderr=subprocess.STDOUT, stdin=None)
+                    shot = ScreenshotAtHalfway(web_url, shot_path, env, logs[-1], args.timeout_s)
+                    shot.start()
                 else:
                     print(f"demo: warning: gcs-web did not start (see {web_log}); flying without the live view",
                           file=sys.stderr, flush=True)
@@ -184,8 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             helix = subprocess.run(helix_cmd, env=env, check=False)
             t_fly1 = time.monotonic()
         finally:
-            if shot is not None:  # the page stayed open the whole flight (--hold): close it now
-                stop_group(shot, signal_first=signal.SIGTERM, timeout_s=10.0, whole_group=False, kill_wait_s=None)
+            if shot is not None:  # a screenshot still being taken (or never due): stop it
+                shot.stop()
             if web is not None:
                 stop_group(web, signal_first=signal.SIGINT, timeout_s=10.0, whole_group=True, kill_wait_s=None)
             sim_code = _stop(sim)

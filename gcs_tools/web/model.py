@@ -276,6 +276,11 @@ class VehicleModel:
             self._status_dirty = False
             return out
 
+    def status_brief(self) -> dict[str, Any]:
+        """The status alone, plus how many rows and plans are kept (cheap: no history)."""
+        with self._lock:
+            return {**self.status, "rows": len(self._rows), "plans": len(self._plans)}
+
     def snapshot(self) -> dict[str, Any]:
         """Everything kept, up to the last :meth:`take_update` (see the module docstring)."""
         with self._lock:

@@ -23,6 +23,8 @@ route                        what
                              "vehicles": [update, ...]}`` at ``--push-hz`` (10) while anything is
                              new (:mod:`gcs_tools.web.model` defines both)
 ``GET /api/state``           the snapshots, as JSON (for scripts)
+``GET /api/status``          each vehicle's status with its row and plan counts, no history
+                             (cheap to poll: the main job waits on it for its screenshot)
 ``POST /api/action``         ``{"vehicle": key, "action": name, "args": {...}}`` (JSON):
                              :mod:`gcs_tools.web.actions`; answers ``{"ok": true, "message"}`` or
                              ``{"ok": false, "error"}`` once the vehicle answered
@@ -87,6 +89,7 @@ class WebServer:
             web.get("/", self._index),
             web.get("/ws", self._ws),
             web.get("/api/state", self._state),
+            web.get("/api/status", self._status),
             web.get("/api/info", self._info),
             web.post("/api/action", self._action),
             web.post("/api/replay", self._replay_upload),
@@ -155,6 +158,9 @@ class WebServer:
 
     async def _state(self, _request: web.Request) -> web.Response:
         return web.json_response({k: m.snapshot() for k, m in self.models.items()}, dumps=_dumps)
+
+    async def _status(self, _request: web.Request) -> web.Response:
+        return web.json_response({k: m.status_brief() for k, m in self.models.items()}, dumps=_dumps)
 
     async def _ws(self, request: web.Request) -> web.WebSocketResponse:
         self._refuse_foreign(request)
