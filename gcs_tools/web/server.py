@@ -74,12 +74,15 @@ def _dumps(obj: Any) -> str:
 
 
 class WebServer:
-    """The aiohttp application of ``gcs-web`` over a :class:`LiveFleet` (None: replay only)."""
+    """The aiohttp application of ``gcs-web`` over a :class:`LiveFleet` (None: replay only).
+
+    ``push_hz``: updates per second to the pages (at least 0.5); 0: no periodic push, the
+    owner calls :meth:`push_once` (tests, which must not race a background pusher)."""
 
     def __init__(self, fleet: LiveFleet | None, push_hz: float = 10.0, replay_path: Path | None = None,
                  static_dir: Path = STATIC_DIR) -> None:
         self.fleet = fleet
-        self.push_period_s = 1.0 / max(0.5, push_hz)
+        self.push_period_s: float | None = 1.0 / max(0.5, push_hz) if push_hz > 0 else None
         self.replay_path = replay_path
         self.static_dir = static_dir
         self._clients: set[asyncio.Queue[str | None]] = set()
@@ -105,7 +108,8 @@ class WebServer:
 
     # -- lifecycle -----------------------------------------------------------------------------
     async def _on_startup(self, _app: web.Application) -> None:
-        self._pusher = asyncio.create_task(self._push_loop())
+        if self.push_period_s is not None:
+            self._pusher = asyncio.create_task(self._push_loop())
 
     async def _on_shutdown(self, _app: web.Application) -> None:
         if self._pusher is not None:
@@ -114,8 +118,9 @@ class WebServer:
             q.put_nowait(None)
 
     async def _push_loop(self) -> None:
+        period = self.push_period_s or 0.1
         while True:
-            await asyncio.sleep(self.push_period_s)
+            await asyncio.sleep(period)
             self.push_once()
 
     def push_once(self) -> int:
@@ -153,7 +158,7 @@ class WebServer:
         return web.json_response({
             "vehicles": [{"key": k, "connect": m.connect} for k, m in self.models.items()],
             "replay": None if self.replay_path is None else self.replay_path.name,
-            "push_hz": round(1.0 / self.push_period_s, 3),
+            "push_hz": round(1.0 / self.push_period_s, 3) if self.push_period_s else 0.0,
         }, dumps=_dumps)
 
     async def _state(self, _request: web.Request) -> web.Response:

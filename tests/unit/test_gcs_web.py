@@ -171,8 +171,22 @@ def test_replay_of_a_tlog(tmp_path):
 
 
 def test_replay_refuses_a_log_without_a_vehicle(tmp_path):
-    (tmp_path / "junk.tlog").write_bytes(os.urandom(3000))
+    # no MAVLink start byte (0xFD, 0xFE) anywhere: nothing parses, so no vehicle
+    (tmp_path / "junk.tlog").write_bytes(bytes(range(1, 200)) * 15)
     with pytest.raises(ReplayError, match="no vehicle HEARTBEAT"):
+        replay_tlog(tmp_path / "junk.tlog")
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_replay_of_garbage_is_a_clear_error_never_a_crash(tmp_path, seed):
+    # random bytes (start bytes included: pymavlink may fail inside its parser): a ReplayError
+    # naming the file, whatever the parser made of them (this test used os.urandom and matched
+    # one message only: it failed when the bytes happened to reach pymavlink's own error)
+    import random
+
+    data = random.Random(seed).randbytes(3000)
+    (tmp_path / "junk.tlog").write_bytes(data)
+    with pytest.raises(ReplayError, match="junk.tlog|no vehicle HEARTBEAT"):
         replay_tlog(tmp_path / "junk.tlog")
 
 
@@ -205,7 +219,9 @@ def test_server_routes_feed_and_actions(tmp_path):
     write_tlog(tmp_path / "f.tlog", flight)
 
     async def go():
-        server = WebServer(fleet, push_hz=10.0, replay_path=tmp_path / "f.tlog")
+        # push_hz=0: the test pushes (a background pusher raced it: the update was taken before
+        # the test's push_once, 1 run in 5 under load)
+        server = WebServer(fleet, push_hz=0.0, replay_path=tmp_path / "f.tlog")
         async with TestClient(TestServer(server.app)) as client:
             r = await client.get("/")
             assert r.status == 200 and "three.module.min.js" in await r.text()
