@@ -37,8 +37,9 @@ def _fly(rig: Rig, frames_n: int) -> list[tuple[float, np.ndarray]]:
     return out
 
 
-def _airborne_rig() -> Rig:
-    rig = Rig(scenario="ground-start")
+def _airborne_rig(overrides: list[str] | None = None) -> Rig:
+    """A ground start armed (once the checks pass) and told to take off to 1.5 m."""
+    rig = Rig(overrides=overrides, scenario="ground-start")
     c = rig.proc.commander
     for _ in range(3000):
         if c.arming_check() is None:
@@ -162,13 +163,6 @@ def test_the_process_publishes_the_plan_at_its_rate_and_only_while_flying() -> N
 
 
 def test_plan_rate_zero_publishes_nothing() -> None:
-    rig = Rig(overrides=["link.plan_rate_hz=0"], scenario="ground-start")
-    c = rig.proc.commander
-    for _ in range(3000):
-        if c.arming_check() is None:
-            break
-        rig.step()
-    rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-    rig.ep.inject(GCS.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 1.5))
+    rig = _airborne_rig(["link.plan_rate_hz=0"])
     _fly(rig, 500)
     assert rig.proc.core.controller_plan() is not None and not rig.link.plans
