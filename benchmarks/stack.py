@@ -24,25 +24,9 @@ from sitl.process_group import signal_group, start_group, stop_group  # noqa: E4
 
 def _loop_stats(text: str, marker: str = "autopilot stopped:") -> dict:
     """The autopilot's ``LoopStats`` figures from the last log line containing ``marker``."""
-    import re
+    from gcs_tools.demo import loop_stats
 
-    lines = [ln for ln in text.splitlines() if marker in ln]
-    if not lines:
-        return {}
-    line = lines[-1]
-    out: dict = {}
-    for key, pat in (("frames", r"frames (\d+)"), ("resends", r"resends (\d+)"),
-                     ("plant_restarts", r"plant restarts (\d+)"), ("skipped", r"skipped (\d+)")):
-        m = re.search(pat, line)
-        if m:
-            out[key] = int(m.group(1))
-    m = re.search(r"loop step ms p50 ([0-9.]+) p99 ([0-9.]+) max ([0-9.]+)", line)
-    if m:
-        out.update(step_ms_p50=float(m.group(1)), step_ms_p99=float(m.group(2)), step_ms_max=float(m.group(3)))
-    c = re.search(r"cpu ms p50 ([0-9.]+) p99 ([0-9.]+)", line)
-    if c:
-        out["step_cpu_ms_p50"], out["step_cpu_ms_p99"] = float(c.group(1)), float(c.group(2))
-    return out
+    return loop_stats(text, marker)
 
 
 def _sitl_stats(text: str) -> dict:

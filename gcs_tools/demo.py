@@ -131,16 +131,16 @@ class ScreenshotAtHalfway(threading.Thread):
         self.join(timeout=15.0)
 
 
-def loop_figures(autopilot_log: Path) -> dict:
-    """The autopilot's loop figures from its final log line (``autopilot stopped: ...``): frames,
-    skipped frames, loop step wall ms p50/p99/max and CPU ms p50/p99 (empty when not there)."""
-    if not autopilot_log.exists():
-        return {}
-    lines = [ln for ln in autopilot_log.read_text(errors="replace").splitlines() if "autopilot stopped:" in ln]
+def loop_stats(text: str, marker: str = "autopilot stopped:") -> dict:
+    """The autopilot's loop figures from the last log line of ``text`` containing ``marker``
+    (``LoopStats.summary``: frames, resends, plant restarts, skipped frames, loop step wall ms
+    p50/p99/max, CPU ms p50/p99); empty when there is none. The benchmarks read it too."""
+    lines = [ln for ln in text.splitlines() if marker in ln]
     if not lines:
         return {}
     line, out = lines[-1], {}
-    for key, pat in (("frames", r"frames (\d+)"), ("skipped", r"skipped (\d+)")):
+    for key, pat in (("frames", r"frames (\d+)"), ("resends", r"resends (\d+)"),
+                     ("plant_restarts", r"plant restarts (\d+)"), ("skipped", r"skipped (\d+)")):
         m = re.search(pat, line)
         if m:
             out[key] = int(m.group(1))
@@ -151,6 +151,11 @@ def loop_figures(autopilot_log: Path) -> dict:
     if m:
         out.update(step_cpu_ms_p50=float(m.group(1)), step_cpu_ms_p99=float(m.group(2)))
     return out
+
+
+def loop_figures(autopilot_log: Path) -> dict:
+    """:func:`loop_stats` of the autopilot's log file (empty when it does not exist)."""
+    return loop_stats(autopilot_log.read_text(errors="replace")) if autopilot_log.exists() else {}
 
 
 def _port_free(port: int) -> bool:
